@@ -1,0 +1,33 @@
+# make demo   — set up (first time) and run the default scenario
+# make test   — set up (first time) and run the test suite
+# make bench  — the speed benchmarks (printed numbers)
+PYTHON ?= python3
+VENV   ?= .venv
+PY     := $(VENV)/bin/python
+export OMP_NUM_THREADS=1
+export OPENBLAS_NUM_THREADS=1
+
+.PHONY: setup demo test bench lint clean
+
+$(VENV)/.installed: pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -e '.[dev]'
+	touch $@
+
+setup: $(VENV)/.installed
+
+demo: setup
+	$(PY) launch.py run
+
+test: setup
+	$(PY) -m pytest
+
+bench: setup
+	$(PY) benchmarks/bench_step.py
+
+lint: setup
+	$(PY) -m ruff check .
+
+clean:
+	rm -rf $(VENV) *.egg-info .pytest_cache

@@ -1,0 +1,49 @@
+"""`python -m agents`: one robot process that joins a live run."""
+
+import os
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import argparse  # noqa: E402
+import logging  # noqa: E402
+import sys  # noqa: E402
+
+
+def main(run_id: str, at, realtime: bool, join_timeout: float, announce: bool, zargs) -> int:
+    from agents.node import run_robot
+    from world.zenoh_io import config_from_args, open_session
+
+    def say_joined(rid: int) -> None:
+        if announce:  # one line for `launch.py add`, then stdout is closed
+            print(f"joined robot {rid} pid {os.getpid()}", flush=True)
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, 1)
+
+    try:
+        with open_session(config_from_args(zargs, "client", connect_timeout_ms=10000)) as session:
+            return run_robot(session, run_id, at=at, realtime=realtime,
+                             join_timeout=join_timeout, announce=say_joined)
+    except (ConnectionError, ValueError) as e:
+        print(f"robot: {e}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    from world.zenoh_io import add_zenoh_args
+
+    p = argparse.ArgumentParser(prog="python -m agents", description=__doc__)
+    p.add_argument("--run-id", default="default")
+    p.add_argument("--at", type=float, nargs="+", metavar="X Y [THETA]",
+                   help="ask to start at this pose (else the next scenario slot or a free pose)")
+    p.add_argument("--realtime", action="store_true", help="the world ticks on the wall clock")
+    p.add_argument("--join-timeout", type=float, default=30.0, help="[s]")
+    p.add_argument("--announce", action="store_true", help="print the id on joining")
+    p.add_argument("-v", "--verbose", action="count", default=0)
+    add_zenoh_args(p)
+    a = p.parse_args()
+    if a.at is not None and len(a.at) not in (2, 3):
+        p.error("--at takes X Y or X Y THETA")
+    logging.basicConfig(level=logging.WARNING - 10 * a.verbose,
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    sys.exit(main(a.run_id, a.at, a.realtime, a.join_timeout, a.announce, a))

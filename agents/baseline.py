@@ -1,0 +1,79 @@
+"""The paper's baseline (DESIGN §6): limited-range Lloyd plus potential repulsion.
+
+u = sat(k (C − p) + Σ g(d) v_rep n) with n the unit vector away from the nearest point of each
+obstacle piece, circle or human within D_rep, and the authors' gain shape
+g(d) = (0.5 + 0.5 cos(π (d − D_s)/(D_rep − D_s)))^γ, held at 1 for d ≤ D_s.  Humans are treated
+as static obstacles.  v_rep is the largest planar speed the input bounds allow, so that inside
+D_s the repulsion alone can win over the coverage term.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from world.geometry import nearest_on_convex
+from world.scenario import ControllerConfig
+
+# [m] distance of the controlled point ahead of a unicycle's axle (feedback linearization)
+UNICYCLE_LOOKAHEAD = 0.2
+
+
+def repulsion_gain(d: np.ndarray, safety: float, reach: float, gamma: float) -> np.ndarray:
+    """Authors' gain shape: 1 inside D_s, cosine fall-off to 0 at D_rep, 0 beyond."""
+    d = np.asarray(d, float)
+    s = np.clip((d - safety) / max(reach - safety, 1e-9), 0.0, 1.0)
+    g = (0.5 + 0.5 * np.cos(np.pi * s)) ** gamma
+    return np.where(d >= reach, 0.0, g)
+
+
+class BaselineLaw:
+    """Closed-form baseline for any of the three dynamics."""
+
+    def __init__(self, cfg: ControllerConfig, dynamics: str, u_min, u_max, v_max: float):
+        self.cfg = cfg
+        self.dynamics = dynamics
+        self.u_min = np.asarray(u_min, float)
+        self.u_max = np.asarray(u_max, float)
+        if dynamics == "single_integrator":
+            self.v_rep = float(np.min(np.maximum(np.abs(self.u_min), np.abs(self.u_max))))
+        elif dynamics == "double_integrator":
+            self.v_rep = float(v_max)
+        else:
+            self.v_rep = float(max(abs(self.u_min[0]), abs(self.u_max[0])))
+
+    def desired_velocity(self, p, centroid, pieces, circles, humans) -> np.ndarray:
+        """Planar velocity [m/s]: coverage + repulsion.  p, centroid: (2,); humans: (H, 2)."""
+        cfg = self.cfg
+        v = cfg.gain * (np.asarray(centroid) - p)
+        near = []
+        if pieces:
+            _, nearest = nearest_on_convex(p[None], pieces)
+            near.append(nearest[0])
+        if len(circles):
+            c = np.asarray(circles, float).reshape(-1, 3)
+            off = p - c[:, :2]
+            dist = np.maximum(np.hypot(*off.T), 1e-9)
+            near.append(c[:, :2] + off * (c[:, 2] / dist)[:, None])
+        if len(humans):
+            near.append(np.asarray(humans, float).reshape(-1, 2))
+        if near:
+            pts = np.concatenate(near)
+            off = p - pts
+            d = np.hypot(*off.T)
+            g = repulsion_gain(d, cfg.safety_distance, cfg.repulsion_range, cfg.repulsion_gamma)
+            keep = (g > 0) & (d > 1e-9)
+            if np.any(keep):
+                v = v + self.v_rep * np.sum(g[keep, None] * off[keep] / d[keep, None], axis=0)
+        return v
+
+    def input(self, x, v_des) -> np.ndarray:
+        """Map the desired planar velocity to this model's input, saturated."""
+        if self.dynamics == "single_integrator":
+            u = v_des
+        elif self.dynamics == "double_integrator":
+            u = self.cfg.velocity_gain * (v_des - x[2:4])
+        else:
+            c, s = np.cos(x[2]), np.sin(x[2])
+            u = np.array([c * v_des[0] + s * v_des[1],
+                          (-s * v_des[0] + c * v_des[1]) / UNICYCLE_LOOKAHEAD])
+        return np.clip(u, self.u_min, self.u_max)

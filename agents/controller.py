@@ -1,0 +1,119 @@
+"""A robot's brain: one `step(view) -> Command`, no I/O (the node does the transport).
+
+HMPCC: cell and its integrals → human prediction → SQP MPC on OSQP.  Baseline: the same cell,
+then the closed-form law of `agents.baseline`.  Both are built from the map (`RobotSpec`) alone.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+
+import numpy as np
+
+from agents.baseline import BaselineLaw
+from agents.cell import CellModel
+from agents.mpc import HmpccMpc
+from agents.prediction import HumanPredictor
+from world.dynamics import make_dynamics
+from world.geometry import Environment
+from world.messages import Command, RobotSpec, SensedView, SolverStats
+from world.scenario import ControllerConfig, EnvironmentConfig
+
+
+def controller_config(spec: RobotSpec) -> ControllerConfig:
+    return ControllerConfig(**spec.controller)
+
+
+def _nearest_first(points: np.ndarray, p: np.ndarray, limit: int) -> np.ndarray:
+    """Indices of the `limit` rows of points (M, 2) nearest to p, nearest first."""
+    if len(points) == 0:
+        return np.zeros(0, dtype=int)
+    order = np.argsort(np.hypot(*(points - p).T), kind="stable")
+    return order[:limit]
+
+
+class _Controller:
+    def __init__(self, robot: int, spec: RobotSpec):
+        self.robot = robot
+        self.spec = spec
+        self.cfg = controller_config(spec)
+        self.dynamics = make_dynamics(spec.dynamics)
+        self.cells = CellModel(spec)
+        self.log = logging.getLogger(f"hmpcc.robot.{robot}")
+
+
+class HmpccController(_Controller):
+    """The paper's HMPCC with our additions (BVC rows, progress relaxation, fallbacks)."""
+
+    def __init__(self, robot: int, spec: RobotSpec):
+        super().__init__(robot, spec)
+        cfg = self.cfg
+        boundary = Environment.from_config(
+            EnvironmentConfig(boundary=tuple(map(tuple, spec.boundary.tolist()))))
+        A, b = boundary.hull_halfplanes
+        self.mpc = HmpccMpc(self.dynamics, cfg, spec.dt, spec.u_min, spec.u_max, spec.v_max,
+                            spec.radius, (A, b))
+        self.predictor = HumanPredictor(cfg.horizon, spec.dt, cfg.history, cfg.human_cov0,
+                                        cfg.human_cov_growth, kind=cfg.predictor)
+
+    def step(self, view: SensedView) -> Command:
+        t0 = time.perf_counter()
+        cfg = self.cfg
+        p = view.state[:2]
+        cell = self.cells.compute(view)
+        t1 = time.perf_counter()
+        self.predictor.observe(view.step, view.human_ids, view.humans)
+        keep = _nearest_first(view.humans, p, cfg.max_humans)
+        ids = view.human_ids[keep]
+        means, covs = self.predictor.predict(ids)
+        t2 = time.perf_counter()
+        near_n = _nearest_first(view.neighbors, p, cfg.max_neighbors)
+        plan = self.mpc.solve(view.state, cell.centroid, cell.mass, view.obstacles, view.circles,
+                              view.neighbors[near_n], means, covs)
+        t3 = time.perf_counter()
+        if plan.fallback:
+            self.log.warning("step %d: fallback (%s)", view.step, plan.status)
+        timings = {"cell": 1e3 * (t1 - t0), "predict": 1e3 * (t2 - t1),
+                   "mpc": 1e3 * (t3 - t2), **getattr(cell, "timings", {}), **plan.timings}
+        stats = SolverStats(status=plan.status, iterations=plan.iterations,
+                            qp_iterations=plan.qp_iterations, solve_ms=1e3 * (t3 - t0),
+                            slack=float(np.sum(plan.slack)), fallback=plan.fallback,
+                            timings=timings)
+        return Command(robot=self.robot, step=view.step, u=np.asarray(plan.u[0], float).copy(),
+                       plan=plan.states[1:, :2].copy(), prediction_ids=np.asarray(ids, int),
+                       prediction_means=means, prediction_covs=covs, stats=stats)
+
+
+class BaselineController(_Controller):
+    """Limited-range Lloyd + potential repulsion (DESIGN §6)."""
+
+    def __init__(self, robot: int, spec: RobotSpec):
+        super().__init__(robot, spec)
+        self.law = BaselineLaw(self.cfg, spec.dynamics, spec.u_min, spec.u_max, spec.v_max)
+
+    def step(self, view: SensedView) -> Command:
+        t0 = time.perf_counter()
+        p = view.state[:2]
+        cell = self.cells.compute(view)
+        v = self.law.desired_velocity(p, cell.centroid, view.obstacles, view.circles, view.humans)
+        u = self.law.input(view.state, v)
+        if not np.all(np.isfinite(u)):  # never send garbage
+            u = self.dynamics.stopped_input(view.state, self.spec.u_min, self.spec.u_max,
+                                            self.spec.dt)
+        stats = SolverStats(status="closed_form", solve_ms=1e3 * (time.perf_counter() - t0),
+                            fallback=not np.all(np.isfinite(v)))
+        empty = np.zeros((0, self.cfg.horizon, 2))
+        return Command(robot=self.robot, step=view.step, u=u, plan=np.zeros((0, 2)),
+                       prediction_ids=np.zeros(0, int), prediction_means=empty,
+                       prediction_covs=np.zeros((0, self.cfg.horizon, 2, 2)), stats=stats)
+
+
+def make_controller(robot: int, spec: RobotSpec):
+    """The controller named by the map's `controller.kind`."""
+    kind = spec.controller["kind"]
+    if kind == "hmpcc":
+        return HmpccController(robot, spec)
+    if kind == "baseline":
+        return BaselineController(robot, spec)
+    raise ValueError(f"controller.kind: unknown controller {kind!r}")

@@ -1,0 +1,857 @@
+"""HMPCC: one robot's human-aware coverage MPC, solved with OSQP by successive linearization.
+
+The problem (DESIGN §4, the paper's eq. mpc_hr), for the steps j = 1..T of the horizon:
+
+    min  sum_j s |p^j - C|^2 + r sum_k |u^k|^2 + sum_j w_j delta_j (+ delta_j^2, conditioning)
+    s.t. x^(k+1) = A_k x^k + B_k u^k + c_k        (linearized at the previous iterate; x^0 fixed)
+         u_min <= u^k <= u_max,  delta_j >= 0,  |v^j| <= v_max per axis (double integrator)
+         a_i' p^j <= b_i - radius                (boundary half-planes, unit inward normals)
+         n' (p^j - c) >= D_s + obstacle_margin   (supporting half-plane of each obstacle piece)
+         n_l' p^j <= n_l' (p_0 + p_l) / 2 - radius   (buffered Voronoi cell, per neighbour l)
+         d^2 + grad d_M^2' (p^j - p) + delta_j >= kappa_j   (each human's linearized chance row)
+
+with s = 1 (``coverage_scale = "mass"``: M |p - C|^2 divided by the mass M, so a robot whose cell
+holds little mass still moves) or s = M (``"none"``), r = ``input_weight``,
+w_j = Omega (1 - (j - 1) / T) and kappa_j = -2 ln(sqrt(det(2 pi Sigma^j)) alpha / (pi D_s^2)).
+Step j of the plan is paired with the human prediction j steps ahead (mu^j, Sigma^j).
+
+Decisions of our own, beyond the paper:
+
+- Coordinates are centred on the sensed state x^0 (the QP solves for x^j - x^0) and every
+  inequality row is in metres (unit normals; the chance row divided by |grad d_M^2|), so OSQP's
+  tolerances (1e-3) mean about a millimetre, inside ``obstacle_margin``. The slack variable is
+  zeta = Omega delta, so that its cost gradient is O(1) like the rest of the objective (a
+  gradient of 100 makes OSQP's cost scaling squash P, and ADMM then crawls).
+- The chance row is linearized at the previous iterate p if p is outside the ellipse
+  d_M^2 = kappa, else at p's radial projection onto it. d_M^2 is convex, so any linearization
+  point gives a lower bound (a conservative row); inside, the projection is the least
+  conservative choice and stays well conditioned when p nears the mean. Rows with
+  kappa <= ``KAPPA_MIN`` are vacuous (infinite bounds).
+- Feasibility by construction: a hard row (boundary, obstacle, neighbour, velocity) that the
+  *stopped* trajectory (the dynamics' stopped input rolled through the linearized model from x^0)
+  violates at step j is relaxed to that trajectory's value at j. A robot pushed inside D_s, or
+  closer to a neighbour than the buffer allows, must then do no worse than stopping at every
+  step (and its cost drives it out); a double integrator that cannot brake in time gets the best
+  row it can reach. Every row that stopping satisfies is kept exactly. The QP is thus never
+  infeasible; what is left to fail is numerics (iteration limit, non-finite data).
+- A chance row that no input sequence within the bounds can meet (a human walking into the robot
+  faster than it can leave; the step-1 position of a double integrator is not even steerable) is
+  relaxed to ``REACH_MARGIN`` short of the best value the inputs can reach, computed in closed
+  form from the linearized model. Its slack would be forced anyway, at a price of
+  w_j |grad d_M^2| ~ 900 per metre that makes the QP stiff for ADMM. ``Plan.slack`` includes
+  the forced part.
+- Fallback (``fallback=True``, never NaN): the previous plan shifted by one step if its rollout
+  from x^0 still meets the hard constraints (to ``FEASIBILITY_TOL``), else the stopped input.
+
+One ``osqp.OSQP`` per instance is set up once with a fixed sparsity pattern: rows are reserved
+for ``max_obstacles`` pieces + circles (nearest first), ``max_humans`` and ``max_neighbors`` per
+step; an unused row keeps its explicit zero entries and gets infinite bounds. Each SQP iteration
+writes the values straight into A's CSC data array through precomputed index maps and calls
+``update(q=, l=, u=, Ax=)`` (Ax only when it changed); each solve is warm-started from the
+previous plan shifted by one step (primal and dual). The iteration counts are bounded and no
+setting depends on the wall clock, so results are deterministic.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import osqp
+import scipy.sparse as sp
+
+from world.dynamics import condensed
+from world.scenario import ControllerConfig
+
+log = logging.getLogger("hmpcc.mpc")
+
+FEASIBILITY_TOL = 1e-3  # [m] hard-constraint tolerance of the fallback check (solver tolerance)
+KAPPA_MIN = 1e-3  # chance rows with kappa below this are vacuous (the ellipse is a point)
+SLACK_QUADRATIC = 1.0  # weight of delta^2 (next to w_j <= Omega = 100), for conditioning
+REACH_MARGIN = 0.02  # [m] an unreachable chance row is relaxed to this short of the best reach
+DIRECTION_EPS = 1e-9  # [m] below this length a direction is undefined
+OSQP_DEFAULTS = {
+    "eps_abs": 1e-3,  # rows are in metres: ~1 mm, inside obstacle_margin
+    "eps_rel": 1e-3,
+    "check_dualgap": False,  # the classic residual criterion (fewer iterations here)
+    "max_iter": 4000,
+    "polishing": False,
+    "adaptive_rho": 1,  # iteration-based rho adaptation: nothing depends on the wall clock
+    "adaptive_rho_interval": 25,
+    "check_termination": 5,
+}
+
+_SOLVED = int(osqp.SolverStatus.OSQP_SOLVED)
+
+
+@dataclass(frozen=True, slots=True)
+class Plan:
+    """The result of one ``HmpccMpc.solve``.
+
+    ok:             True when the plan is an OSQP solution (not a fallback)
+    u:              (T, nu) inputs u^0..u^(T-1), within the bounds, always finite
+    states:         (T+1, nx) the inputs rolled through the true dynamics; states[0] = x^0
+    iterations:     SQP iterations run
+    qp_iterations:  OSQP iterations summed over the SQP iterations
+    status:         OSQP status of the last QP (and, for a fallback, which one was used)
+    fallback:       True when u is the shifted previous plan or the stopped input
+    slack:          (T,) delta^1..delta^T [d_M^2] used by the chance rows (0 for a fallback)
+    timings:        [ms] "setup" (per-solve geometry), "linearize" (rows, values, bounds),
+                    "update" (osqp.update), "solve" (osqp.solve), "total"
+    """
+
+    ok: bool
+    u: np.ndarray
+    states: np.ndarray
+    iterations: int
+    qp_iterations: int
+    status: str
+    fallback: bool
+    slack: np.ndarray
+    timings: dict
+
+    @property
+    def positions(self) -> np.ndarray:
+        """(T, 2) [m] planned positions p^1..p^T."""
+        return self.states[1:, :2]
+
+
+def convex_halfplanes(polygon) -> tuple[np.ndarray, np.ndarray]:
+    """Inward half-planes ``A p <= b`` of the convex hull of a polygon (V, 2) [m].
+
+    Returns ``A (K, 2)`` with unit rows and ``b (K,)`` [m].
+
+    >>> a, b = convex_halfplanes([[0, 0], [2, 0], [2, 1], [0, 1]])
+    >>> bool(np.all(a @ [1.0, 0.5] <= b)), bool(np.all(a @ [3.0, 0.5] <= b))
+    (True, False)
+    """
+    import shapely
+
+    hull = shapely.convex_hull(shapely.Polygon(np.asarray(polygon, dtype=float)))
+    v = np.asarray(shapely.get_coordinates(shapely.orient_polygons(hull)))[:-1]  # CCW
+    e = np.roll(v, -1, axis=0) - v
+    length = np.hypot(e[:, 0], e[:, 1])
+    keep = length > DIRECTION_EPS
+    n = np.stack([e[keep, 1], -e[keep, 0]], axis=1) / length[keep, None]  # outward normals
+    return n, np.einsum("ij,ij->i", n, v[keep])
+
+
+def chance_kappa(covs, alpha: float, safety_distance: float) -> np.ndarray:
+    """kappa = -2 ln(sqrt(det(2 pi Sigma)) alpha / (pi D_s^2)) for covs (..., 2, 2) [m^2].
+
+    >>> float(chance_kappa(0.2 * np.eye(2), 0.1, 0.5)).__round__(4)
+    3.6652
+    """
+    covs = np.asarray(covs, dtype=float)
+    det = covs[..., 0, 0] * covs[..., 1, 1] - covs[..., 0, 1] * covs[..., 1, 0]
+    return -np.log((2.0 * np.pi) ** 2 * det) - 2.0 * np.log(alpha / (np.pi * safety_distance**2))
+
+
+def _edges(pieces: tuple[np.ndarray, ...]) -> tuple[np.ndarray, int, int]:
+    """Edge table of convex pieces, each padded to V_max vertices by repeating its last one.
+
+    Returns ``(table (10, P V_max), P, V_max)``; the rows are: edge start ax, ay; edge vector
+    bx, by; 1/|b|^2 and 1/|b| (0 on the padding's zero-length edges); the outward unit normal
+    nx, ny; its offset n'a; a mask (+inf on padding edges, which are never "nearest" from
+    inside).
+    """
+    n_p, vm = len(pieces), max(len(v) for v in pieces)
+    v = np.empty((n_p, vm, 2))
+    for k, piece in enumerate(pieces):
+        v[k, : len(piece)] = piece
+        v[k, len(piece) :] = piece[-1]
+    nxt = np.concatenate([v[:, 1:], v[:, :1]], axis=1)
+    area2 = np.sum(v[..., 0] * nxt[..., 1] - nxt[..., 0] * v[..., 1], axis=1)
+    for k in np.flatnonzero(area2 < 0.0):  # clockwise: reverse to CCW (rare)
+        m = len(pieces[k])
+        v[k, :m] = pieces[k][::-1]
+        v[k, m:] = pieces[k][0]
+        nxt[k] = np.concatenate([v[k, 1:], v[k, :1]])
+    tab = np.empty((10, n_p * vm))
+    tab[0:2] = v.reshape(-1, 2).T
+    tab[2:4] = (nxt - v).reshape(-1, 2).T
+    length = np.hypot(tab[2], tab[3])
+    real = length > DIRECTION_EPS
+    il = np.where(real, 1.0 / np.where(real, length, 1.0), 0.0)
+    tab[4], tab[5] = il * il, il
+    tab[6], tab[7] = tab[3] * il, -tab[2] * il
+    tab[8] = tab[6] * tab[0] + tab[7] * tab[1]
+    tab[9] = np.where(real, 0.0, np.inf)
+    return tab, n_p, vm
+
+
+def _select_edges(edges: tuple, sel: np.ndarray) -> tuple:
+    """The edge table of the pieces ``sel`` (indices) only."""
+    tab, n_p, vm = edges
+    return tab.reshape(10, n_p, vm)[:, sel].reshape(10, -1), len(sel), vm
+
+
+def _support(px: np.ndarray, py: np.ndarray, edges: tuple):
+    """Supporting half-planes of convex pieces at points px, py (N,) [m].
+
+    Returns n_x, n_y (N, P) unit normals away from each piece, off (N, P) with n' p >= off on
+    the point's side, and the distance (N, P) [m] (0 inside). Outside a piece the normal points
+    from its nearest point to p; inside (or on it), it is the outward normal of the nearest edge.
+    """
+    tab, n_p, vm = edges
+    ax, ay, bx, by, il2, il, onx, ony, ooff, mask = tab
+    n = len(px)
+    apx, apy = px[:, None] - ax, py[:, None] - ay  # (N, E)
+    s = np.clip((apx * bx + apy * by) * il2, 0.0, 1.0)
+    fx, fy = ax + s * bx, ay + s * by
+    dx, dy = px[:, None] - fx, py[:, None] - fy
+    d2 = dx * dx + dy * dy
+    base = np.arange(n_p) * vm
+    rows = np.arange(n)[:, None]
+    j = base + np.argmin(d2.reshape(n, n_p, vm), axis=2)  # (N, P) nearest edge
+    sd = (bx * apy - by * apx) * il + mask  # signed distance to each edge line (+ inside)
+    e = base + np.argmin(sd.reshape(n, n_p, vm), axis=2)  # nearest edge line from inside
+    dist = np.sqrt(d2[rows, j])
+    inside = (sd[rows, e] >= 0.0) | (dist < DIRECTION_EPS)
+    inv = 1.0 / np.maximum(dist, DIRECTION_EPS)
+    fjx, fjy = fx[rows, j], fy[rows, j]
+    nox, noy = dx[rows, j] * inv, dy[rows, j] * inv
+    n_x = np.where(inside, onx[e], nox)
+    n_y = np.where(inside, ony[e], noy)
+    off = np.where(inside, ooff[e], nox * fjx + noy * fjy)
+    return n_x, n_y, off, np.where(inside, 0.0, dist)
+
+
+class HmpccMpc:
+    """The HMPCC controller of one robot: a fixed-pattern OSQP problem and its SQP loop.
+
+    dynamics:       a ``world.dynamics`` model (nx, nu, linearize, rollout, stopped_rollout, ...)
+    config:         ``ControllerConfig`` (horizon, alpha, safety_distance, weights, reserves, ...)
+    dt:             [s] step length
+    u_min, u_max:   (nu,) input bounds (u_min <= u_max, else ValueError)
+    v_max:          [m/s] per-axis speed limit (double integrator only)
+    radius:         [m] robot radius (shrinks the boundary and the buffered Voronoi cell)
+    boundary:       (A (K, 2), b (K,)) inward half-planes, A p <= b inside; for a non-convex
+                    boundary the convex hull's, with the outside pieces passed as obstacles
+    osqp_settings:  overrides of ``OSQP_DEFAULTS``
+    """
+
+    def __init__(
+        self,
+        dynamics,
+        config: ControllerConfig,
+        dt: float,
+        u_min,
+        u_max,
+        v_max: float,
+        radius: float,
+        boundary,
+        *,
+        osqp_settings: dict | None = None,
+    ):
+        self.dynamics = dynamics
+        self.config = cfg = config
+        self.dt = float(dt)
+        self.T = t = int(cfg.horizon)
+        self.nx, self.nu = int(dynamics.nx), int(dynamics.nu)
+        self.u_min = np.asarray(u_min, dtype=float).reshape(-1)
+        self.u_max = np.asarray(u_max, dtype=float).reshape(-1)
+        self.v_max = float(v_max)
+        self.radius = float(radius)
+        self._validate()
+        a, b = boundary
+        a = np.asarray(a, dtype=float).reshape(-1, 2)
+        b = np.asarray(b, dtype=float).reshape(-1)
+        if len(a) != len(b) or len(a) == 0:
+            raise ValueError(f"boundary needs K >= 1 half-planes, got A {a.shape}, b {b.shape}")
+        norm = np.hypot(a[:, 0], a[:, 1])
+        if np.any(norm < DIRECTION_EPS) or not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
+            raise ValueError("boundary half-planes must be finite with non-zero normals")
+        self._bnd_n = a / norm[:, None]
+        self._bnd_b = b / norm - self.radius  # [m] shrunk by the robot radius
+        self._linear = dynamics.name != "unicycle"
+        self._condense = getattr(dynamics, "condensed", condensed)  # a closed form, if any
+        self._has_vel = dynamics.name == "double_integrator"
+        self._n_obs = int(cfg.max_obstacles)
+        self._n_hum = int(cfg.max_humans)
+        self._n_nbr = int(cfg.max_neighbors) if cfg.robot_avoidance == "bvc" else 0
+        self._slack_w = cfg.slack_weight * (1.0 - np.arange(t) / t)  # w_j, j = 1..T
+        self._zeta = 1.0 / cfg.slack_weight  # delta per unit of the QP's slack variable zeta
+        self._build_pattern()
+        settings = {**OSQP_DEFAULTS, **(osqp_settings or {})}
+        self._osqp = osqp.OSQP()
+        self._osqp.setup(
+            sp.csc_matrix((self._p_data, self._p_ind, self._p_ptr), shape=(self._n, self._n)),
+            np.zeros(self._n),
+            sp.csc_matrix((self._a_setup, self._a_ind, self._a_ptr), shape=(self._m, self._n)),
+            self._l0.copy(),
+            self._u0.copy(),
+            warm_starting=True,
+            verbose=False,
+            **settings,
+        )
+        self._a_sent = self._a_setup  # the Ax OSQP holds (updates that change nothing skipped)
+        self._p_sent = self._p_data
+        self._prev: dict | None = None  # the last plan: shifted warm start and fallback
+
+    # ------------------------------------------------------------------ construction
+    def _validate(self) -> None:
+        cfg, nu = self.config, self.nu
+        if not self.dt > 0.0:
+            raise ValueError(f"dt must be > 0, got {self.dt}")
+        if self.T < 1:
+            raise ValueError(f"controller.horizon must be >= 1, got {self.T}")
+        if self.u_min.shape != (nu,) or self.u_max.shape != (nu,):
+            raise ValueError(f"u_min and u_max need {nu} values, got {self.u_min}, {self.u_max}")
+        if not (np.all(np.isfinite(self.u_min)) and np.all(np.isfinite(self.u_max))):
+            raise ValueError("input bounds must be finite")
+        if np.any(self.u_min > self.u_max):
+            raise ValueError(f"inconsistent input bounds: u_min {self.u_min} > u_max {self.u_max}")
+        if not self.v_max > 0.0:
+            raise ValueError(f"v_max must be > 0, got {self.v_max}")
+        if not self.radius >= 0.0:
+            raise ValueError(f"radius must be >= 0, got {self.radius}")
+        if not 0.0 < cfg.alpha < 1.0:
+            raise ValueError(f"controller.alpha must be in (0, 1), got {cfg.alpha}")
+        if not cfg.safety_distance > 0.0:
+            raise ValueError(f"controller.safety_distance must be > 0, got {cfg.safety_distance}")
+        if cfg.coverage_scale not in ("mass", "none"):
+            raise ValueError(f"controller.coverage_scale must be mass | none: {cfg.coverage_scale}")
+        if cfg.robot_avoidance not in ("bvc", "none"):
+            raise ValueError(f"controller.robot_avoidance must be bvc | none: {cfg.robot_avoidance}")
+        if cfg.sqp_iterations < 1:
+            raise ValueError(f"controller.sqp_iterations must be >= 1, got {cfg.sqp_iterations}")
+        if min(cfg.max_obstacles, cfg.max_humans, cfg.max_neighbors) < 0:
+            raise ValueError("controller.max_obstacles, max_humans, max_neighbors must be >= 0")
+        if cfg.input_weight < 0.0 or not cfg.slack_weight > 0.0:
+            raise ValueError("controller.input_weight must be >= 0 and slack_weight > 0")
+
+    def _build_pattern(self) -> None:
+        """Rows, columns, the CSC pattern of A and P, and index maps into their data arrays."""
+        t, nx, nu = self.T, self.nx, self.nu
+        # Decision vector, in this order: z = [x^1..x^T, u^0..u^(T-1), zeta^1..zeta^T],
+        # the states centred on x^0 (z holds x^j - x^0) and zeta = Omega delta.
+        n_x, n_u = t * nx, t * nu
+        self._n = n = n_x + n_u + t
+        ix = np.arange(n_x).reshape(t, nx)  # column of component i of x^j at [j - 1, i]
+        iu = n_x + np.arange(n_u).reshape(t, nu)  # column of component i of u^k at [k, i]
+        idl = n_x + n_u + np.arange(t)  # column of zeta^j at [j - 1]
+        self._ix, self._iu, self._idl = ix, iu, idl
+
+        nrows = [0]
+        blocks: dict[str, np.ndarray] = {}
+
+        def rows(name: str, width: int) -> np.ndarray:
+            r = nrows[0] + np.arange(t * width).reshape(t, width)
+            nrows[0] += t * width
+            blocks[name] = r
+            return r
+
+        ent_r: list[np.ndarray] = []
+        ent_c: list[np.ndarray] = []
+        count = [0]
+
+        def entries(r, c) -> np.ndarray:
+            r, c = np.broadcast_arrays(r, c)
+            ids = count[0] + np.arange(r.size).reshape(r.shape)
+            count[0] += r.size
+            ent_r.append(r.ravel())
+            ent_c.append(c.ravel())
+            return ids
+
+        r_dyn = rows("dyn", nx)  # x~^(k+1) - A_k x~^k - B_k u^k = c_k + (A_k - I) x^0
+        e_dyn_i = entries(r_dyn, ix)
+        e_dyn_a = entries(r_dyn[1:, :, None], ix[:-1, None, :])
+        e_dyn_b = entries(r_dyn[:, :, None], iu[:, None, :])
+        r_inp = rows("inp", nu)  # u_min <= u^k <= u_max
+        e_inp = entries(r_inp, iu)
+        r_slk = rows("slk", 1)  # delta^j >= 0
+        e_slk = entries(r_slk, idl[:, None])
+        if self._has_vel:
+            r_vel = rows("vel", 2)  # |v^j| <= v_max
+            e_vel = entries(r_vel, ix[:, 2:4])
+        k = len(self._bnd_n)
+        r_bnd = rows("bnd", k)
+        e_bnd = entries(r_bnd[:, :, None], ix[:, None, 0:2])
+        r_obs = rows("obs", self._n_obs)
+        e_obs = entries(r_obs[:, :, None], ix[:, None, 0:2])
+        r_hum = rows("hum", self._n_hum)
+        e_hum = entries(r_hum[:, :, None], ix[:, None, 0:2])
+        e_hum_d = entries(r_hum, idl[:, None])
+        r_nbr = rows("nbr", self._n_nbr)
+        e_nbr = entries(r_nbr[:, :, None], ix[:, None, 0:2])
+        self._m = m = nrows[0]
+        self._rows = blocks
+
+        r_all, c_all = np.concatenate(ent_r), np.concatenate(ent_c)
+        nnz = count[0]
+        probe = sp.csc_matrix((np.arange(1, nnz + 1, dtype=float), (r_all, c_all)), shape=(m, n))
+        probe.sort_indices()
+        if probe.nnz != nnz:
+            raise RuntimeError("duplicate entries in the QP pattern")  # a bug, not bad input
+        pos = np.empty(nnz, dtype=np.int64)
+        pos[probe.data.astype(np.int64) - 1] = np.arange(nnz)
+        self._a_ind, self._a_ptr = probe.indices.copy(), probe.indptr.copy()
+        self._pos_dyn_a, self._pos_dyn_b = pos[e_dyn_a], pos[e_dyn_b]
+        self._pos_obs, self._pos_nbr = pos[e_obs], pos[e_nbr]
+        self._pos_hum, self._pos_hum_d = pos[e_hum], pos[e_hum_d]
+        self._pos_hum3 = np.concatenate([pos[e_hum], pos[e_hum_d][..., None]], axis=2)
+
+        # Values: the constant entries, and the model's when it is linear; the other variable
+        # entries are zero in the template that every SQP iteration starts from.
+        a = np.zeros(nnz)
+        a[pos[e_dyn_i]] = 1.0
+        a[pos[e_inp]] = 1.0
+        a[pos[e_slk]] = self._zeta  # the row reads delta >= 0 (O(1) values, for eps_rel)
+        if self._has_vel:
+            a[pos[e_vel]] = 1.0
+        a[pos[e_bnd]] = np.broadcast_to(self._bnd_n, (t, k, 2))
+        if self._linear:
+            a_lin, b_lin, _ = self.dynamics.linearize(np.zeros((t, nx)), np.zeros((t, nu)), self.dt)
+            a[self._pos_dyn_a] = -a_lin[1:]
+            a[self._pos_dyn_b] = -b_lin
+            self._a_lin, self._b_lin = a_lin, b_lin
+            self._g_lin = condensed(a_lin, b_lin, np.zeros((t, nx)))[0]
+        self._a_template = a
+        # OSQP's equilibration is computed once, at setup: show it rows of representative size.
+        setup = a.copy()
+        x_typ = np.zeros((t, nx))
+        u_typ = np.broadcast_to(0.5 * (self.u_max + np.maximum(self.u_max, 0.0)), (t, nu))
+        a_typ, b_typ, _ = self.dynamics.linearize(x_typ, u_typ, self.dt)
+        setup[self._pos_dyn_a] = -a_typ[1:]
+        setup[self._pos_dyn_b] = -b_typ
+        unit = np.sqrt(0.5)
+        setup[self._pos_obs] = setup[self._pos_hum] = setup[self._pos_nbr] = unit
+        setup[self._pos_hum_d] = 0.1 * self._zeta  # ~ 1 / |grad d_M^2| per unit of zeta
+        self._a_setup = setup
+
+        inf = np.inf
+        l0 = np.full(m, -inf)
+        u0 = np.full(m, inf)
+        l0[r_inp] = self.u_min
+        u0[r_inp] = self.u_max
+        l0[r_slk] = 0.0
+        l0[r_dyn] = u0[r_dyn] = 0.0
+        self._l0, self._u0 = l0, u0
+
+        # P: one explicit diagonal entry per variable (its upper triangle).
+        self._p_ind = np.arange(n, dtype=np.int32)
+        self._p_ptr = np.arange(n + 1, dtype=np.int32)
+        self._p_data = self._p_diag(1.0)
+
+        # Dual warm start: row (step k, slot s) starts from row (k + 1, s) of the last solve,
+        # except delta >= 0, whose multiplier is mostly its own weight (which does not shift).
+        perm = np.arange(m)
+        for name, r in blocks.items():
+            if r.size and name != "slk":
+                perm[r[:-1]] = r[1:]
+        self._shift_perm = perm
+
+    def _p_diag(self, scale: float) -> np.ndarray:
+        """Diagonal of P (OSQP minimizes 1/2 z'Pz + q'z) for a coverage scale s."""
+        d = np.zeros(self._n)
+        d[self._ix[:, 0:2]] = 2.0 * scale
+        d[self._iu] = 2.0 * self.config.input_weight
+        d[self._idl] = 2.0 * SLACK_QUADRATIC * self._zeta**2
+        return d
+
+    # ------------------------------------------------------------------ public
+    @property
+    def nnz(self) -> tuple[int, int]:
+        """(non-zeros of A, non-zeros of P) held by OSQP: fixed at construction."""
+        return int(self._a_sent.size), int(self._p_sent.size)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """(variables n, rows m) of the QP."""
+        return self._n, self._m
+
+    def reset(self) -> None:
+        """Forget the previous plan (call it when steps were skipped): cold start next time."""
+        self._prev = None
+
+    def solve(
+        self,
+        x0,
+        centroid,
+        mass: float,
+        obstacles=(),
+        circles=None,
+        neighbors=None,
+        human_means=None,
+        human_covs=None,
+    ) -> Plan:
+        """Plan T steps from the sensed state.
+
+        x0:           (nx,) sensed state
+        centroid:     (2,) [m] C of the cell (frozen over the horizon)
+        mass:         M of the cell (used by coverage_scale "none")
+        obstacles:    tuple of (V, 2) [m] convex pieces (CCW)
+        circles:      (C, 3) [m] rows [cx, cy, radius]
+        neighbors:    (K, 2) [m] sensed neighbour positions
+        human_means:  (H, T, 2) [m] predicted means for j = 1..T
+        human_covs:   (H, T, 2, 2) [m^2] predicted covariances for j = 1..T
+
+        Non-finite data gives a fallback plan (never an exception, never NaN); wrong shapes
+        raise ValueError.
+        """
+        t_start = time.perf_counter()
+        timings = {"setup": 0.0, "linearize": 0.0, "update": 0.0, "solve": 0.0}
+        t = self.T
+        x0 = np.asarray(x0, dtype=float).reshape(-1)
+        if x0.shape != (self.nx,):
+            raise ValueError(f"x0 needs {self.nx} values, got {x0.shape}")
+        centroid = np.asarray(centroid, dtype=float).reshape(-1)
+        if centroid.shape != (2,):
+            raise ValueError(f"centroid needs 2 values, got {centroid.shape}")
+        pieces = tuple(np.asarray(v, dtype=float).reshape(-1, 2) for v in obstacles)
+        circles = np.zeros((0, 3)) if circles is None else np.asarray(circles, float).reshape(-1, 3)
+        neighbors = (
+            np.zeros((0, 2)) if neighbors is None else np.asarray(neighbors, float).reshape(-1, 2)
+        )
+        means = np.zeros((0, t, 2)) if human_means is None else np.asarray(human_means, float)
+        covs = np.zeros((0, t, 2, 2)) if human_covs is None else np.asarray(human_covs, float)
+        if means.shape[1:] != (t, 2) or covs.shape != (len(means), t, 2, 2):
+            raise ValueError(
+                f"human predictions must be (H, {t}, 2) and (H, {t}, 2, 2), "
+                f"got {means.shape} and {covs.shape}"
+            )
+        data = (x0, centroid, circles, neighbors, means, covs, *pieces)
+        if not all(np.all(np.isfinite(d)) for d in data) or not np.isfinite(mass):
+            return self._fallback(x0, pieces, circles, neighbors, "non-finite input", 0, 0,
+                                  timings, t_start)
+
+        ts = time.perf_counter()
+        ctx = self._prepare(x0, pieces, circles, neighbors, means, covs)
+        scale = 1.0 if self.config.coverage_scale == "mass" else max(float(mass), 0.0)
+        q = np.zeros(self._n)
+        q[self._ix[:, 0:2]] = -2.0 * scale * (centroid - x0[:2])
+        q[self._idl] = self._slack_w * self._zeta
+        p_diag = self._p_diag(scale) if scale != 1.0 else self._p_data
+        u_bar, y0, zeta0 = self._guess(x0)
+        x_bar = self.dynamics.rollout(x0, u_bar, self.dt)
+        # with a linear model and no obstacle or human rows nothing is relinearized: one QP
+        sqp_max = self.config.sqp_iterations if ctx["relinearize"] else 1
+        timings["setup"] += 1e3 * (time.perf_counter() - ts)
+
+        best = None
+        status = "unsolved"
+        qp_iter = 0
+        it = 0
+        for it in range(1, sqp_max + 1):
+            tl = time.perf_counter()
+            a_data, lo, hi, forced = self._assemble(x0, x_bar, u_bar, ctx)
+            tu = time.perf_counter()
+            kwargs = {"l": lo, "u": hi}
+            if it == 1:
+                kwargs["q"] = q
+                if p_diag is not self._p_sent and not np.array_equal(p_diag, self._p_sent):
+                    kwargs["Px"] = p_diag
+                self._p_sent = p_diag
+            if not np.array_equal(a_data, self._a_sent):
+                kwargs["Ax"] = a_data
+                self._a_sent = a_data
+            self._osqp.update(**kwargs)
+            if it == 1:
+                z0 = np.concatenate([(x_bar[1:] - x0).ravel(), u_bar.ravel(), zeta0])
+                self._osqp.warm_start(x=z0, y=y0)
+            tv = time.perf_counter()
+            res = self._osqp.solve(raise_error=False)
+            tw = time.perf_counter()
+            timings["linearize"] += 1e3 * (tu - tl)
+            timings["update"] += 1e3 * (tv - tu)
+            timings["solve"] += 1e3 * (tw - tv)
+            qp_iter += int(res.info.iter)
+            z = np.array(res.x)
+            if res.info.status_val != _SOLVED or not np.all(np.isfinite(z)):
+                status = res.info.status if best is None else f"solved; then {res.info.status}"
+                log.debug("SQP iteration %d: %s", it, res.info.status)
+                break
+            status = res.info.status
+            u_new = np.clip(z[self._iu], self.u_min, self.u_max)
+            x_new = self.dynamics.rollout(x0, u_new, self.dt)
+            zeta = np.maximum(z[self._idl], 0.0)
+            best = (u_new, x_new, zeta, zeta * self._zeta + forced, np.array(res.y))
+            move = np.max(np.abs(x_new[1:, :2] - x_bar[1:, :2]))
+            u_bar, x_bar = u_new, x_new
+            if move < self.config.sqp_tolerance:
+                break
+
+        if best is None:
+            return self._fallback(x0, pieces, circles, neighbors, status, it, qp_iter, timings,
+                                  t_start)
+        u_plan, x_plan, zeta, slack, y = best
+        self._prev = {"u": u_plan, "states": x_plan, "zeta": zeta, "y": y}
+        timings["total"] = 1e3 * (time.perf_counter() - t_start)
+        return Plan(True, u_plan, x_plan, it, qp_iter, status, False, slack, timings)
+
+    # ------------------------------------------------------------------ per solve
+    def _guess(self, x0: np.ndarray):
+        """First linearization inputs (T, nu), dual warm start (m,) or None, zeta (T,)."""
+        prev = self._prev
+        if prev is None:
+            _, us = self.dynamics.stopped_rollout(x0, self.T, self.dt, self.u_min, self.u_max)
+            return us, None, np.zeros(self.T)
+        zeta = np.concatenate([prev["zeta"][1:], prev["zeta"][-1:]])
+        return self._shifted(prev["u"], prev["states"]), prev["y"][self._shift_perm], zeta
+
+    def _shifted(self, u: np.ndarray, states: np.ndarray) -> np.ndarray:
+        """The inputs u^1..u^(T-1) followed by the stopped input at the plan's end."""
+        last = self.dynamics.stopped_input(states[-1], self.u_min, self.u_max, self.dt)
+        return np.vstack([u[1:], last[None]])
+
+    def _prepare(self, x0, pieces, circles, neighbors, means, covs) -> dict:
+        """Everything fixed during one solve: selected obstacles, neighbour rows, humans."""
+        cfg, t = self.config, self.T
+        p0 = x0[:2]
+        ctx: dict = {"p0": p0}
+
+        # obstacles: the nearest pieces and circles first
+        n_p, n_c = len(pieces), len(circles)
+        edges = _edges(pieces) if n_p else None
+        if n_p + n_c <= self._n_obs:  # every piece gets its rows
+            ctx["circles"], ctx["n_obs"] = circles, n_p + n_c
+            if n_p:
+                ctx["pieces"] = edges
+        else:
+            d_pieces = _support(p0[:1], p0[1:], edges)[3][0] if n_p else np.zeros(0)
+            d_circ = np.hypot(p0[0] - circles[:, 0], p0[1] - circles[:, 1]) - circles[:, 2]
+            order = np.argsort(np.concatenate([d_pieces, d_circ]), kind="stable")[: self._n_obs]
+            sel_p = order[order < n_p]
+            ctx["circles"] = circles[order[order >= n_p] - n_p]
+            ctx["n_obs"] = len(order)
+            if len(sel_p):
+                ctx["pieces"] = _select_edges(edges, sel_p)
+
+        # buffered Voronoi cell: n' p~ <= |p_l - p_0| / 2 - radius (centred on p_0)
+        if self._n_nbr and len(neighbors):
+            d = neighbors - p0
+            dist = np.hypot(d[:, 0], d[:, 1])
+            keep = np.argsort(dist, kind="stable")
+            keep = keep[dist[keep] > DIRECTION_EPS][: self._n_nbr]
+            if len(keep):
+                nn = np.zeros((self._n_nbr, 2))
+                hb = np.full(self._n_nbr, np.inf)
+                nn[: len(keep)] = d[keep] / dist[keep, None]
+                hb[: len(keep)] = 0.5 * dist[keep] - self.radius
+                ctx["nbr"] = (nn, hb)
+
+        # humans: the nearest (by their first predicted mean) first
+        if self._n_hum and len(means):
+            dh = np.hypot(means[:, 0, 0] - p0[0], means[:, 0, 1] - p0[1])
+            keep = np.argsort(dh, kind="stable")[: self._n_hum]
+            mu, cv = means[keep].transpose(1, 0, 2), covs[keep].transpose(1, 0, 2, 3)  # (T, H, ..)
+            s00, s11 = cv[..., 0, 0], cv[..., 1, 1]
+            s01 = 0.5 * (cv[..., 0, 1] + cv[..., 1, 0])
+            det = s00 * s11 - s01 * s01
+            kappa = chance_kappa(cv, cfg.alpha, cfg.safety_distance)  # (T, H)
+            fb = p0 - mu  # linearization direction when an iterate sits on a mean
+            fbn = np.hypot(fb[..., 0], fb[..., 1])
+            fbx = np.where(fbn > DIRECTION_EPS, fb[..., 0], 1.0)
+            fby = np.where(fbn > DIRECTION_EPS, fb[..., 1], 0.0)
+            ctx["humans"] = (
+                mu[..., 0], mu[..., 1], s11 / det, -s01 / det, s00 / det, kappa,
+                kappa > KAPPA_MIN, fbx, fby, len(keep),
+            )
+
+        ctx["relinearize"] = not self._linear or ctx["n_obs"] > 0 or "humans" in ctx
+        ctx["hb"] = self._bnd_b - self._bnd_n @ p0  # centred boundary offsets (K,)
+        a = self._a_template.copy()
+        if "nbr" in ctx:
+            a[self._pos_nbr] = ctx["nbr"][0]
+        lo, hi = self._l0.copy(), self._u0.copy()
+        if self._linear:  # the model, and so every hard row, is fixed for the whole solve
+            xs, _ = self.dynamics.stopped_rollout(x0, t, self.dt, self.u_min, self.u_max)
+            e_k = self._a_lin @ x0 - x0  # affine terms of the centred model
+            lo[self._rows["dyn"]] = hi[self._rows["dyn"]] = e_k
+            ctx["stop"] = xs[1:] - x0  # (T, nx) centred stopped trajectory
+            self._hard_rows(x0, ctx["stop"], lo, hi, ctx)
+            ctx["free"] = self._free_linear(e_k) if "humans" in ctx else None
+        else:  # the stopped input of a model without velocity state is constant
+            u_s = self.dynamics.stopped_input(x0, self.u_min, self.u_max, self.dt)
+            ctx["u_stop"] = np.tile(u_s, t)  # (T nu,)
+        ctx["base"] = (a, lo, hi)
+        return ctx
+
+    def _hard_rows(self, x0, stop, lo, hi, ctx) -> None:
+        """Bounds of the boundary, neighbour and velocity rows, relaxed to the stopped
+        trajectory ``stop`` (T, nx) (centred) where it violates them."""
+        rows = self._rows
+        px, py = stop[:, 0:1], stop[:, 1:2]
+        bn = self._bnd_n
+        hi[rows["bnd"]] = np.maximum(ctx["hb"], px * bn[:, 0] + py * bn[:, 1])
+        if "nbr" in ctx:
+            nn, hbv = ctx["nbr"]
+            hi[rows["nbr"]] = np.maximum(hbv, px * nn[:, 0] + py * nn[:, 1])
+        if self._has_vel:  # |v| <= v_max per axis, relaxed to what braking reaches
+            v_stop = stop[:, 2:4]
+            lo[rows["vel"]] = np.minimum(-self.v_max - x0[2:4], v_stop)
+            hi[rows["vel"]] = np.maximum(self.v_max - x0[2:4], v_stop)
+
+    # ------------------------------------------------------------------ per SQP iteration
+    def _assemble(self, x0, x_bar, u_bar, ctx):
+        """A's data, l, u and the forced slack (T,) for the linearization at x_bar, u_bar."""
+        t = self.T
+        cfg = self.config
+        rows = self._rows
+        a, lo, hi = (v.copy() for v in ctx["base"])
+        p0 = ctx["p0"]
+
+        # dynamics, centred: x~^(k+1) - A_k x~^k - B_k u^k = c_k + (A_k - I) x^0
+        if self._linear:
+            g_map, free, stop = self._g_lin, ctx["free"], ctx["stop"]
+        else:
+            a_k, b_k, c_k = self.dynamics.linearize(x_bar[:-1], u_bar, self.dt)
+            a[self._pos_dyn_a] = -a_k[1:]
+            a[self._pos_dyn_b] = -b_k
+            e_k = c_k + a_k @ x0 - x0
+            lo[rows["dyn"]] = hi[rows["dyn"]] = e_k
+            g_map, free = self._condense(a_k, b_k, e_k)
+            stop = free + g_map.reshape(t, self.nx, -1) @ ctx["u_stop"]
+            self._hard_rows(x0, stop, lo, hi, ctx)
+
+        n_obs = ctx["n_obs"]
+        if n_obs:
+            nx_, ny_, off = self._obstacle_halfplanes(x_bar[1:, 0], x_bar[1:, 1], ctx)
+            vals = np.zeros((t, self._n_obs, 2))
+            vals[:, :n_obs, 0], vals[:, :n_obs, 1] = nx_, ny_
+            a[self._pos_obs] = vals
+            need = off + (cfg.safety_distance + cfg.obstacle_margin) - nx_ * p0[0] - ny_ * p0[1]
+            have = nx_ * stop[:, 0:1] + ny_ * stop[:, 1:2]
+            lo[rows["obs"][:, :n_obs]] = np.minimum(need, have)
+
+        forced = np.zeros(t)
+        if "humans" in ctx:
+            ghx, ghy, inv_gn, rhs, active, h = self._chance_rows(x_bar[1:, 0], x_bar[1:, 1], ctx)
+            # The iterate itself is a trajectory of the linearized model within the bounds:
+            # a row it meets with REACH_MARGIN to spare is reachable, nothing to check.
+            here = ghx * (x_bar[1:, 0:1] - p0[0]) + ghy * (x_bar[1:, 1:2] - p0[1])
+            if np.any(active & (here < rhs + REACH_MARGIN)):
+                # the best value of each row the inputs can reach (box bounds, linear model)
+                cu = (ghx[:, :, None, None] * g_map[:, None, 0]
+                      + ghy[:, :, None, None] * g_map[:, None, 1])
+                best = ghx * free[:, None, 0] + ghy * free[:, None, 1]
+                best += np.sum(np.maximum(cu * self.u_min, cu * self.u_max), axis=(2, 3))
+                reach = np.minimum(rhs, best - REACH_MARGIN)
+                forced = np.max(np.where(active, (rhs - reach) / inv_gn, 0.0), axis=1)  # d_M^2
+            else:
+                reach = rhs
+            vals = np.zeros((t, self._n_hum, 3))
+            vals[:, :h, 0] = np.where(active, ghx, 0.0)
+            vals[:, :h, 1] = np.where(active, ghy, 0.0)
+            vals[:, :h, 2] = np.where(active, inv_gn * self._zeta, 0.0)
+            a[self._pos_hum3] = vals
+            lo[rows["hum"][:, :h]] = np.where(active, reach, -np.inf)
+        return a, lo, hi, forced
+
+    def _free_linear(self, e_k) -> np.ndarray:
+        """(T, nx) free response of the constant linear model (see ``_condensed``)."""
+        free = np.empty((self.T, self.nx))
+        x = np.zeros(self.nx)
+        for j in range(self.T):
+            x = self._a_lin[j] @ x + e_k[j]
+            free[j] = x
+        return free
+
+    def _obstacle_halfplanes(self, px, py, ctx: dict):
+        """Supporting half-planes n' p >= off of the selected pieces and circles.
+
+        px, py: (T,) [m] the linearization points. Returns n_x, n_y (T, O') (unit normals,
+        pointing away from the obstacle) and off (T, O') [m]. For a point inside a piece (or on
+        it) the outward normal of the piece's nearest edge.
+        """
+        circ = ctx["circles"]
+        if "pieces" in ctx:
+            n_x, n_y, off, _ = _support(px, py, ctx["pieces"])
+            if not len(circ):
+                return n_x, n_y, off
+        if len(circ):
+            cx, cy, cr = circ[:, 0], circ[:, 1], circ[:, 2]
+            dx, dy = px[:, None] - cx, py[:, None] - cy  # (T, C)
+            r = np.hypot(dx, dy)
+            fb = ctx["p0"] - circ[:, :2]  # fallback direction: from the centre to p_0
+            fr = np.hypot(fb[:, 0], fb[:, 1])
+            fb = np.where((fr > DIRECTION_EPS)[:, None], fb / np.maximum(fr, 1e-300)[:, None],
+                          np.array([1.0, 0.0]))
+            ok = r > DIRECTION_EPS
+            r = np.maximum(r, DIRECTION_EPS)
+            c_x = np.where(ok, dx / r, fb[:, 0])
+            c_y = np.where(ok, dy / r, fb[:, 1])
+            c_off = c_x * cx + c_y * cy + cr
+            if "pieces" not in ctx:
+                return c_x, c_y, c_off
+        return np.hstack([n_x, c_x]), np.hstack([n_y, c_y]), np.hstack([off, c_off])
+
+    def _chance_rows(self, px, py, ctx: dict):
+        """Linearized chance rows at the points px, py (T,) [m], in metres (over |grad|).
+
+        Row: g_hat' p~ + delta / |g| >= rhs (centred on p_0). Returns g_hat_x, g_hat_y,
+        1/|g| and rhs (T, H), the active mask (T, H) (kappa > KAPPA_MIN) and H.
+        """
+        mux, muy, i00, i01, i11, kappa, active, fbx, fby, h = ctx["humans"]
+        dx, dy = px[:, None] - mux, py[:, None] - muy
+        on_mean = dx * dx + dy * dy < DIRECTION_EPS**2
+        dx, dy = np.where(on_mean, fbx, dx), np.where(on_mean, fby, dy)
+        sd = i00 * dx * dx + 2.0 * i01 * dx * dy + i11 * dy * dy  # d_M^2 at the iterate
+        inside = sd < kappa
+        grow = np.where(inside, np.sqrt(np.maximum(kappa, 0.0) / sd), 1.0)
+        dx, dy = dx * grow, dy * grow  # radial projection onto the ellipse when inside
+        sd = np.where(inside, kappa, sd)
+        gx, gy = 2.0 * (i00 * dx + i01 * dy), 2.0 * (i01 * dx + i11 * dy)  # grad d_M^2
+        gn = np.maximum(np.hypot(gx, gy), 1e-12)
+        ghx, ghy = gx / gn, gy / gn
+        p0 = ctx["p0"]
+        rhs = (kappa - sd) / gn + ghx * (mux + dx - p0[0]) + ghy * (muy + dy - p0[1])
+        return ghx, ghy, 1.0 / gn, rhs, active, h
+
+    # ------------------------------------------------------------------ fallback
+    def _fallback(self, x0, pieces, circles, neighbors, status, it, qp_iter, timings, t_start):
+        """The shifted previous plan if it still meets the hard constraints, else stopping."""
+        finite = bool(np.all(np.isfinite(x0)))
+        x_safe = x0 if finite else np.nan_to_num(x0, nan=0.0, posinf=0.0, neginf=0.0)
+        plan_u = None
+        data_ok = finite and all(
+            np.all(np.isfinite(d)) for d in (circles, neighbors, *pieces)
+        )
+        if self._prev is not None and data_ok:
+            u = self._shifted(self._prev["u"], self._prev["states"])
+            states = self.dynamics.rollout(x0, u, self.dt)
+            if self._hard_ok(states, pieces, circles, neighbors):
+                plan_u, plan_x, kind = u, states, "shifted previous plan"
+        if plan_u is None:
+            plan_x, plan_u = self.dynamics.stopped_rollout(
+                x_safe, self.T, self.dt, self.u_min, self.u_max
+            )
+            kind = "stopped input"
+            self._prev = None
+        else:
+            zeta = np.concatenate([self._prev["zeta"][1:], self._prev["zeta"][-1:]])
+            y = self._prev["y"][self._shift_perm]
+            self._prev = {"u": plan_u, "states": plan_x, "zeta": zeta, "y": y}
+        log.warning("MPC fallback to the %s (%s)", kind, status)
+        timings["total"] = 1e3 * (time.perf_counter() - t_start)
+        return Plan(False, plan_u, plan_x, it, qp_iter, f"{status}; fallback: {kind}", True,
+                    np.zeros(self.T), timings)
+
+    def _hard_ok(self, states, pieces, circles, neighbors) -> bool:
+        """True if a rollout (T+1, nx) meets the hard constraints at steps 1..T (tolerance)."""
+        cfg, tol = self.config, FEASIBILITY_TOL
+        p = states[1:, :2]
+        if not np.all(np.isfinite(states)):
+            return False
+        if np.any(p @ self._bnd_n.T > self._bnd_b + tol):
+            return False
+        if self._has_vel and np.any(np.abs(states[1:, 2:4]) > self.v_max + tol):
+            return False
+        if pieces and np.any(_support(p[:, 0], p[:, 1], _edges(pieces))[3] < cfg.safety_distance - tol):
+            return False
+        if len(circles):
+            dc = np.hypot(p[:, None, 0] - circles[:, 0], p[:, None, 1] - circles[:, 1])
+            if np.any(dc - circles[:, 2] < cfg.safety_distance - tol):
+                return False
+        if cfg.robot_avoidance == "bvc" and len(neighbors):
+            p0 = states[0, :2]
+            d = neighbors - p0
+            dist = np.hypot(d[:, 0], d[:, 1])
+            ok = dist > DIRECTION_EPS
+            n = d[ok] / dist[ok, None]
+            if np.any((p - p0) @ n.T > 0.5 * dist[ok] - self.radius + tol):
+                return False
+        return True

@@ -1,0 +1,157 @@
+"""Robot-side prediction of the humans it senses (DESIGN §5, the paper's section V-C).
+
+A constant-velocity predictor with isotropic, linearly growing uncertainty: from the last M
+sensed positions of a human, the speed is ``nu = |xi^t - xi^(t-M+1)| / ((M-1) dt)``
+(``eq:vel_estimate``, with the window shortened to what has been seen) and the heading that of
+the latest displacement ``xi^t - xi^(t-1)``; then, for j = 1..T,
+
+    mu^j = mu^(j-1) + nu dt [cos th, sin th],   mu^0 = xi^t (last seen)
+    Sigma^j = (cov0 + j cov_growth) I           (Sigma^0 = cov0 I)
+
+A human seen at fewer than two consecutive steps, or every human with ``kind="static"``, is held
+where it was last seen, with the same growing covariance. Robots track humans only while they see
+them: a human missing from one observation is forgotten.
+
+>>> import numpy as np
+>>> pred = HumanPredictor(horizon=3, dt=0.1, history=5, cov0=0.1, cov_growth=0.1)
+>>> pred.observe(0, np.array([7]), np.array([[0.0, 0.0]]))
+>>> pred.observe(1, np.array([7]), np.array([[0.1, 0.0]]))
+>>> means, covs = pred.predict(np.array([7]))
+>>> means[0, :, 0].round(3), covs[0, :, 0, 0].round(3)
+(array([0.2, 0.3, 0.4]), array([0.2, 0.3, 0.4]))
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+PREDICTOR_KINDS = ("constant_velocity", "static")
+
+
+class HumanPredictor:
+    """Per-robot tracker and predictor of the humans in sensing range.
+
+    horizon:     T, number of predicted steps
+    dt:          [s] step length
+    history:     M >= 2, number of sensed positions kept per human
+    cov0:        [m^2] isotropic variance of Sigma^0
+    cov_growth:  [m^2] isotropic variance added per predicted step (Q)
+    kind:        "constant_velocity" (the paper's) | "static" (the ablation)
+    """
+
+    def __init__(
+        self,
+        horizon: int,
+        dt: float,
+        history: int = 5,
+        cov0: float = 0.1,
+        cov_growth: float = 0.1,
+        kind: str = "constant_velocity",
+    ):
+        if int(horizon) < 1:
+            raise ValueError(f"horizon must be >= 1, got {horizon}")
+        if not dt > 0.0:
+            raise ValueError(f"dt must be > 0, got {dt}")
+        if int(history) < 2:
+            raise ValueError(f"history must be >= 2, got {history}")
+        if not (cov0 > 0.0 and cov_growth >= 0.0):
+            raise ValueError(f"need cov0 > 0 and cov_growth >= 0, got {cov0}, {cov_growth}")
+        if kind not in PREDICTOR_KINDS:
+            raise ValueError(f"unknown predictor {kind!r}; expected one of {PREDICTOR_KINDS}")
+        self.horizon = int(horizon)
+        self.dt = float(dt)
+        self.history = int(history)
+        self.cov0 = float(cov0)
+        self.cov_growth = float(cov_growth)
+        self.kind = kind
+        self._tracks: dict[int, np.ndarray] = {}  # id -> (m, 2) [m], oldest first, m <= M
+        self._last_step: int | None = None
+
+    @classmethod
+    def from_config(cls, controller, dt: float) -> HumanPredictor:
+        """Build from a ``world.scenario.ControllerConfig`` and the step length dt [s]."""
+        return cls(
+            horizon=controller.horizon,
+            dt=dt,
+            history=controller.history,
+            cov0=controller.human_cov0,
+            cov_growth=controller.human_cov_growth,
+            kind=controller.predictor,
+        )
+
+    @property
+    def tracked_ids(self) -> np.ndarray:
+        """(H,) int, the humans seen at the last observed step."""
+        return np.array(sorted(self._tracks), dtype=int)
+
+    def track(self, human_id: int) -> np.ndarray:
+        """(m, 2) [m] the stored positions of one human, oldest first."""
+        return self._tracks[int(human_id)].copy()
+
+    def reset(self) -> None:
+        """Forget every human."""
+        self._tracks.clear()
+        self._last_step = None
+
+    def observe(self, step: int, ids, positions) -> None:
+        """Record the humans sensed at ``step``: ids (H,) int, positions (H, 2) [m].
+
+        A human seen at step - 1 extends its track (the last M positions are kept); a human seen
+        again after a gap, or for the first time, starts a new track; a human not in ``ids`` is
+        forgotten. Observing the same step again replaces that step's positions.
+        """
+        ids = np.asarray(ids, dtype=int).ravel()
+        positions = np.asarray(positions, dtype=float).reshape(-1, 2)
+        if len(ids) != len(positions):
+            raise ValueError(f"{len(ids)} ids for {len(positions)} positions")
+        if len(np.unique(ids)) != len(ids):
+            raise ValueError(f"duplicate human ids {ids.tolist()}")
+        step = int(step)
+        last = self._last_step
+        tracks: dict[int, np.ndarray] = {}
+        for hid, pos in zip(ids.tolist(), positions, strict=True):
+            old = self._tracks.get(hid)
+            if old is not None and last == step:  # the same step again: replace its sample
+                old = old[:-1]
+            elif old is not None and last != step - 1:  # a gap: the old track is stale
+                old = None
+            track = pos[None] if old is None or len(old) == 0 else np.vstack([old, pos[None]])
+            tracks[hid] = track[-self.history :]
+        self._tracks = tracks
+        self._last_step = step
+
+    def velocity(self, human_id: int) -> np.ndarray:
+        """(2,) [m/s] the estimated velocity of one tracked human (0 if predicted static)."""
+        track = self._tracks[int(human_id)]
+        if self.kind == "static" or len(track) < 2:
+            return np.zeros(2)
+        chord = track[-1] - track[0]
+        speed = np.hypot(*chord) / ((len(track) - 1) * self.dt)  # eq. vel_estimate [m/s]
+        recent = track[-1] - track[-2]
+        norm = np.hypot(*recent)
+        if norm == 0.0:  # no latest displacement: fall back on the window's direction
+            recent, norm = chord, np.hypot(*chord)
+        if norm == 0.0:
+            return np.zeros(2)
+        return speed * recent / norm
+
+    def predict(self, ids) -> tuple[np.ndarray, np.ndarray]:
+        """Predicted means (H, T, 2) [m] and covariances (H, T, 2, 2) [m^2] for j = 1..T.
+
+        ``ids`` (H,) must all be tracked (seen at the last observed step), else ValueError.
+        """
+        ids = np.asarray(ids, dtype=int).ravel()
+        missing = [i for i in ids.tolist() if i not in self._tracks]
+        if missing:
+            raise ValueError(f"humans {missing} are not tracked (not seen at the last step)")
+        t = self.horizon
+        j = np.arange(1, t + 1, dtype=float)  # (T,)
+        if len(ids) == 0:
+            return np.zeros((0, t, 2)), np.zeros((0, t, 2, 2))
+        last = np.array([self._tracks[i][-1] for i in ids.tolist()])  # (H, 2)
+        vel = np.array([self.velocity(i) for i in ids.tolist()])  # (H, 2)
+        means = last[:, None, :] + (j[None, :, None] * self.dt) * vel[:, None, :]
+        var = self.cov0 + j * self.cov_growth  # (T,) [m^2]
+        covs = var[None, :, None, None] * np.eye(2)[None, None]
+        covs = np.broadcast_to(covs, (len(ids), t, 2, 2)).copy()
+        return means, covs

@@ -1,0 +1,15 @@
+#!/usr/bin/env python3
+"""Entry point: `python launch.py run|add|kill|list|echo|hz|router|experiment|plot …`."""
+
+import os
+
+# One thread per process for the numerical libraries (DESIGN §3), before numpy loads.
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+if __name__ == "__main__":
+    import sys
+
+    from hmpcc_launch.cli import main
+
+    sys.exit(main())

@@ -1,0 +1,109 @@
+"""Helpers for tests that start real processes with real Zenoh sessions on loopback."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+LAUNCH = str(ROOT / "launch.py")
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def endpoint(port: int) -> str:
+    return f"tcp/127.0.0.1:{port}"
+
+
+def launch(*args, timeout=300, **kw) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, LAUNCH, *map(str, args)], capture_output=True,
+                          text=True, cwd=ROOT, timeout=timeout, **kw)
+
+
+def launch_bg(*args, **kw) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, LAUNCH, *map(str, args)], cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
+
+
+def pids_of(pattern: str) -> list[int]:
+    """Pids of processes whose command line contains `pattern` (not this one)."""
+    out = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit() or int(d.name) == os.getpid():
+            continue
+        try:
+            cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode()
+        except OSError:
+            continue
+        if pattern in cmd:
+            out.append(int(d.name))
+    return out
+
+
+def robot_pids(run_id: str) -> list[int]:
+    return pids_of(f"-m agents --run-id {run_id} ")
+
+
+def world_pids(run_id: str) -> list[int]:
+    return pids_of(f"--run-id {run_id} --start-timeout")  # the world's command line
+
+
+def wait_until(predicate, timeout: float, every: float = 0.05) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(every)
+    return predicate()
+
+
+def kill_all(pids, sig=signal.SIGKILL) -> None:
+    for p in pids:
+        try:
+            os.kill(p, sig)
+        except ProcessLookupError:
+            pass
+
+
+def tcp_sockets(pid: int) -> list[dict]:
+    """The TCP sockets a process holds: state, local and remote (host, port)."""
+    inodes = set()
+    try:
+        for fd in (Path("/proc") / str(pid) / "fd").iterdir():
+            try:
+                target = os.readlink(fd)
+            except OSError:
+                continue
+            if target.startswith("socket:["):
+                inodes.add(target[8:-1])
+    except OSError:
+        return []
+    out = []
+    for table in ("tcp", "tcp6"):
+        try:
+            lines = (Path("/proc") / str(pid) / "net" / table).read_text().splitlines()[1:]
+        except OSError:
+            continue
+        for line in lines:
+            f = line.split()
+            if f[9] in inodes:
+                out.append({"state": f[3], "local": _addr(f[1]), "remote": _addr(f[2])})
+    return out
+
+
+def _addr(hexaddr: str) -> tuple[str, int]:
+    host, port = hexaddr.split(":")
+    return host, int(port, 16)
+
+
+TCP_LISTEN = "0A"
+TCP_ESTABLISHED = "01"

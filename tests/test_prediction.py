@@ -1,0 +1,79 @@
+"""Robot-side human prediction: constant velocity from the last M positions, growing covariance."""
+
+import numpy as np
+import pytest
+
+from agents.prediction import HumanPredictor
+from world.scenario import ControllerConfig
+
+DT = 0.1  # [s]
+
+
+def walk(pred, hid, start, velocity, steps, first_step=0):
+    """Observe one human walking at constant velocity [m/s]; returns its last position."""
+    p = np.asarray(start, float)
+    for k in range(steps):
+        pred.observe(first_step + k, [hid], p[None])
+        last = p
+        p = p + np.asarray(velocity) * DT
+    return last
+
+
+def test_constant_velocity_means_and_covariances():
+    pred = HumanPredictor(horizon=10, dt=DT, history=5, cov0=0.1, cov_growth=0.1)
+    last = walk(pred, 3, [1.0, 2.0], [0.6, -0.8], 7)  # 1 m/s, heading -53 deg
+    means, covs = pred.predict([3])
+    assert means.shape == (1, 10, 2) and covs.shape == (1, 10, 2, 2)
+    j = np.arange(1, 11)[:, None]
+    np.testing.assert_allclose(means[0], last + j * DT * np.array([0.6, -0.8]), atol=1e-12)
+    # Sigma^j = (0.1 + 0.1 j) I: 0.2 I one step ahead, 1.1 I ten steps ahead
+    np.testing.assert_allclose(covs[0], (0.1 + 0.1 * j)[..., None] * np.eye(2), atol=1e-15)
+    np.testing.assert_allclose(pred.velocity(3), [0.6, -0.8], atol=1e-12)
+
+
+def test_speed_from_window_heading_from_last_displacement():
+    """nu = |xi^t - xi^(t-M+1)| / ((M-1) dt); the heading is the latest displacement's."""
+    pred = HumanPredictor(horizon=3, dt=DT, history=3)
+    for k, p in enumerate([[0.0, 0.0], [0.1, 0.0], [0.2, 0.0], [0.2, 0.1]]):  # turns left
+        pred.observe(k, [1], [p])
+    track = pred.track(1)
+    np.testing.assert_allclose(track, [[0.1, 0.0], [0.2, 0.0], [0.2, 0.1]])  # last M = 3
+    speed = np.hypot(0.1, 0.1) / (2 * DT)
+    np.testing.assert_allclose(pred.velocity(1), [0.0, speed], atol=1e-12)
+
+
+def test_new_static_and_forgotten_humans():
+    pred = HumanPredictor(horizon=4, dt=DT, kind="constant_velocity")
+    pred.observe(0, [5, 6], [[1.0, 1.0], [3.0, 3.0]])
+    means, covs = pred.predict([5])  # seen once: held where last seen
+    np.testing.assert_allclose(means[0], np.tile([1.0, 1.0], (4, 1)))
+    np.testing.assert_allclose(covs[0, :, 0, 0], [0.2, 0.3, 0.4, 0.5])
+    pred.observe(1, [6], [[3.1, 3.0]])  # 5 is not seen: forgotten
+    np.testing.assert_array_equal(pred.tracked_ids, [6])
+    with pytest.raises(ValueError):
+        pred.predict([5])
+    pred.observe(3, [6], [[3.3, 3.0]])  # a gap: a new track, predicted static
+    np.testing.assert_allclose(pred.predict([6])[0][0, -1], [3.3, 3.0])
+    pred.observe(3, [6], [[3.4, 3.0]])  # the same step again replaces its sample
+    assert len(pred.track(6)) == 1 and pred.track(6)[0, 0] == pytest.approx(3.4)
+
+
+def test_static_kind_holds_every_human():
+    cfg = ControllerConfig(predictor="static", horizon=5)
+    pred = HumanPredictor.from_config(cfg, DT)
+    last = walk(pred, 0, [0.0, 0.0], [1.0, 0.0], 6)
+    means, covs = pred.predict([0])
+    np.testing.assert_allclose(means[0], np.tile(last, (5, 1)))
+    np.testing.assert_allclose(covs[0, :, 1, 1], 0.1 + 0.1 * np.arange(1, 6))
+    assert np.all(covs[0, :, 0, 1] == 0.0)
+
+
+def test_bad_arguments():
+    with pytest.raises(ValueError):
+        HumanPredictor(horizon=10, dt=DT, kind="social_force")
+    with pytest.raises(ValueError):
+        HumanPredictor(horizon=10, dt=DT, history=1)
+    pred = HumanPredictor(horizon=10, dt=DT)
+    with pytest.raises(ValueError):
+        pred.observe(0, [1, 1], [[0.0, 0.0], [1.0, 1.0]])
+    assert pred.predict([])[0].shape == (0, 10, 2)

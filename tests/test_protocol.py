@@ -1,0 +1,727 @@
+"""The contract module: round trips are exact, garbage is always a ProtocolError, keys parse."""
+
+from __future__ import annotations
+
+import ast
+import copy
+import json
+import logging
+import math
+import struct
+import threading
+from dataclasses import fields, is_dataclass
+from pathlib import Path
+
+import msgpack
+import numpy as np
+import pytest
+import zenoh
+
+from world import protocol as p
+from world.messages import Command, RobotSpec, SensedView, SolverStats
+
+ROOT = Path(__file__).resolve().parents[1]
+
+# values that a lossy float path would change: signed zero, subnormals, extremes, non-dyadics
+TRICKY = np.array(
+    [
+        0.0,
+        -0.0,
+        5e-324,
+        2.2250738585072014e-308,
+        1.7976931348623157e308,
+        -1e300,
+        math.pi,
+        1.0 / 3.0,
+        0.1,
+    ]
+)
+
+
+def _floats(rng, shape):
+    a = rng.normal(size=shape) * 10.0 ** rng.integers(-8, 8, size=shape)
+    flat = a.reshape(-1)
+    flat[: min(len(flat), len(TRICKY))] = TRICKY[: len(flat)]
+    return a
+
+
+def _spec(rng) -> RobotSpec:
+    return RobotSpec(
+        dt=0.1,
+        boundary=np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0], [0.0, 10.0]]),
+        density_weights=np.array([0.6, 0.4]),
+        density_means=_floats(rng, (2, 2)),
+        density_covs=np.array([[[1.0, 0.1], [0.1, 1.0]], [[0.5, 0.0], [0.0, 0.5]]]),
+        dynamics="unicycle",
+        sensing_range=5.0,
+        radius=0.1,
+        u_min=np.array([-1.0, -2.0]),
+        u_max=np.array([1.0, 2.0]),
+        v_max=1.5,
+        controller={
+            "kind": "hmpcc",
+            "horizon": 10,
+            "alpha": 0.1,
+            "robot_avoidance": "bvc",
+            "predictor": "constant_velocity",
+            "sqp_tolerance": 1e-3,
+            "flag": True,
+        },
+    )
+
+
+def _messages():
+    """(name, message) for every message type, with empty and full variants."""
+    rng = np.random.default_rng(7)
+    spec = _spec(rng)
+    full_view = SensedView(
+        robot=3,
+        step=41,
+        t=4.1,
+        state=_floats(rng, (4,)),
+        neighbor_ids=np.array([0, 5]),
+        neighbors=_floats(rng, (2, 2)),
+        human_ids=np.array([2, 9, 11]),
+        humans=_floats(rng, (3, 2)),
+        obstacle_ids=np.array([4, 7]),
+        obstacles=(_floats(rng, (4, 2)), _floats(rng, (3, 2))),
+        circles=np.array([[7.0, 7.0, 0.3]]),
+    )
+    empty_view = SensedView(
+        robot=0,
+        step=0,
+        t=0.0,
+        state=np.array([1.0, 2.0, -0.0]),
+        neighbor_ids=np.zeros(0, int),
+        neighbors=np.zeros((0, 2)),
+        human_ids=np.zeros(0, int),
+        humans=np.zeros((0, 2)),
+        obstacle_ids=np.zeros(0, int),
+        obstacles=(),
+        circles=np.zeros((0, 3)),
+    )
+    stats = SolverStats(
+        status="solved",
+        iterations=3,
+        qp_iterations=57,
+        solve_ms=2.5,
+        slack=0.0,
+        fallback=False,
+        timings={"cell": 0.3, "qp": 1.25},
+    )
+    full_cmd = Command(
+        robot=3,
+        step=41,
+        u=_floats(rng, (2,)),
+        plan=_floats(rng, (10, 2)),
+        prediction_ids=np.array([2, 9]),
+        prediction_means=_floats(rng, (2, 10, 2)),
+        prediction_covs=_floats(rng, (2, 10, 2, 2)),
+        stats=stats,
+    )
+    baseline_cmd = Command(
+        robot=1,
+        step=0,
+        u=np.array([0.0, -0.0]),
+        plan=np.zeros((0, 2)),
+        prediction_ids=np.zeros(0, int),
+        prediction_means=np.zeros((0, 0, 2)),
+        prediction_covs=np.zeros((0, 0, 2, 2)),
+        stats=SolverStats(status="closed_form", fallback=True),
+    )
+    state = p.WorldState(
+        step=12,
+        t=1.2,
+        robot_ids=np.array([0, 1, 4]),
+        robot_states=_floats(rng, (3, 4)),
+        human_ids=np.array([0, 1]),
+        humans=_floats(rng, (2, 2)),
+        human_headings=np.array([math.pi, -0.5]),
+    )
+    empty_state = p.WorldState(
+        step=0,
+        t=0.0,
+        robot_ids=np.zeros(0, int),
+        robot_states=np.zeros((0, 3)),
+        human_ids=np.zeros(0, int),
+        humans=np.zeros((0, 2)),
+        human_headings=np.zeros(0),
+    )
+    metrics = p.Metrics(
+        step=12,
+        t=1.2,
+        H=-3.25,
+        E=0.875,
+        Hr=-4.0,
+        min_robot_robot=0.5,
+        min_robot_human=0.31,
+        min_robot_obstacle=0.05,
+        success=False,
+        safe=False,
+        failures=(p.FailureRecord(3, 1, "obstacle", -1), p.FailureRecord(7, 2, "human", 4)),
+    )
+    return [
+        ("sense", full_view),
+        ("sense_empty", empty_view),
+        ("cmd", full_cmd),
+        ("cmd_baseline", baseline_cmd),
+        ("map", spec),
+        ("join_request_any", p.JoinRequest(at=None, host="")),
+        ("join_request_xy", p.JoinRequest(at=np.array([1.5, 2.5]), host="host-a")),
+        ("join_request_pose", p.JoinRequest(at=np.array([1.5, 2.5, -0.0]), host="b")),
+        ("join_reply", p.JoinReply(robot=6, state=_floats(rng, (3,)), spec=spec)),
+        ("error", p.ErrorReply("no free pose within 100 tries")),
+        ("state", state),
+        ("state_empty", empty_state),
+        ("metrics", metrics),
+        ("metrics_start", p.Metrics(step=0, t=0.0, H=0.0, E=0.0)),
+        ("control_kill", p.Control("kill", robot=4)),
+        ("control_leave", p.Control("leave")),
+        ("control_stop", p.Control("stop")),
+    ]
+
+
+MESSAGES = _messages()
+DECODERS = {
+    SensedView: p.decode_sense,
+    Command: p.decode_command,
+    RobotSpec: p.decode_robot_spec,
+    p.JoinRequest: p.decode_join_request,
+    p.JoinReply: p.decode_join_reply,
+    p.ErrorReply: p.decode_error,
+    p.WorldState: p.decode_world_state,
+    p.Metrics: p.decode_metrics,
+    p.Control: p.decode_control,
+}
+ALL_DECODERS = [*DECODERS.values(), p.decode]
+K = p.keys("t1")
+KEY_OF = {  # a key each message type travels on
+    SensedView: K.sense(3),
+    Command: K.cmd(3),
+    RobotSpec: K.map,
+    p.JoinRequest: K.join,
+    p.JoinReply: K.join,
+    p.ErrorReply: K.join,
+    p.WorldState: K.state,
+    p.Metrics: K.metrics,
+    p.Control: K.world_control,
+}
+
+
+def assert_same(a, b, path="msg"):
+    """Equal values, same types; arrays float64/int64 of the same shape and identical bits."""
+    assert type(a) is type(b), f"{path}: {type(a).__name__} vs {type(b).__name__}"
+    if is_dataclass(a):
+        for f in fields(a):
+            assert_same(getattr(a, f.name), getattr(b, f.name), f"{path}.{f.name}")
+    elif isinstance(a, np.ndarray):
+        assert a.dtype == b.dtype and a.dtype in (np.float64, np.int64), f"{path}: {b.dtype}"
+        assert a.shape == b.shape, f"{path}: shape {a.shape} vs {b.shape}"
+        assert a.tobytes() == b.tobytes(), f"{path}: bits differ"
+    elif isinstance(a, float):
+        assert struct.pack("<d", a) == struct.pack("<d", b), f"{path}: {a!r} vs {b!r}"
+    elif isinstance(a, tuple | list):
+        assert len(a) == len(b), path
+        for i, (x, y) in enumerate(zip(a, b, strict=True)):
+            assert_same(x, y, f"{path}[{i}]")
+    elif isinstance(a, dict):
+        assert a.keys() == b.keys(), path
+        for k in a:
+            assert_same(a[k], b[k], f"{path}[{k!r}]")
+    else:
+        assert a == b, f"{path}: {a!r} vs {b!r}"
+
+
+def _canonical(msg):
+    """The message as the decoder builds it (ids as int64, shapes as given)."""
+    return p.decode(p.encode(msg))
+
+
+# -- round trips -------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(("name", "msg"), MESSAGES, ids=[n for n, _ in MESSAGES])
+def test_round_trip_is_exact(name, msg):
+    payload = p.encode(msg)
+    assert isinstance(payload, bytes)
+    back = DECODERS[type(msg)](payload)
+    assert_same(msg, back)
+    assert_same(msg, p.decode(payload))  # the generic decoder agrees
+    assert p.encode(back) == payload  # and re-encodes byte for byte
+    for variant in (bytearray(payload), memoryview(payload), zenoh.ZBytes(payload)):
+        assert_same(msg, DECODERS[type(msg)](variant))
+
+
+def test_round_trip_keeps_tricky_float_bits():
+    view = dict(MESSAGES)["sense"]
+    back = p.decode_sense(p.encode_sense(view))
+    bits = back.state.view(np.uint64)
+    assert bits[1] == np.uint64(1) << np.uint64(63)  # -0.0 keeps its sign
+    assert back.state[2] == 5e-324 and back.state[2] > 0.0  # the smallest subnormal survives
+    big = back.obstacles[0].reshape(-1)
+    assert big[0] == 0.0 and big[4] == 1.7976931348623157e308
+
+
+def test_decoded_arrays_are_native_and_writeable():
+    cmd = p.decode_command(p.encode_command(dict(MESSAGES)["cmd"]))
+    for a in (cmd.u, cmd.plan, cmd.prediction_covs, cmd.prediction_ids):
+        assert a.dtype.isnative and a.flags.writeable and a.flags.c_contiguous
+    assert cmd.prediction_means.shape == (2, 10, 2) and cmd.prediction_covs.shape == (2, 10, 2, 2)
+
+
+def test_encoders_accept_numpy_scalars_and_lists():
+    spec = dict(MESSAGES)["map"]
+    ctrl = {**spec.controller, "horizon": np.int64(12), "alpha": np.float64(0.2)}
+    spec2 = RobotSpec(
+        **{f.name: getattr(spec, f.name) for f in fields(spec)}
+        | {"controller": ctrl, "dt": np.float64(0.1)}
+    )
+    back = p.decode_robot_spec(p.encode_robot_spec(spec2))
+    assert back.controller["horizon"] == 12 and type(back.controller["horizon"]) is int
+    assert back.controller["alpha"] == 0.2 and back.dt == 0.1
+    view = p.decode_sense(
+        p.encode_sense(
+            SensedView(
+                robot=np.int64(2),
+                step=1,
+                t=0.1,
+                state=[1, 2],
+                neighbor_ids=[4],
+                neighbors=[[1, 1]],
+                human_ids=[],
+                humans=[],
+                obstacle_ids=[],
+                obstacles=(),
+                circles=[],
+            )
+        )
+    )
+    assert view.robot == 2 and view.neighbors.shape == (1, 2) and view.humans.shape == (0, 2)
+    assert view.state.dtype == np.float64 and view.circles.shape == (0, 3)
+    with pytest.raises(ValueError, match="ids must be integers"):
+        p.encode_sense(
+            SensedView(
+                robot=0,
+                step=0,
+                t=0.0,
+                state=[1.0, 2.0],
+                neighbor_ids=[1.5],
+                neighbors=[[0, 0]],
+                human_ids=[],
+                humans=[],
+                obstacle_ids=[],
+                obstacles=(),
+                circles=[],
+            )
+        )
+    with pytest.raises(ValueError, match="not a protocol message"):
+        p.encode({"op": "kill"})
+
+
+# -- garbage -----------------------------------------------------------------------------------
+
+
+def _all_decoders_reject(payload, *, allow_valid=False):
+    """Every decoder either raises ProtocolError or (allow_valid) returns a valid message."""
+    ok = 0
+    for decode in ALL_DECODERS:
+        try:
+            decode(payload)
+            ok += 1
+        except p.ProtocolError:
+            pass
+    for key in (K.sense(1), K.cmd(1), K.join, K.map, K.state, K.metrics, K.world_control):
+        try:
+            p.decode_any(key, payload)
+            ok += 1
+        except p.ProtocolError:
+            pass
+    if not allow_valid:
+        assert ok == 0, f"accepted garbage {payload[:40]!r}"
+    return ok
+
+
+def test_random_bytes_are_rejected_with_protocol_error_only():
+    rng = np.random.default_rng(0)
+    unpackable = 0
+    for i in range(10_000):
+        n = int(rng.integers(0, 120))
+        payload = rng.integers(0, 256, size=n, dtype=np.uint8).tobytes()
+        if i % 2:  # half start like a small map, to reach the field checks more often
+            payload = bytes([0x80 | int(rng.integers(1, 16))]) + payload
+        try:
+            msgpack.unpackb(payload, raw=False, strict_map_key=False)
+            unpackable += 1
+        except Exception:
+            pass
+        _all_decoders_reject(payload)
+    assert unpackable > 10  # some garbage was valid msgpack, so the validation path was hit
+
+
+def test_random_msgpack_values_are_rejected():
+    rng = np.random.default_rng(1)
+    atoms = [None, True, 0, -1, 2**64 - 1, 1.5, math.nan, "x", b"\x00" * 8, [], {}]
+
+    def value(depth=0):
+        if depth > 3 or rng.random() < 0.4:
+            return atoms[int(rng.integers(len(atoms)))]
+        if rng.random() < 0.5:
+            return [value(depth + 1) for _ in range(int(rng.integers(0, 4)))]
+        names = ["v", "type", "robot", "step", "t", "state", "dtype", "shape", "data", "u", "op"]
+        return {
+            names[int(rng.integers(len(names)))]: value(depth + 1)
+            for _ in range(int(rng.integers(0, 5)))
+        }
+
+    for _ in range(2000):
+        m = value()
+        if isinstance(m, dict):
+            m.update({"v": p.SCHEMA_VERSION, "type": str(rng.choice(list(p._READERS)))})
+        _all_decoders_reject(msgpack.packb(m, use_bin_type=True))
+
+
+def _mutations(m, path=()):
+    """(description, mutated map, must_reject) for every field of a decoded message map."""
+    for name, value in m.items():
+        here = (*path, name)
+        where = "/".join(map(str, here))
+        top_level_header = not path and name in ("v", "type")
+        optional = here in (("robot",),) and m.get("type") == "control"
+        if not top_level_header:
+            yield f"missing {where}", _without(m, name), not optional
+        if isinstance(value, dict) and set(value) == {"dtype", "shape", "data"}:
+            yield from _array_mutations(m, name, value, where)
+        elif isinstance(value, dict) and name in ("stats", "spec"):
+            for desc, sub, must in _mutations(value, here):
+                yield desc, {**m, name: sub}, must
+        elif isinstance(value, list) and value and isinstance(value[0], dict):  # obstacles
+            yield from _array_mutations(
+                m, name, value[0], where, wrap=lambda x, v=value: [x, *v[1:]]
+            )
+        elif isinstance(value, float):
+            yield f"nan {where}", {**m, name: math.nan}, True
+            yield f"-inf {where}", {**m, name: -math.inf}, True
+            yield f"str {where}", {**m, name: "1.0"}, True
+        elif isinstance(value, bool):
+            yield f"int for bool {where}", {**m, name: int(value)}, True
+        elif isinstance(value, int) and not top_level_header:
+            yield f"negative {where}", {**m, name: -1}, name not in ("other",)
+            yield f"float for int {where}", {**m, name: float(value)}, True
+            yield f"bool for int {where}", {**m, name: True}, True
+            yield f"huge {where}", {**m, name: 2**64 - 1}, True
+        elif isinstance(value, str) and not top_level_header:
+            yield f"bytes for str {where}", {**m, name: value.encode()}, True
+        for junk in (None, [], {}, b"", "x"):
+            yield f"{junk!r} for {where}", {**m, name: junk}, False  # may be valid (at=None)
+    if not path:
+        yield "unknown field", {**m, "extra": 1}, True
+        for v in (0, 2, "1", 1.0, True, None):
+            yield f"version {v!r}", {**m, "v": v}, True
+        for t in ("", "Sense", "nope", 1, None):
+            yield f"type {t!r}", {**m, "type": t}, True
+
+
+def _without(m, name):
+    return {k: v for k, v in m.items() if k != name}
+
+
+FREE_LAST_AXIS = ("state", "u", "at", "robot_states")
+
+
+def _array_mutations(m, name, arr, where, wrap=lambda x: x):
+    shape, data = arr["shape"], arr["data"]
+    if arr["dtype"] == "<f8" and data:
+        for bad in (math.nan, math.inf, -math.inf):
+            raw = bytearray(data)
+            raw[-8:] = struct.pack("<d", bad)
+            yield f"{bad} in {where}", {**m, name: wrap({**arr, "data": bytes(raw)})}, True
+    other = "<i8" if arr["dtype"] == "<f8" else "<f8"
+    yield f"dtype {where}", {**m, name: wrap({**arr, "dtype": other})}, True
+    yield f"short data {where}", {**m, name: wrap({**arr, "data": data[:-1] + b""})}, bool(data)
+    yield f"extra axis {where}", {**m, name: wrap({**arr, "shape": [*shape, 1]})}, True
+    yield f"lost axis {where}", {**m, name: wrap({**arr, "shape": shape[:-1]})}, True
+    # one more column: valid only where the last axis is free (state, u, at, robot_states)
+    wider = [*shape[:-1], shape[-1] + 1]
+    grown = {**arr, "shape": wider, "data": data + b"\0" * 8 * math.prod(shape[:-1])}
+    yield f"wider {where}", {**m, name: wrap(grown)}, name not in FREE_LAST_AXIS
+    yield (
+        f"list for array {where}",
+        {**m, name: wrap(np.frombuffer(data, arr["dtype"]).tolist())},
+        True,
+    )
+    yield f"no shape {where}", {**m, name: wrap(_without(arr, "shape"))}, True
+
+
+@pytest.mark.parametrize(("name", "msg"), MESSAGES, ids=[n for n, _ in MESSAGES])
+def test_mutated_messages_are_rejected(name, msg):
+    payload = p.encode(msg)
+    decode = DECODERS[type(msg)]
+    m = msgpack.unpackb(payload, raw=False)
+    checked = 0
+    for desc, mutated, must_reject in _mutations(copy.deepcopy(m)):
+        blob = msgpack.packb(mutated, use_bin_type=True)
+        try:
+            decode(blob)
+            accepted = True
+        except p.ProtocolError as e:
+            accepted = False
+            assert e.reason and isinstance(e.reason, str)
+        assert not (must_reject and accepted), f"{name}: accepted {desc}"
+        checked += must_reject
+    assert checked >= 8
+    # every strict prefix is invalid, and so is trailing junk
+    for n in range(len(payload)):
+        with pytest.raises(p.ProtocolError):
+            decode(payload[:n])
+    with pytest.raises(p.ProtocolError):
+        decode(payload + b"\x00")
+    # single-byte corruption: rejected or still a valid message, never another exception
+    rng = np.random.default_rng(len(payload))
+    for _ in range(300):
+        raw = bytearray(payload)
+        raw[int(rng.integers(len(raw)))] = int(rng.integers(256))
+        try:
+            decode(bytes(raw))
+        except p.ProtocolError:
+            pass
+
+
+def test_nan_input_command_is_rejected_with_reason():
+    cmd = dict(MESSAGES)["cmd"]
+    bad = Command(
+        **{f.name: getattr(cmd, f.name) for f in fields(cmd)} | {"u": np.array([math.nan, 0.0])}
+    )
+    with pytest.raises(p.ProtocolError) as e:
+        p.decode_command(p.encode_command(bad))
+    assert e.value.reason == "cmd.u: not finite"
+
+
+def test_semantic_checks():
+    view = dict(MESSAGES)["sense"]
+    cases = {
+        "neighbors rows": SensedView(**_fields(view) | {"neighbors": np.zeros((3, 2))}),
+        "duplicate ids": SensedView(**_fields(view) | {"human_ids": np.array([2, 2, 3])}),
+        "negative id": SensedView(**_fields(view) | {"neighbor_ids": np.array([-1, 5])}),
+        "circle radius": SensedView(**_fields(view) | {"circles": np.array([[1, 1, 0.0]])}),
+        "two-vertex obstacle": SensedView(
+            **_fields(view) | {"obstacles": (np.zeros((2, 2)), np.zeros((3, 2)))}
+        ),
+        "empty state": SensedView(**_fields(view) | {"state": np.zeros(0)}),
+    }
+    for what, bad in cases.items():
+        with pytest.raises(p.ProtocolError):
+            p.decode_sense(p.encode_sense(bad))
+            pytest.fail(what)
+    spec = dict(MESSAGES)["map"]
+    for change in (
+        {"u_min": np.array([2.0, 0.0])},
+        {"dt": 0.0},
+        {"radius": -1.0},
+        {"density_weights": np.array([0.5, -0.5])},
+        {"boundary": np.zeros((2, 2))},
+        {"controller": {"x": [1, 2]}},
+    ):
+        with pytest.raises(p.ProtocolError):
+            p.decode_robot_spec(p.encode_robot_spec(RobotSpec(**_fields(spec) | change)))
+    with pytest.raises(p.ProtocolError):
+        p.decode_join_request(p.encode_join_request(p.JoinRequest(at=np.zeros(4))))
+    with pytest.raises(p.ProtocolError, match="kill needs a robot"):
+        p.decode_control(p.encode_control(p.Control("kill")))
+    with pytest.raises(p.ProtocolError, match="unknown value"):
+        p.decode_control(p.encode_control(p.Control("explode")))
+    # +inf is a legal running minimum (nothing measured yet), NaN is not
+    m = p.decode_metrics(p.encode_metrics(p.Metrics(step=0, t=0.0, H=0.0, E=0.0)))
+    assert m.min_robot_human == math.inf
+    with pytest.raises(p.ProtocolError):
+        p.decode_metrics(p.encode_metrics(p.Metrics(step=0, t=0.0, H=math.nan, E=0.0)))
+    with pytest.raises(p.ProtocolError):
+        p.decode_metrics(
+            p.encode_metrics(
+                p.Metrics(step=0, t=0.0, H=0.0, E=0.0, failures=(p.FailureRecord(0, 1, "meteor"),))
+            )
+        )
+
+
+def _fields(obj):
+    return {f.name: getattr(obj, f.name) for f in fields(obj)}
+
+
+def test_wrong_message_type_for_the_decoder():
+    payload = p.encode(dict(MESSAGES)["cmd"])
+    with pytest.raises(p.ProtocolError) as e:
+        p.decode_sense(payload)
+    assert e.value.reason == "wrong message type"
+    assert isinstance(p.decode_join_reply(p.encode(p.ErrorReply("full"))), p.ErrorReply)
+    for not_bytes in ("a string", 17, None, 1.5, [1, 2]):
+        with pytest.raises(p.ProtocolError, match="payload is not bytes"):
+            p.decode_command(not_bytes)
+
+
+# -- keys --------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("run", ["default", "exp-1.a_b", "X"])
+def test_keys_parse_ids_back(run):
+    k = p.keys(run)
+    for rid in (0, 7, 123456):
+        for key, kind in (
+            (k.sense(rid), "sense"),
+            (k.cmd(rid), "cmd"),
+            (k.robot_control(rid), "robot_control"),
+            (k.alive_robot(rid), "alive_robot"),
+        ):
+            assert key.startswith(f"hmpcc/{run}/")
+            assert p.parse_robot_id(key) == rid
+            assert p.parse_robot_id(key, run=run) == rid
+            assert p.parse_robot_id(key, run=run + "x") is None
+            assert p.key_kind(key) == kind
+            zenoh.KeyExpr(key)  # a valid concrete key expression
+    for key, kind in (
+        (k.state, "state"),
+        (k.metrics, "metrics"),
+        (k.map, "map"),
+        (k.join, "join"),
+        (k.world_control, "world_control"),
+        (k.alive_world, "alive_world"),
+    ):
+        assert p.parse_robot_id(key) is None and p.key_kind(key) == kind
+    assert k.sense(3) == f"hmpcc/{run}/robot/3/sense"
+    assert k.alive_robot(3) == f"hmpcc/{run}/alive/robot/3"
+    assert k.world_control == f"hmpcc/{run}/world/control"
+
+
+def test_wildcards_match_what_they_should():
+    k, other = p.keys("a"), p.keys("b")
+    cmd_any, alive_any, everything = (
+        zenoh.KeyExpr(x) for x in (k.cmd_any, k.alive_robot_any, k.all)
+    )
+    assert cmd_any.includes(k.cmd(5)) and cmd_any.includes(k.cmd(0))
+    assert not cmd_any.includes(k.sense(5)) and not cmd_any.includes(other.cmd(5))
+    assert alive_any.includes(k.alive_robot(2)) and not alive_any.includes(k.alive_world)
+    for key in (k.sense(1), k.cmd(1), k.state, k.join, k.alive_world, k.alive_robot(9)):
+        assert everything.includes(key) and not zenoh.KeyExpr(other.all).includes(key)
+    assert p.parse_robot_id(k.cmd_any) is None and p.key_kind(k.cmd_any) is None
+
+
+def test_bad_keys_and_ids():
+    for key in (
+        "hmpcc/default/robot/07/cmd",
+        "hmpcc/default/robot/-1/cmd",
+        "hmpcc/default/robot/x/cmd",
+        "hmpcc/default/robot/1/other",
+        "other/default/robot/1/cmd",
+        "hmpcc/default/robot/1/cmd/extra",
+        "hmpcc/default/robot//cmd",
+        "hmpcc/default/robot/+1/cmd",
+        "hmpcc/default",
+        "hmpcc/default/alive/robot/1/x",
+        "hmpcc/default/robot/99999999999999999999/cmd",
+        "hmpcc/a b/robot/1/cmd",
+        "",
+    ):
+        assert p.parse_robot_id(key) is None, key
+        assert p.key_kind(key) is None, key
+    for run in ("", "a/b", "a*", "a b", "$x", "x" * 65, 3):
+        with pytest.raises(ValueError):
+            p.keys(run)
+    for rid in (-1, True, 1.0, "1", None):
+        with pytest.raises(ValueError):
+            p.keys().sense(rid)
+    assert p.keys().cmd(np.int64(4)) == "hmpcc/default/robot/4/cmd"
+
+
+# -- decode_any --------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(("name", "msg"), MESSAGES, ids=[n for n, _ in MESSAGES])
+def test_decode_any_is_readable(name, msg):
+    kind, d = p.decode_any(KEY_OF[type(msg)], p.encode(msg))
+    assert kind == msgpack.unpackb(p.encode(msg))["type"]
+    line = json.dumps(d)  # plain values only
+    assert "\n" not in line
+    assert json.loads(line.replace("Infinity", "1e999")) == json.loads(
+        json.dumps(p.readable(_canonical(msg))).replace("Infinity", "1e999")
+    )
+    if isinstance(msg, Command):
+        assert d["u"] == msg.u.tolist() and d["stats"]["qp_iterations"] == msg.stats.qp_iterations
+
+
+def test_decode_any_checks_the_key():
+    assert p.decode_any(K.alive_robot(3), b"") == ("alive", {"robot": 3})
+    assert p.decode_any(K.alive_world, b"") == ("alive", {"world": True})
+    with pytest.raises(p.ProtocolError, match="wrong message type"):
+        p.decode_any(K.cmd(1), p.encode(dict(MESSAGES)["sense"]))
+    with pytest.raises(p.ProtocolError, match="unknown key"):
+        p.decode_any("hmpcc/t1/robot/1/secret", p.encode(dict(MESSAGES)["sense"]))
+    assert p.decode_any(K.robot_control(2), p.encode(p.Control("leave")))[1] == {
+        "op": "leave",
+        "robot": None,
+    }
+
+
+# -- DropCounter -------------------------------------------------------------------------------
+
+
+def test_drop_counter_counts_and_logs_once_per_n(caplog):
+    log = logging.getLogger("test.drops")
+    drops = p.DropCounter(log, every=100)
+    err = None
+    try:
+        p.decode_command(b"\xc1")
+    except p.ProtocolError as e:
+        err = e
+    with caplog.at_level(logging.WARNING, logger="test.drops"):
+        for _ in range(250):
+            drops.drop(err, "hmpcc/x/robot/1/cmd")
+        for _ in range(3):
+            drops.drop("late")
+    assert drops.counts == {"not msgpack": 250, "late": 3}
+    assert drops.total == 253
+    messages = [r.getMessage() for r in caplog.records if r.name == "test.drops"]
+    assert sum("not msgpack" in m for m in messages) == 3  # the 1st, 101st and 201st
+    assert sum("late" in m for m in messages) == 1
+    with pytest.raises(ValueError):
+        p.DropCounter(every=0)
+
+
+def test_drop_counter_is_thread_safe():
+    drops = p.DropCounter(logging.getLogger("test.drops.threads"), every=10**9)
+    threads = [
+        threading.Thread(target=lambda: [drops.drop("r") for _ in range(2000)]) for _ in range(4)
+    ]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert drops.counts == {"r": 8000}
+
+
+# -- the import rule ---------------------------------------------------------------------------
+
+
+def _imports(path: Path) -> set[str]:
+    tree = ast.parse(path.read_text(), filename=str(path))
+    names = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            names.update(a.name.split(".")[0] for a in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            names.add(node.module.split(".")[0])
+    return names
+
+
+def test_only_the_protocol_module_imports_msgpack():
+    sources = [
+        *ROOT.glob("world/**/*.py"),
+        *ROOT.glob("agents/**/*.py"),
+        *ROOT.glob("hmpcc_launch/**/*.py"),
+        *ROOT.glob("launch.py"),
+    ]
+    offenders = [
+        str(s.relative_to(ROOT))
+        for s in sources
+        if "msgpack" in _imports(s) and s.name != "protocol.py"
+    ]
+    assert offenders == []
+    assert "zenoh" not in _imports(ROOT / "world" / "protocol.py")
+    assert "msgpack" not in _imports(ROOT / "world" / "zenoh_io.py")

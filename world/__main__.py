@@ -1,0 +1,73 @@
+"""`python -m world SCENARIO`: the world process of a run (ground truth, sensing, outputs)."""
+
+import os
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import logging  # noqa: E402
+import sys  # noqa: E402
+
+
+def main(source: str, out: str | None, run_id: str, realtime: bool, record_plans: bool,
+         unbounded: bool, start_timeout: float, step_timeout: float, quiet: bool, zargs) -> int:
+    from dataclasses import replace
+
+    from world.progress import Progress
+    from world.node import WorldNode, install_signal_handlers
+    from world.scenario import ScenarioError, load_scenario, resolve
+    from world.zenoh_io import config_from_args, open_session
+
+    try:
+        scenario = resolve(load_scenario(source))
+    except ScenarioError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    if unbounded:
+        scenario = replace(scenario, duration=float("inf"))
+    bar = Progress(scenario.steps if not unbounded else 0, enabled=not quiet)
+
+    def progress(step, steps, row):
+        bar.update(step, f"H {row['H']:.3f}  E {row['E']:.3f}  robots {row['robots']}")
+
+    try:
+        with open_session(config_from_args(zargs, "peer")) as session:
+            node = WorldNode(session, scenario, out, run_id, realtime=realtime,
+                             record_plans=record_plans, start_timeout=start_timeout,
+                             step_timeout=step_timeout, progress=progress)
+            install_signal_handlers(node)
+            summary = node.run()
+    except (ConnectionError, ValueError) as e:
+        print(f"world: {e}", file=sys.stderr)
+        return 1
+    bar.close()
+    if summary is None:
+        return 3
+    if out is None:
+        print(json.dumps(summary))
+    return 0
+
+
+if __name__ == "__main__":
+    from world.zenoh_io import add_zenoh_args
+
+    p = argparse.ArgumentParser(prog="python -m world", description=__doc__)
+    p.add_argument("scenario", help="built-in name or path to a (resolved) scenario TOML")
+    p.add_argument("--out", help="output folder")
+    p.add_argument("--run-id", default="default")
+    p.add_argument("--realtime", action="store_true")
+    p.add_argument("--record-plans", action="store_true")
+    p.add_argument("--unbounded", action="store_true", help="run until stopped (Ctrl-C)")
+    p.add_argument("--start-timeout", type=float, default=120.0, help="[s] wait for step 0")
+    p.add_argument("--step-timeout", type=float, default=60.0,
+                   help="[s] lockstep: wait this long for a robot's command")
+    p.add_argument("--quiet", action="store_true")
+    p.add_argument("-v", "--verbose", action="count", default=0)
+    add_zenoh_args(p)
+    a = p.parse_args()
+    logging.basicConfig(level=logging.WARNING - 10 * a.verbose,
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    sys.exit(main(a.scenario, a.out, a.run_id, a.realtime, a.record_plans, a.unbounded,
+                  a.start_timeout, a.step_timeout, a.quiet, a))

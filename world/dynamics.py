@@ -1,0 +1,323 @@
+"""Robot motion models shared by the world (which integrates them) and the robots (which plan).
+
+All three are forward-Euler discretizations of x' = f(x) + g(x) u (DESIGN §4):
+
+- ``single_integrator``:  x = [px, py],          u = [vx, vy] [m/s];     p+ = p + u dt
+- ``double_integrator``:  x = [px, py, vx, vy],  u = [ax, ay] [m/s^2];   p+ = p + v dt, v+ = v + u dt
+- ``unicycle``:           x = [px, py, theta],   u = [v, omega] [m/s, rad/s];
+  p+ = p + v [cos theta, sin theta] dt, theta+ = theta + omega dt (theta is not wrapped)
+
+Every method accepts one state ``(nx,)`` or a batch ``(..., nx)`` (one row per robot, or one row
+per horizon step), with inputs broadcast the same way.
+
+>>> import numpy as np
+>>> dyn = make_dynamics("double_integrator")
+>>> dyn.step(np.array([0.0, 0.0, 1.0, 0.0]), np.array([0.0, 1.0]), 0.1)
+array([0.1, 0. , 1. , 0.1])
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import ClassVar
+
+import numpy as np
+
+DEFAULT_INPUT_BOUND = 1.5  # [input units] symmetric default bound of every input component
+
+DYNAMICS_NAMES = ("single_integrator", "double_integrator", "unicycle")
+
+
+def _bounds(nu: int, u_min, u_max) -> tuple[np.ndarray, np.ndarray]:
+    lo = np.full(nu, -DEFAULT_INPUT_BOUND) if u_min is None else np.asarray(u_min, dtype=float)
+    hi = np.full(nu, DEFAULT_INPUT_BOUND) if u_max is None else np.asarray(u_max, dtype=float)
+    return lo, hi
+
+
+def _row(row) -> np.ndarray:
+    r = np.asarray(row, dtype=float).ravel()
+    if r.size not in (2, 3):
+        raise ValueError(f"an initial row is [x, y] or [x, y, theta], got {r.size} values")
+    return r
+
+
+def condensed(a_k, b_k, e_k) -> tuple[np.ndarray, np.ndarray]:
+    """Input-to-state map and free response of a time-varying linear model.
+
+    For x^(j+1) = A_j x^j + B_j u^j + e_j from x^0 = 0, with a_k (T, nx, nx), b_k (T, nx, nu)
+    and e_k (T, nx): x^(j+1) = sum_k G[j, :, k] u^k + free[j]. Returns ``G (T, nx, T, nu)`` and
+    ``free (T, nx)``.
+    """
+    t, nx, nu = b_k.shape
+    g = np.zeros((t, nx, t * nu))
+    free = np.empty((t, nx))
+    free[0] = e_k[0]
+    g[0, :, 0:nu] = b_k[0]
+    for j in range(1, t):
+        g[j] = a_k[j] @ g[j - 1]
+        g[j, :, j * nu : (j + 1) * nu] = b_k[j]
+        free[j] = a_k[j] @ free[j - 1] + e_k[j]
+    return g.reshape(t, nx, t, nu), free
+
+
+@dataclass(frozen=True, slots=True)
+class SingleIntegrator:
+    """p+ = p + u dt; state [px, py] [m], input [vx, vy] [m/s]."""
+
+    name: ClassVar[str] = "single_integrator"
+    nx: ClassVar[int] = 2  # state size
+    nu: ClassVar[int] = 2  # input size
+
+    def step(self, x, u, dt: float) -> np.ndarray:
+        """Next state(s): x (..., 2) [m], u (..., 2) [m/s], dt [s] -> (..., 2) [m]."""
+        return np.asarray(x, dtype=float) + np.asarray(u, dtype=float) * dt
+
+    def rollout(self, x0, us, dt: float) -> np.ndarray:
+        """States (T+1, 2) from x0 (2,) under inputs us (T, 2) [m/s]; row 0 is x0."""
+        x0 = np.asarray(x0, dtype=float)
+        steps = np.cumsum(np.asarray(us, dtype=float) * dt, axis=0)
+        return np.vstack([x0, x0 + steps])
+
+    def stopped_rollout(self, x0, steps: int, dt: float, u_min=None, u_max=None):
+        """States (T+1, 2) and inputs (T, 2) of the stopped input held for ``steps`` steps."""
+        us = np.broadcast_to(self.stopped_input(np.asarray(x0, float), u_min, u_max), (steps, 2))
+        return self.rollout(x0, us, dt), us.copy()
+
+    def linearize(self, x, u, dt: float):
+        """Discrete model x+ = A x + B u + c around (x, u) (exact: the model is linear).
+
+        Returns ``A (..., 2, 2)``, ``B (..., 2, 2)``, ``c (..., 2)``.
+        """
+        shape = np.broadcast_shapes(np.shape(x)[:-1], np.shape(u)[:-1])
+        a = np.broadcast_to(np.eye(2), (*shape, 2, 2)).copy()
+        b = np.broadcast_to(dt * np.eye(2), (*shape, 2, 2)).copy()
+        return a, b, np.zeros((*shape, 2))
+
+    def position(self, x) -> np.ndarray:
+        """Positions (..., 2) [m] of state(s) (..., nx)."""
+        return np.asarray(x, dtype=float)[..., :2]
+
+    def default_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """(u_min, u_max), each (2,) [m/s]: +-1.5 on each axis."""
+        return _bounds(self.nu, None, None)
+
+    def stopped_input(self, x, u_min=None, u_max=None, dt: float | None = None) -> np.ndarray:
+        """The safe input (..., 2): zero velocity, clipped into the bounds (default bounds)."""
+        lo, hi = _bounds(self.nu, u_min, u_max)
+        shape = np.shape(x)[:-1]
+        return np.clip(np.zeros((*shape, self.nu)), lo, hi)
+
+    def initial_state(self, row) -> np.ndarray:
+        """State (2,) from a scenario row [x, y] or [x, y, theta] (theta unused)."""
+        return _row(row)[:2].copy()
+
+    def saturate_state(self, x, v_max: float) -> np.ndarray:
+        """No velocity in the state: returns a copy of x."""
+        return np.array(x, dtype=float)
+
+
+@dataclass(frozen=True, slots=True)
+class DoubleIntegrator:
+    """p+ = p + v dt, v+ = v + u dt; state [px, py, vx, vy] [m, m/s], input [ax, ay] [m/s^2]."""
+
+    name: ClassVar[str] = "double_integrator"
+    nx: ClassVar[int] = 4  # state size
+    nu: ClassVar[int] = 2  # input size
+
+    def step(self, x, u, dt: float) -> np.ndarray:
+        """Next state(s): x (..., 4), u (..., 2) [m/s^2], dt [s] -> (..., 4)."""
+        x = np.asarray(x, dtype=float)
+        u = np.asarray(u, dtype=float)
+        p, v = x[..., :2], x[..., 2:4]
+        return np.concatenate([p + v * dt, v + u * dt], axis=-1)
+
+    def rollout(self, x0, us, dt: float) -> np.ndarray:
+        """States (T+1, 4) from x0 (4,) under accelerations us (T, 2); row 0 is x0."""
+        x0 = np.asarray(x0, dtype=float)
+        v = np.vstack([x0[2:4], x0[2:4] + np.cumsum(np.asarray(us, dtype=float) * dt, axis=0)])
+        p = np.vstack([x0[:2], x0[:2] + np.cumsum(v[:-1] * dt, axis=0)])
+        return np.hstack([p, v])
+
+    def stopped_rollout(self, x0, steps: int, dt: float, u_min=None, u_max=None):
+        """States (T+1, 4) and accelerations (T, 2) of braking toward v = 0 for ``steps`` steps."""
+        lo, hi = _bounds(self.nu, u_min, u_max)
+        x0 = np.asarray(x0, dtype=float)
+        v0 = x0[2:4]
+        if np.all(lo <= 0.0) and np.all(hi >= 0.0):  # |v| shrinks by the bound until it is 0
+            k = np.arange(steps + 1)[:, None] * dt
+            v = np.where(v0 > 0.0, np.maximum(v0 + k * lo, 0.0), np.minimum(v0 + k * hi, 0.0))
+            us = np.diff(v, axis=0) / dt
+        else:
+            v = v0.copy()
+            us = np.empty((steps, 2))
+            for k in range(steps):  # the braking input depends on the velocity it has reached
+                us[k] = np.minimum(np.maximum(-v / dt, lo), hi)
+                v = v + us[k] * dt
+        return self.rollout(x0, us, dt), us
+
+    def linearize(self, x, u, dt: float):
+        """Discrete model x+ = A x + B u + c (exact: the model is linear).
+
+        Returns ``A (..., 4, 4)``, ``B (..., 4, 2)``, ``c (..., 4)``.
+        """
+        shape = np.broadcast_shapes(np.shape(x)[:-1], np.shape(u)[:-1])
+        a0 = np.eye(4)
+        a0[0, 2] = a0[1, 3] = dt
+        b0 = np.zeros((4, 2))
+        b0[2, 0] = b0[3, 1] = dt
+        a = np.broadcast_to(a0, (*shape, 4, 4)).copy()
+        b = np.broadcast_to(b0, (*shape, 4, 2)).copy()
+        return a, b, np.zeros((*shape, 4))
+
+    def position(self, x) -> np.ndarray:
+        """Positions (..., 2) [m] of state(s) (..., 4)."""
+        return np.asarray(x, dtype=float)[..., :2]
+
+    def default_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """(u_min, u_max), each (2,) [m/s^2]: +-1.5 on each axis."""
+        return _bounds(self.nu, None, None)
+
+    def stopped_input(self, x, u_min=None, u_max=None, dt: float | None = None) -> np.ndarray:
+        """The braking acceleration (..., 2) toward v = 0, within the bounds.
+
+        With ``dt`` [s] it is ``clip(-v / dt, u_min, u_max)`` (stops exactly when the bounds
+        allow, never overshoots); without it, the full braking bound against each velocity
+        component (zero where that component is zero).
+        """
+        lo, hi = _bounds(self.nu, u_min, u_max)
+        v = np.asarray(x, dtype=float)[..., 2:4]
+        if dt is None:
+            brake = np.where(v > 0.0, lo, np.where(v < 0.0, hi, 0.0))
+        else:
+            brake = -v / dt
+        return np.clip(brake, lo, hi)
+
+    def initial_state(self, row) -> np.ndarray:
+        """State (4,) at rest from a scenario row [x, y] or [x, y, theta] (theta unused)."""
+        r = _row(row)
+        return np.array([r[0], r[1], 0.0, 0.0])
+
+    def saturate_state(self, x, v_max: float) -> np.ndarray:
+        """Copy of x (..., 4) with each velocity component clamped to [-v_max, v_max] [m/s]."""
+        out = np.array(x, dtype=float)
+        out[..., 2:4] = np.clip(out[..., 2:4], -v_max, v_max)
+        return out
+
+
+@dataclass(frozen=True, slots=True)
+class Unicycle:
+    """p+ = p + v [cos th, sin th] dt, th+ = th + w dt; x = [px, py, th], u = [v, w]."""
+
+    name: ClassVar[str] = "unicycle"
+    nx: ClassVar[int] = 3  # state size
+    nu: ClassVar[int] = 2  # input size
+
+    def step(self, x, u, dt: float) -> np.ndarray:
+        """Next state(s): x (..., 3) [m, m, rad], u (..., 2) [m/s, rad/s], dt [s]."""
+        x = np.asarray(x, dtype=float)
+        u = np.asarray(u, dtype=float)
+        th, v, w = x[..., 2], u[..., 0], u[..., 1]
+        return np.stack(
+            [x[..., 0] + v * np.cos(th) * dt, x[..., 1] + v * np.sin(th) * dt, th + w * dt],
+            axis=-1,
+        )
+
+    def rollout(self, x0, us, dt: float) -> np.ndarray:
+        """States (T+1, 3) from x0 (3,) under inputs us (T, 2) [m/s, rad/s]; row 0 is x0."""
+        x0 = np.asarray(x0, dtype=float)
+        us = np.asarray(us, dtype=float)
+        out = np.empty((len(us) + 1, 3))
+        out[0] = x0
+        out[1:, 2] = x0[2] + np.cumsum(us[:, 1] * dt)
+        th = out[:-1, 2]  # the heading each input acts at
+        out[1:, 0] = x0[0] + np.cumsum(us[:, 0] * np.cos(th) * dt)
+        out[1:, 1] = x0[1] + np.cumsum(us[:, 0] * np.sin(th) * dt)
+        return out
+
+    def stopped_rollout(self, x0, steps: int, dt: float, u_min=None, u_max=None):
+        """States (T+1, 3) and inputs (T, 2) of the stopped input held for ``steps`` steps."""
+        us = np.broadcast_to(self.stopped_input(np.asarray(x0, float), u_min, u_max), (steps, 2))
+        return self.rollout(x0, us, dt), us.copy()
+
+    def linearize(self, x, u, dt: float):
+        """First-order model x+ ~= A x + B u + c around (x, u), exact at (x, u).
+
+        Returns ``A (..., 3, 3)``, ``B (..., 3, 2)``, ``c (..., 3)``.
+        """
+        x = np.asarray(x, dtype=float)
+        u = np.asarray(u, dtype=float)
+        shape = np.broadcast_shapes(x.shape[:-1], u.shape[:-1])
+        th, v = x[..., 2], u[..., 0]
+        vc, vs = v * np.cos(th) * dt, v * np.sin(th) * dt
+        a = np.zeros((*shape, 3, 3))
+        a[..., 0, 0] = a[..., 1, 1] = a[..., 2, 2] = 1.0
+        a[..., 0, 2] = -vs
+        a[..., 1, 2] = vc
+        b = np.zeros((*shape, 3, 2))
+        b[..., 0, 0] = np.cos(th) * dt
+        b[..., 1, 0] = np.sin(th) * dt
+        b[..., 2, 1] = dt
+        c = np.zeros((*shape, 3))  # f(x, u) - A x - B u, in closed form
+        c[..., 0] = vs * th
+        c[..., 1] = -vc * th
+        return a, b, c
+
+    def condensed(self, a_k, b_k, e_k) -> tuple[np.ndarray, np.ndarray]:
+        """``condensed`` (module function) in closed form for this model's linearization.
+
+        With A_j = I + [alpha_j in column theta] and theta driven by omega alone,
+        G[J, p, k, v] = beta_k and G[J, p, k, omega] = dt sum_{k<j<=J} alpha_j (k <= J).
+        """
+        t = len(a_k)
+        dt = b_k[0, 2, 1]
+        alpha = a_k[:, 0:2, 2]  # (T, 2)
+        beta = b_k[:, 0:2, 0]  # (T, 2)
+        low = np.tri(t)  # [J, k] = 1 for k <= J
+        cum = np.cumsum(alpha, axis=0)  # (T, 2) sum_{j<=J} alpha_j
+        g = np.zeros((t, 3, t, 2))
+        g[:, 0:2, :, 0] = low[:, None, :] * beta.T[None]
+        g[:, 0:2, :, 1] = dt * low[:, None, :] * (cum[:, :, None] - cum.T[None])
+        g[:, 2, :, 1] = dt * low
+        free = np.empty((t, 3))
+        th = np.cumsum(e_k[:, 2])  # theta~ of the free response, after each step
+        th_before = np.concatenate([[0.0], th[:-1]])
+        free[:, 0:2] = np.cumsum(e_k[:, 0:2] + alpha * th_before[:, None], axis=0)
+        free[:, 2] = th
+        return g, free
+
+    def position(self, x) -> np.ndarray:
+        """Positions (..., 2) [m] of state(s) (..., 3)."""
+        return np.asarray(x, dtype=float)[..., :2]
+
+    def default_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """(u_min, u_max), each (2,): v in [-1.5, 1.5] [m/s], omega in [-1.5, 1.5] [rad/s]."""
+        return _bounds(self.nu, None, None)
+
+    def stopped_input(self, x, u_min=None, u_max=None, dt: float | None = None) -> np.ndarray:
+        """The safe input (..., 2): v = 0, omega = 0, clipped into the bounds."""
+        lo, hi = _bounds(self.nu, u_min, u_max)
+        shape = np.shape(x)[:-1]
+        return np.clip(np.zeros((*shape, self.nu)), lo, hi)
+
+    def initial_state(self, row) -> np.ndarray:
+        """State (3,) from a scenario row [x, y] (theta = 0) or [x, y, theta]."""
+        r = _row(row)
+        return np.array([r[0], r[1], r[2] if r.size == 3 else 0.0])
+
+    def saturate_state(self, x, v_max: float) -> np.ndarray:
+        """No velocity in the state: returns a copy of x."""
+        return np.array(x, dtype=float)
+
+
+Dynamics = SingleIntegrator | DoubleIntegrator | Unicycle
+
+
+def make_dynamics(name: str) -> Dynamics:
+    """The model called ``name`` (one of ``DYNAMICS_NAMES``); ValueError for any other."""
+    if name == "single_integrator":
+        return SingleIntegrator()
+    if name == "double_integrator":
+        return DoubleIntegrator()
+    if name == "unicycle":
+        return Unicycle()
+    raise ValueError(f"unknown dynamics {name!r}; expected one of {', '.join(DYNAMICS_NAMES)}")

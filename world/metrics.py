@@ -1,0 +1,142 @@
+"""Coverage metrics and failures, computed by the world from ground truth (DESIGN §7).
+
+H   = -Σ_i ∫_{V_i} ‖q − p_i‖² φ          over the unlimited Voronoi partition of Q_free
+H^r = -Σ_i ∫_{V_i} min(‖q − p_i‖², r²) φ  (the limited-range function, r = R/2)
+E   = Σ_i ∫_{V_i^r} φ / ∫_{Q_free} φ       over the limited cells
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from world.density import Density
+from world.geometry import Environment, limited_voronoi_cell, voronoi_partition
+from world.quadrature import moments
+
+# [m] a D_s intrusion is judged with the solver's tolerance (DESIGN §7, §9)
+SAFETY_TOLERANCE = 1e-3
+
+
+@dataclass(frozen=True, slots=True)
+class Coverage:
+    H: float
+    E: float
+    Hr: float
+
+
+def _spread(first, second, mass, p):
+    """∫ ‖q − p‖² φ from the moments of a cell."""
+    return second - 2.0 * float(np.dot(p, first)) + float(np.dot(p, p)) * mass
+
+
+class CoverageMetrics:
+    """H, H^r and E of robot positions in one environment and density."""
+
+    def __init__(self, env: Environment, density: Density, sensing_range: float):
+        self.env = env
+        self.density = density
+        self.r = 0.5 * sensing_range
+        self.total_mass = moments(env.free, density)[0]
+
+    def __call__(self, positions: np.ndarray) -> Coverage:
+        """positions: (N, 2) [m] of the live robots."""
+        positions = np.asarray(positions, float).reshape(-1, 2)
+        if len(positions) == 0 or self.total_mass <= 0.0:
+            return Coverage(H=0.0, E=0.0, Hr=0.0)
+        H = Hr = covered = 0.0
+        cells = voronoi_partition(positions, self.env.free)
+        for i, (p, cell) in enumerate(zip(positions, cells, strict=True)):
+            mass, first, second = moments(cell, self.density)
+            d = np.hypot(*(positions - p).T)
+            near = (d <= 2.0 * self.r) & (np.arange(len(positions)) != i)
+            lim = limited_voronoi_cell(p, positions[near], self.r, self.env.free)
+            lmass, lfirst, lsecond = moments(lim, self.density)
+            spread = _spread(first, second, mass, p)
+            H -= spread
+            Hr -= _spread(lfirst, lsecond, lmass, p) + self.r**2 * max(mass - lmass, 0.0)
+            covered += lmass
+        return Coverage(H=H, E=covered / self.total_mass, Hr=Hr)
+
+
+@dataclass(frozen=True, slots=True)
+class Failure:
+    step: int
+    robot: int
+    kind: str  # obstacle | human | robot | boundary
+    other: int  # the human's or robot's id, -1 for obstacles and the boundary
+
+
+class SafetyMonitor:
+    """Minimum distances and failure events over a run (judged on robot centres every step).
+
+    A failure is recorded when a contact begins (not again at every step while it lasts).
+    """
+
+    def __init__(self, env: Environment, robot_radius: float, human_radius: float,
+                 safety_distance: float):
+        self.env = env
+        self.robot_radius = robot_radius
+        self.human_radius = human_radius
+        self.safety_distance = safety_distance
+        self.min_robot_human = np.inf
+        self.min_robot_obstacle = np.inf
+        self.min_robot_robot = np.inf
+        self.failures: list[Failure] = []
+        self._contacts: set[tuple[int, str, int]] = set()
+
+    def check(self, step: int, robot_ids, robot_xy, human_ids, human_xy) -> dict:
+        """Update with one step; returns this step's minimum distances [m] (inf if none)."""
+        robot_xy = np.asarray(robot_xy, float).reshape(-1, 2)
+        human_xy = np.asarray(human_xy, float).reshape(-1, 2)
+        contacts: set[tuple[int, str, int]] = set()
+        d_obs = self.env.obstacle_distance(robot_xy) if len(robot_xy) else np.zeros(0)
+        if len(robot_xy):
+            inside = self.env.inside_boundary(robot_xy)
+        else:
+            inside = np.zeros(0, bool)
+        d_rh = np.hypot(*(robot_xy[:, None] - human_xy[None]).transpose(2, 0, 1))
+        d_rr = np.hypot(*(robot_xy[:, None] - robot_xy[None]).transpose(2, 0, 1))
+        d_rr[np.diag_indices(len(robot_xy))] = np.inf
+        for i, rid in enumerate(robot_ids):
+            if d_obs[i] < self.robot_radius:
+                contacts.add((int(rid), "obstacle", -1))
+            if not inside[i]:
+                contacts.add((int(rid), "boundary", -1))
+            for j in np.flatnonzero(d_rh[i] < self.robot_radius + self.human_radius):
+                contacts.add((int(rid), "human", int(human_ids[j])))
+            for j in np.flatnonzero(d_rr[i] < 2.0 * self.robot_radius):
+                contacts.add((int(rid), "robot", int(robot_ids[j])))
+        for c in sorted(contacts - self._contacts):
+            self.failures.append(Failure(step, *c))
+        self._contacts = contacts
+        now = {
+            "robot_human": float(d_rh.min()) if d_rh.size else np.inf,
+            "robot_obstacle": float(d_obs.min()) if d_obs.size else np.inf,
+            "robot_robot": float(d_rr.min()) if d_rr.size else np.inf,
+        }
+        self.min_robot_human = min(self.min_robot_human, now["robot_human"])
+        self.min_robot_obstacle = min(self.min_robot_obstacle, now["robot_obstacle"])
+        self.min_robot_robot = min(self.min_robot_robot, now["robot_robot"])
+        return now
+
+    @property
+    def success(self) -> bool:
+        return not self.failures
+
+    @property
+    def safe(self) -> bool:
+        limit = self.safety_distance - SAFETY_TOLERANCE
+        return self.success and self.min_robot_human >= limit and self.min_robot_obstacle >= limit
+
+    def min_distances(self) -> dict:
+        """Minimum centre distances of the run [m]; None where there was nothing to measure."""
+        def finite(x):
+            return float(x) if np.isfinite(x) else None
+
+        return {
+            "robot_human": finite(self.min_robot_human),
+            "robot_obstacle": finite(self.min_robot_obstacle),
+            "robot_robot": finite(self.min_robot_robot),
+        }

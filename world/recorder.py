@@ -1,0 +1,159 @@
+"""Run outputs (DESIGN §8): scenario.toml, states.csv, metrics.csv, summary.json, plans.
+
+Floats are written with repr so files read back bit-identical, and the same run always writes
+the same bytes (states.csv is the reproducibility contract between in-process and distributed).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from world.messages import Command
+from world.metrics import CoverageMetrics, SafetyMonitor
+from world.scenario import dump_scenario
+from world.sim import Simulation
+
+
+def _percentile(values, q):
+    return float(np.percentile(values, q)) if len(values) else 0.0
+
+
+class RunRecorder:
+    """Records a run step by step; `finish` writes summary.json and returns the summary."""
+
+    def __init__(self, out: str | Path | None, sim: Simulation, record_plans: bool = False):
+        self.sim = sim
+        s = sim.scenario
+        self.coverage = CoverageMetrics(sim.env, sim.density, s.robots.sensing_range)
+        self.safety = SafetyMonitor(sim.env, s.robots.radius, s.humans.radius,
+                                    s.controller.safety_distance)
+        self.step_ms: list[float] = []
+        self.per_robot: dict[int, dict] = {}
+        self.missed = 0
+        self.last_metrics: dict = {}
+        self.history: list[dict] = []
+        self.out = Path(out) if out is not None else None
+        self._files = []
+        self._plans = self._predictions = None
+        if self.out is not None:
+            self.out.mkdir(parents=True, exist_ok=True)
+            dump_scenario(s, self.out / "scenario.toml")
+            self._states = self._open("states.csv", ["step", "t", "kind", "id", "x", "y", "theta"])
+            self._metrics = self._open("metrics.csv", ["step", "t", "H", "E", "Hr", "robots",
+                                                       "min_robot_human", "min_robot_obstacle",
+                                                       "min_robot_robot"])
+            if record_plans:
+                self._plans = self._open("plans.csv", ["step", "robot", "j", "x", "y"])
+                self._predictions = self._open(
+                    "predictions.csv", ["step", "robot", "human", "j", "x", "y", "sxx", "sxy",
+                                        "syy"])
+
+    def _open(self, name, header):
+        f = open(self.out / name, "w", newline="")
+        self._files.append(f)
+        w = csv.writer(f, lineterminator="\n")
+        w.writerow(header)
+        return w
+
+    def record_state(self) -> dict:
+        """Record the current state (states.csv, metrics.csv); returns the metrics row."""
+        sim = self.sim
+        ids, states = sim.robot_arrays()
+        xy = states[:, :2]
+        cov = self.coverage(xy)
+        dmin = self.safety.check(sim.step, ids, xy, sim.crowd.ids, sim.crowd.xy)
+        row = {"step": sim.step, "t": sim.t, "H": cov.H, "E": cov.E, "Hr": cov.Hr,
+               "robots": len(ids), **{f"min_{k}": v for k, v in dmin.items()}}
+        self.last_metrics = row
+        self.history.append({"step": sim.step, "t": sim.t, "H": cov.H, "E": cov.E})
+        if self.out is not None:
+            has_heading = sim.scenario.robots.dynamics == "unicycle"
+            for rid, x in zip(ids, states, strict=True):
+                self._states.writerow([sim.step, repr(sim.t), "robot", int(rid), repr(float(x[0])),
+                                       repr(float(x[1])), repr(float(x[2]) if has_heading else 0.0)])
+            for hid, hxy, th in zip(sim.crowd.ids, sim.crowd.xy, sim.crowd.heading, strict=True):
+                self._states.writerow([sim.step, repr(sim.t), "human", int(hid),
+                                       repr(float(hxy[0])), repr(float(hxy[1])), repr(float(th))])
+            self._metrics.writerow([sim.step, repr(sim.t), repr(cov.H), repr(cov.E), repr(cov.Hr),
+                                    len(ids)] + [repr(v) if math.isfinite(v) else ""
+                                                 for v in dmin.values()])
+        return row
+
+    def record_commands(self, step: int, commands: dict[int, Command]) -> None:
+        """Solver statistics and (optionally) plans and predictions of one step's commands."""
+        for rid in sorted(commands):
+            c = commands[rid]
+            st = c.stats
+            self.step_ms.append(st.solve_ms)
+            r = self.per_robot.setdefault(rid, {"steps": 0, "fallbacks": 0, "solve_ms": [],
+                                                "iterations": 0, "slack": 0.0})
+            r["steps"] += 1
+            r["fallbacks"] += int(st.fallback)
+            r["solve_ms"].append(st.solve_ms)
+            r["iterations"] += st.iterations
+            r["slack"] += st.slack
+            if self._plans is not None:
+                for j, (x, y) in enumerate(c.plan, start=1):
+                    self._plans.writerow([step, rid, j, repr(float(x)), repr(float(y))])
+                for h, hid in enumerate(c.prediction_ids):
+                    for j in range(c.prediction_means.shape[1]):
+                        m, S = c.prediction_means[h, j], c.prediction_covs[h, j]
+                        self._predictions.writerow([step, rid, int(hid), j + 1, repr(float(m[0])),
+                                                    repr(float(m[1])), repr(float(S[0, 0])),
+                                                    repr(float(S[0, 1])), repr(float(S[1, 1]))])
+
+    def summary(self, extra: dict | None = None) -> dict:
+        s = self.sim.scenario
+        fails = [{"step": f.step, "robot": f.robot, "kind": f.kind, "other": f.other}
+                 for f in self.safety.failures]
+        per_robot = {
+            str(rid): {"steps": r["steps"], "fallbacks": r["fallbacks"],
+                       "step_ms_p50": _percentile(r["solve_ms"], 50),
+                       "step_ms_p99": _percentile(r["solve_ms"], 99),
+                       "mean_iterations": r["iterations"] / max(r["steps"], 1),
+                       "slack_total": r["slack"]}
+            for rid, r in sorted(self.per_robot.items())
+        }
+        summary = {
+            "scenario": s.name,
+            "controller": s.controller.kind,
+            "seed": s.seed,
+            "steps": self.sim.step,
+            "robots": s.robots.count,
+            "humans": s.humans.count,
+            "dynamics": s.robots.dynamics,
+            "success": self.safety.success,
+            "safe": self.safety.safe,
+            "failures": fails,
+            "final": {"H": self.last_metrics.get("H"), "E": self.last_metrics.get("E"),
+                      "Hr": self.last_metrics.get("Hr")},
+            "min_distances": self.safety.min_distances(),
+            "solver": {
+                "step_ms_p50": _percentile(self.step_ms, 50),
+                "step_ms_p99": _percentile(self.step_ms, 99),
+                "step_ms_max": float(max(self.step_ms)) if self.step_ms else 0.0,
+                "fallbacks": sum(r["fallbacks"] for r in self.per_robot.values()),
+                "missed_commands": self.missed,
+                "per_robot": per_robot,
+            },
+        }
+        if extra:
+            summary.update(extra)
+        return summary
+
+    def finish(self, extra: dict | None = None) -> dict:
+        """Close the CSV files, write summary.json, return the summary."""
+        summary = self.summary(extra)
+        for f in self._files:
+            f.close()
+        self._files = []
+        if self.out is not None:
+            with open(self.out / "summary.json", "w") as f:
+                json.dump(summary, f, indent=2, sort_keys=False)
+                f.write("\n")
+        return summary
