@@ -76,7 +76,7 @@ OSQP_DEFAULTS = {
     "eps_abs": 1e-3,  # rows are in metres: ~1 mm, inside obstacle_margin
     "eps_rel": 1e-3,
     "check_dualgap": False,  # the classic residual criterion (fewer iterations here)
-    "max_iter": 4000,
+    "max_iter": 1000,  # then the iterate is checked against the rows (see solve)
     "polishing": False,
     "adaptive_rho": 1,  # iteration-based rho adaptation: nothing depends on the wall clock
     "adaptive_rho_interval": 25,
@@ -84,6 +84,13 @@ OSQP_DEFAULTS = {
 }
 
 _SOLVED = int(osqp.SolverStatus.OSQP_SOLVED)
+_USABLE = (  # statuses whose iterate may be checked and used
+    _SOLVED,
+    int(osqp.SolverStatus.OSQP_SOLVED_INACCURATE),
+    int(osqp.SolverStatus.OSQP_MAX_ITER_REACHED),
+)
+HARD_ROW_TOL = 5e-3  # [m] an unconverged iterate must meet the hard rows to this (< margin)
+CHANCE_ROW_TOL = 2e-2  # [m] ... and the chance rows to this
 
 
 @dataclass(frozen=True, slots=True)
@@ -315,7 +322,9 @@ class HmpccMpc:
         if cfg.coverage_scale not in ("mass", "none"):
             raise ValueError(f"controller.coverage_scale must be mass | none: {cfg.coverage_scale}")
         if cfg.robot_avoidance not in ("bvc", "none"):
-            raise ValueError(f"controller.robot_avoidance must be bvc | none: {cfg.robot_avoidance}")
+            raise ValueError(
+                f"controller.robot_avoidance must be bvc | none: {cfg.robot_avoidance}"
+            )
         if cfg.sqp_iterations < 1:
             raise ValueError(f"controller.sqp_iterations must be >= 1, got {cfg.sqp_iterations}")
         if min(cfg.max_obstacles, cfg.max_humans, cfg.max_neighbors) < 0:
@@ -515,8 +524,9 @@ class HmpccMpc:
             )
         data = (x0, centroid, circles, neighbors, means, covs, *pieces)
         if not all(np.all(np.isfinite(d)) for d in data) or not np.isfinite(mass):
-            return self._fallback(x0, pieces, circles, neighbors, "non-finite input", 0, 0,
-                                  timings, t_start)
+            return self._fallback(
+                x0, pieces, circles, neighbors, "non-finite input", 0, 0, timings, t_start
+            )
 
         ts = time.perf_counter()
         ctx = self._prepare(x0, pieces, circles, neighbors, means, covs)
@@ -560,27 +570,66 @@ class HmpccMpc:
             timings["solve"] += 1e3 * (tw - tv)
             qp_iter += int(res.info.iter)
             z = np.array(res.x)
-            if res.info.status_val != _SOLVED or not np.all(np.isfinite(z)):
+            code = res.info.status_val
+            ok = np.all(np.isfinite(z)) and code in _USABLE
+            if ok:
+                u_new = self._clean_inputs(x0, z[self._iu])
+                x_new = self.dynamics.rollout(x0, u_new, self.dt)
+                zeta = np.maximum(z[self._idl], 0.0)
+                if code != _SOLVED:  # an unconverged iterate is used only if it meets the rows
+                    ok = self._iterate_ok(a_data, lo, hi, x0, x_new, u_new, z[self._idl])
+            if not ok:
                 status = res.info.status if best is None else f"solved; then {res.info.status}"
                 log.debug("SQP iteration %d: %s", it, res.info.status)
                 break
-            status = res.info.status
-            u_new = np.clip(z[self._iu], self.u_min, self.u_max)
-            x_new = self.dynamics.rollout(x0, u_new, self.dt)
-            zeta = np.maximum(z[self._idl], 0.0)
+            status = res.info.status if code == _SOLVED else f"{res.info.status} (accepted)"
             best = (u_new, x_new, zeta, zeta * self._zeta + forced, np.array(res.y))
             move = np.max(np.abs(x_new[1:, :2] - x_bar[1:, :2]))
             u_bar, x_bar = u_new, x_new
-            if move < self.config.sqp_tolerance:
+            if move < self.config.sqp_tolerance or code != _SOLVED:
                 break
 
         if best is None:
-            return self._fallback(x0, pieces, circles, neighbors, status, it, qp_iter, timings,
-                                  t_start)
+            return self._fallback(
+                x0, pieces, circles, neighbors, status, it, qp_iter, timings, t_start
+            )
         u_plan, x_plan, zeta, slack, y = best
         self._prev = {"u": u_plan, "states": x_plan, "zeta": zeta, "y": y}
         timings["total"] = 1e3 * (time.perf_counter() - t_start)
         return Plan(True, u_plan, x_plan, it, qp_iter, status, False, slack, timings)
+
+    def _clean_inputs(self, x0: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """Inputs (T, nu) clipped into the bounds and, for the double integrator, into the
+        velocity limits along the rollout (the QP meets them only to its tolerance)."""
+        u = np.clip(u, self.u_min, self.u_max)
+        if not self._has_vel:
+            return u
+        vmax, dt = self.v_max, self.dt
+        v = x0[2:4] + dt * np.cumsum(u, axis=0)
+        if np.all(np.abs(v) <= vmax):
+            return u
+        vx, vy = float(x0[2]), float(x0[3])
+        lo0, lo1 = float(self.u_min[0]), float(self.u_min[1])
+        hi0, hi1 = float(self.u_max[0]), float(self.u_max[1])
+        for k in range(len(u)):  # sequential: each limit depends on the velocity reached
+            for i, vel, lo_i, hi_i in ((0, vx, lo0, hi0), (1, vy, lo1, hi1)):
+                low, high = max(lo_i, (-vmax - vel) / dt), min(hi_i, (vmax - vel) / dt)
+                if low > high:  # beyond the limit already: brake as hard as allowed
+                    low = high = min(max(-vel / dt, lo_i), hi_i)
+                u[k, i] = min(max(u[k, i], low), high)
+            vx, vy = vx + u[k, 0] * dt, vy + u[k, 1] * dt
+        return u
+
+    def _iterate_ok(self, a_data, lo, hi, x0, states, u, zeta) -> bool:
+        """True if a plan (its rollout, inputs and zeta) meets the QP's inequality rows."""
+        z = np.concatenate([(states[1:] - x0).ravel(), u.ravel(), zeta])
+        a = sp.csc_matrix((a_data, self._a_ind, self._a_ptr), shape=(self._m, self._n))
+        r = a @ z
+        viol = np.maximum(lo - r, r - hi)
+        rows = self._rows
+        hard = [rows[k].ravel() for k in ("bnd", "obs", "nbr", "vel") if k in rows]
+        hard_ok = not hard or np.max(viol[np.concatenate(hard)], initial=0.0) <= HARD_ROW_TOL
+        return bool(hard_ok and np.max(viol[rows["hum"].ravel()], initial=0.0) <= CHANCE_ROW_TOL)
 
     # ------------------------------------------------------------------ per solve
     def _guess(self, x0: np.ndarray):
@@ -647,11 +696,30 @@ class HmpccMpc:
             fbx = np.where(fbn > DIRECTION_EPS, fb[..., 0], 1.0)
             fby = np.where(fbn > DIRECTION_EPS, fb[..., 1], 0.0)
             ctx["humans"] = (
-                mu[..., 0], mu[..., 1], s11 / det, -s01 / det, s00 / det, kappa,
-                kappa > KAPPA_MIN, fbx, fby, len(keep),
+                mu[..., 0],
+                mu[..., 1],
+                s11 / det,
+                -s01 / det,
+                s00 / det,
+                kappa,
+                kappa > KAPPA_MIN,
+                fbx,
+                fby,
+                len(keep),
             )
 
         ctx["relinearize"] = not self._linear or ctx["n_obs"] > 0 or "humans" in ctx
+        if ctx["n_obs"]:
+            # Rows to relax: those where the true stopped trajectory is closer than
+            # D_s + margin (only a truly violated distance counts; a linearized half-plane that
+            # stopping merely lies behind, the plan rounding a corner, stays exact). A relaxed
+            # row is the stopped point's own supporting half-plane, asking for no less distance
+            # than stopping keeps.
+            xs, _ = self.dynamics.stopped_rollout(x0, t, self.dt, self.u_min, self.u_max)
+            snx, sny, soff = self._obstacle_halfplanes(xs[1:, 0], xs[1:, 1], ctx)
+            gap = snx * xs[1:, 0:1] + sny * xs[1:, 1:2] - soff  # (T, O') signed distance [m]
+            relax = gap < cfg.safety_distance + cfg.obstacle_margin
+            ctx["obs_stop"] = (relax, snx, sny, soff) if np.any(relax) else None
         ctx["hb"] = self._bnd_b - self._bnd_n @ p0  # centred boundary offsets (K,)
         a = self._a_template.copy()
         if "nbr" in ctx:
@@ -710,12 +778,19 @@ class HmpccMpc:
         n_obs = ctx["n_obs"]
         if n_obs:
             nx_, ny_, off = self._obstacle_halfplanes(x_bar[1:, 0], x_bar[1:, 1], ctx)
+            if ctx["obs_stop"] is not None:
+                relax, snx, sny, soff = ctx["obs_stop"]
+                nx_, ny_, off = (
+                    np.where(relax, q, r) for q, r in ((snx, nx_), (sny, ny_), (soff, off))
+                )
             vals = np.zeros((t, self._n_obs, 2))
             vals[:, :n_obs, 0], vals[:, :n_obs, 1] = nx_, ny_
             a[self._pos_obs] = vals
             need = off + (cfg.safety_distance + cfg.obstacle_margin) - nx_ * p0[0] - ny_ * p0[1]
-            have = nx_ * stop[:, 0:1] + ny_ * stop[:, 1:2]
-            lo[rows["obs"][:, :n_obs]] = np.minimum(need, have)
+            if ctx["obs_stop"] is not None:
+                have = nx_ * stop[:, 0:1] + ny_ * stop[:, 1:2]
+                need = np.where(relax, np.minimum(need, have), need)
+            lo[rows["obs"][:, :n_obs]] = need
 
         forced = np.zeros(t)
         if "humans" in ctx:
@@ -725,8 +800,10 @@ class HmpccMpc:
             here = ghx * (x_bar[1:, 0:1] - p0[0]) + ghy * (x_bar[1:, 1:2] - p0[1])
             if np.any(active & (here < rhs + REACH_MARGIN)):
                 # the best value of each row the inputs can reach (box bounds, linear model)
-                cu = (ghx[:, :, None, None] * g_map[:, None, 0]
-                      + ghy[:, :, None, None] * g_map[:, None, 1])
+                cu = (
+                    ghx[:, :, None, None] * g_map[:, None, 0]
+                    + ghy[:, :, None, None] * g_map[:, None, 1]
+                )
                 best = ghx * free[:, None, 0] + ghy * free[:, None, 1]
                 best += np.sum(np.maximum(cu * self.u_min, cu * self.u_max), axis=(2, 3))
                 reach = np.minimum(rhs, best - REACH_MARGIN)
@@ -768,8 +845,11 @@ class HmpccMpc:
             r = np.hypot(dx, dy)
             fb = ctx["p0"] - circ[:, :2]  # fallback direction: from the centre to p_0
             fr = np.hypot(fb[:, 0], fb[:, 1])
-            fb = np.where((fr > DIRECTION_EPS)[:, None], fb / np.maximum(fr, 1e-300)[:, None],
-                          np.array([1.0, 0.0]))
+            fb = np.where(
+                (fr > DIRECTION_EPS)[:, None],
+                fb / np.maximum(fr, 1e-300)[:, None],
+                np.array([1.0, 0.0]),
+            )
             ok = r > DIRECTION_EPS
             r = np.maximum(r, DIRECTION_EPS)
             c_x = np.where(ok, dx / r, fb[:, 0])
@@ -807,9 +887,7 @@ class HmpccMpc:
         finite = bool(np.all(np.isfinite(x0)))
         x_safe = x0 if finite else np.nan_to_num(x0, nan=0.0, posinf=0.0, neginf=0.0)
         plan_u = None
-        data_ok = finite and all(
-            np.all(np.isfinite(d)) for d in (circles, neighbors, *pieces)
-        )
+        data_ok = finite and all(np.all(np.isfinite(d)) for d in (circles, neighbors, *pieces))
         if self._prev is not None and data_ok:
             u = self._shifted(self._prev["u"], self._prev["states"])
             states = self.dynamics.rollout(x0, u, self.dt)
@@ -827,8 +905,17 @@ class HmpccMpc:
             self._prev = {"u": plan_u, "states": plan_x, "zeta": zeta, "y": y}
         log.warning("MPC fallback to the %s (%s)", kind, status)
         timings["total"] = 1e3 * (time.perf_counter() - t_start)
-        return Plan(False, plan_u, plan_x, it, qp_iter, f"{status}; fallback: {kind}", True,
-                    np.zeros(self.T), timings)
+        return Plan(
+            False,
+            plan_u,
+            plan_x,
+            it,
+            qp_iter,
+            f"{status}; fallback: {kind}",
+            True,
+            np.zeros(self.T),
+            timings,
+        )
 
     def _hard_ok(self, states, pieces, circles, neighbors) -> bool:
         """True if a rollout (T+1, nx) meets the hard constraints at steps 1..T (tolerance)."""
@@ -840,7 +927,9 @@ class HmpccMpc:
             return False
         if self._has_vel and np.any(np.abs(states[1:, 2:4]) > self.v_max + tol):
             return False
-        if pieces and np.any(_support(p[:, 0], p[:, 1], _edges(pieces))[3] < cfg.safety_distance - tol):
+        if pieces and np.any(
+            _support(p[:, 0], p[:, 1], _edges(pieces))[3] < cfg.safety_distance - tol
+        ):
             return False
         if len(circles):
             dc = np.hypot(p[:, None, 0] - circles[:, 0], p[:, None, 1] - circles[:, 1])

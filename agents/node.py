@@ -78,6 +78,7 @@ def run_robot(session: zenoh.Session, run_id: str, *, at=None, realtime: bool = 
     keys = proto.keys(run_id)
     reply = join(session, keys, at, join_timeout)
     rid, spec = reply.robot, reply.spec
+    realtime = realtime or spec.realtime
     rlog = logging.getLogger(f"hmpcc.robot.{rid}")
     controller = make_controller(rid, spec)
     views = LatestView()

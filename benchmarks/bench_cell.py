@@ -18,7 +18,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import numpy as np  # noqa: E402
 
 from agents.cell import CellModel  # noqa: E402
-from world.geometry import Environment  # noqa: E402
+from world.geometry import QUAD_SEGS, Environment  # noqa: E402
 from world.messages import RobotSpec, SensedView  # noqa: E402
 from world.scenario import EnvironmentConfig  # noqa: E402
 
@@ -82,9 +82,9 @@ def _row(name: str, values: list[float]) -> str:
     return f"{name:<34s} p50 {np.percentile(v, 50):7.3f}  p99 {np.percentile(v, 99):7.3f} ms"
 
 
-def main(evaluations: int, seed: int) -> None:
+def main(evaluations: int, seed: int, quad_segs: int) -> None:
     rng = np.random.default_rng(seed)
-    model = CellModel(_spec(rng))
+    model = CellModel(_spec(rng), quad_segs=quad_segs)
     for label, cfg, near in (
         ("no obstacle", EnvironmentConfig(), False),
         ("wall cutting the cell", EnvironmentConfig(obstacles=(WALL,)), True),
@@ -100,7 +100,10 @@ def main(evaluations: int, seed: int) -> None:
             total.append(cell.cell_ms + cell.integrals_ms)
             by_k.setdefault(len(view.neighbors), []).append(total[-1])
             cut += cell.polygon.geom_type != "Polygon" or len(view.obstacles) > 0
-        print(f"{label}: {evaluations} cells, r = {R / 2} m, {cut} with sensed obstacles")
+        print(
+            f"{label}: {evaluations} cells, r = {R / 2} m, quad_segs = {model.quad_segs}, "
+            f"{cut} with sensed obstacles"
+        )
         print(_row("  cell geometry", geometry))
         print(_row("  integrals (mass, first, second)", integrals))
         print(_row("  total", total))
@@ -112,5 +115,6 @@ if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--evaluations", type=int, default=1000)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--quad-segs", type=int, default=QUAD_SEGS, help="disk segments / 4")
     args = parser.parse_args()
-    main(args.evaluations, args.seed)
+    main(args.evaluations, args.seed, args.quad_segs)

@@ -12,6 +12,7 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from collections import defaultdict
@@ -39,18 +40,24 @@ def _endpoints(args) -> list[str]:
 def cmd_add(args) -> int:
     from hmpcc_launch.distributed import ROOT, child_env, robot_command
 
-    cmd = robot_command(args.run_id, _endpoints(args), args.config, args.realtime, args.at,
+    cmd = robot_command(args.run_id, _endpoints(args), args.config, False, args.at,
                         announce=True, verbose=args.verbose)
-    # the robot outlives this command: its own session, stdin closed, stdout only for the id
-    p = subprocess.Popen(cmd, cwd=ROOT, env=child_env(), stdin=subprocess.DEVNULL,
-                         stdout=subprocess.PIPE, text=True, start_new_session=True)
+    # The robot outlives this command: its own process group, stdin closed, stdout only for the
+    # id, its log in a file (holding our stderr open would keep a caller waiting for EOF).
+    log_path = args.log or os.path.join(tempfile.gettempdir(),
+                                        f"hmpcc-{args.run_id}-robot-{time.time_ns()}.log")
+    with open(log_path, "ab") as log:
+        p = subprocess.Popen(cmd, cwd=ROOT, env=child_env(), stdin=subprocess.DEVNULL,
+                             stdout=subprocess.PIPE, stderr=log, text=True,
+                             start_new_session=True)
     line = p.stdout.readline().strip()  # "joined robot <id> pid <pid>", or EOF on failure
     p.stdout.close()
     if not line.startswith("joined robot"):
         code = p.wait()
-        print(f"error: the robot did not join (exit code {code})", file=sys.stderr)
+        print(f"error: the robot did not join (exit code {code}); its log: {log_path}",
+              file=sys.stderr)
         return 1
-    print(line)
+    print(f"{line} log {log_path}")
     return 0
 
 
@@ -98,8 +105,9 @@ def cmd_list(args) -> int:
         robots = sorted(r for r in (proto.parse_robot_id(k) for k in alive) if r is not None)
         step = f"step {ws.step}, t = {ws.t:.1f} s" if ws else "waiting for step 0"
         print(f"world  run {args.run_id!r}  {step}")
-        solve = dict(zip(ws.robot_ids.tolist(), ws.solve_ms.tolist(), strict=True)) \
-            if ws is not None and getattr(ws, "solve_ms", None) is not None else {}
+        solve = {} if ws is None else {
+            r: ms for r, ms in zip(ws.robot_ids.tolist(), ws.solve_ms.tolist(), strict=True)
+            if ms >= 0}
         for r in robots:
             pose = ""
             if ws is not None and r in ws.robot_ids:
@@ -206,7 +214,7 @@ def add_tool_parsers(sub) -> None:
     p = tool("add", "start a robot process that joins the live run", cmd_add)
     p.add_argument("--at", type=float, nargs="+", metavar="X Y [THETA]",
                    help="start pose (default: the next scenario slot, or a free pose)")
-    p.add_argument("--realtime", action="store_true", help="the run ticks in real time")
+    p.add_argument("--log", help="the robot's log file (default: one in the temp folder)")
     p = tool("kill", "make robot ID leave the live run", cmd_kill)
     p.add_argument("id", type=int)
     p.add_argument("--hard", action="store_true", help="kill it abruptly (as a crash)")

@@ -7,6 +7,7 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -29,9 +30,34 @@ def launch(*args, timeout=300, **kw) -> subprocess.CompletedProcess:
                           text=True, cwd=ROOT, timeout=timeout, **kw)
 
 
-def launch_bg(*args, **kw) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, LAUNCH, *map(str, args)], cwd=ROOT,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
+class Background:
+    """A launch.py process whose output goes to files (a pipe nobody reads would fill up and
+    block the world and robots that inherit it)."""
+
+    def __init__(self, args, **kw):
+        self._out = tempfile.TemporaryFile()
+        self._err = tempfile.TemporaryFile()
+        self.proc = subprocess.Popen([sys.executable, LAUNCH, *map(str, args)], cwd=ROOT,
+                                     stdout=self._out, stderr=self._err, **kw)
+
+    @property
+    def returncode(self):
+        return self.proc.returncode
+
+    def poll(self):
+        return self.proc.poll()
+
+    def communicate(self, timeout=None) -> tuple[str, str]:
+        self.proc.wait(timeout)
+        out = []
+        for f in (self._out, self._err):
+            f.seek(0)
+            out.append(f.read().decode(errors="replace"))
+        return out[0], out[1]
+
+
+def launch_bg(*args, **kw) -> Background:
+    return Background(args, **kw)
 
 
 def pids_of(pattern: str) -> list[int]:

@@ -130,14 +130,14 @@ def test_kill_9_of_the_world_stops_every_robot_and_launch_fails(tmp_path):
 
 def test_add_during_a_live_run_brings_a_robot_that_covers(tmp_path):
     run_id, port, out = "addlive", free_port(), tmp_path / "run"
-    s = small_crowd(duration=6.0, robots=2, humans=0)
+    s = small_crowd(duration=15.0, robots=2, humans=0)
     dump_scenario(s, tmp_path / "s.toml")
     p = launch_bg(*run_args(run_id, port, out, tmp_path / "s.toml", "--realtime"))
     try:
         assert wait_until(lambda: len(robot_pids(run_id)) == 2, 30)
         time.sleep(1.0)
-        r = launch("add", "--run-id", run_id, "--connect", endpoint(port), "--realtime",
-                   timeout=60)
+        r = launch("add", "--run-id", run_id, "--connect", endpoint(port), "--log",
+                   tmp_path / "added.log", timeout=60)
         assert r.returncode == 0, r.stderr
         assert r.stdout.startswith("joined robot 2")
         ls = launch("list", "--run-id", run_id, "--connect", endpoint(port), timeout=30)
@@ -149,6 +149,15 @@ def test_add_during_a_live_run_brings_a_robot_that_covers(tmp_path):
         assert echo.returncode == 0, echo.stderr
         lines = echo.stdout.strip().splitlines()
         assert len(lines) == 2 and all(" metrics {" in ln and '"H":' in ln for ln in lines)
+        hz = launch("hz", f"hmpcc/{run_id}/world/state", "--connect", endpoint(port),
+                    "--window", "2", "--windows", "1", timeout=30)
+        rate = float(hz.stdout.split(": ")[1].split(" Hz")[0])
+        assert 7.0 < rate < 13.0, hz.stdout  # real time at dt = 0.1 s
+        pids_before = set(robot_pids(run_id))
+        assert launch("kill", "1", "--run-id", run_id, "--connect", endpoint(port)).returncode == 0
+        assert launch("kill", "0", "--hard", "--run-id", run_id, "--connect",
+                      endpoint(port)).returncode == 0
+        assert wait_until(lambda: len(set(robot_pids(run_id)) & pids_before) == 1, 10)
         _, stderr = p.communicate(timeout=60)
     finally:
         kill_all(robot_pids(run_id) + world_pids(run_id))
@@ -158,7 +167,10 @@ def test_add_during_a_live_run_brings_a_robot_that_covers(tmp_path):
     xy = np.array([[float(r["x"]), float(r["y"])] for r in rows])
     assert np.hypot(*(xy[-1] - xy[0])) > 0.2  # it moved to cover its cell
     metrics = list(csv.DictReader(open(out / "metrics.csv")))
-    assert {int(m["robots"]) for m in metrics} >= {2, 3}
+    assert {int(m["robots"]) for m in metrics} == {1, 2, 3}  # joined, then two left
+    summary = json.loads((out / "summary.json").read_text())
+    assert sorted(r["robot"] for r in summary["robots_left"]) == [0, 1]
+    assert summary["success"] and summary["steps"] == s.steps
 
 
 def test_garbage_on_the_keys_is_dropped_and_counted_and_changes_nothing(tmp_path):

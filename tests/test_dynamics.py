@@ -42,12 +42,16 @@ def test_linearize_matches_finite_differences(name):
         x, u = rng.normal(size=dyn.nx), rng.normal(size=dyn.nu)
         a, b, c = dyn.linearize(x, u, DT)
         fd_a = np.column_stack(
-            [(dyn.step(x + eps * e, u, DT) - dyn.step(x - eps * e, u, DT)) / (2 * eps)
-             for e in np.eye(dyn.nx)]
+            [
+                (dyn.step(x + eps * e, u, DT) - dyn.step(x - eps * e, u, DT)) / (2 * eps)
+                for e in np.eye(dyn.nx)
+            ]
         )
         fd_b = np.column_stack(
-            [(dyn.step(x, u + eps * e, DT) - dyn.step(x, u - eps * e, DT)) / (2 * eps)
-             for e in np.eye(dyn.nu)]
+            [
+                (dyn.step(x, u + eps * e, DT) - dyn.step(x, u - eps * e, DT)) / (2 * eps)
+                for e in np.eye(dyn.nu)
+            ]
         )
         np.testing.assert_allclose(a, fd_a, atol=1e-6)
         np.testing.assert_allclose(b, fd_b, atol=1e-6)

@@ -137,6 +137,7 @@ def _messages():
         human_ids=np.array([0, 1]),
         humans=_floats(rng, (2, 2)),
         human_headings=np.array([math.pi, -0.5]),
+        solve_ms=np.array([1.25, -1.0, 3.5]),
     )
     empty_state = p.WorldState(
         step=0,
@@ -146,6 +147,7 @@ def _messages():
         human_ids=np.zeros(0, int),
         humans=np.zeros((0, 2)),
         human_headings=np.zeros(0),
+        solve_ms=np.zeros(0),
     )
     metrics = p.Metrics(
         step=12,
@@ -415,7 +417,7 @@ def _mutations(m, path=()):
             yield f"{junk!r} for {where}", {**m, name: junk}, False  # may be valid (at=None)
     if not path:
         yield "unknown field", {**m, "extra": 1}, True
-        for v in (0, 2, "1", 1.0, True, None):
+        for v in (0, p.SCHEMA_VERSION + 1, "1", float(p.SCHEMA_VERSION), True, None):
             yield f"version {v!r}", {**m, "v": v}, True
         for t in ("", "Sense", "nope", 1, None):
             yield f"type {t!r}", {**m, "type": t}, True

@@ -53,7 +53,7 @@ def test_human_motion_is_reproducible_from_the_seed():
 def test_sensing_returns_only_what_lies_within_range():
     env = Environment.from_config(MAZE)
     ids = np.array([0, 1, 2])
-    states = np.array([[-3.0, 0.0], [-3.0, 4.9], [-3.0, 5.1 - 10.0]])  # 4.9 m and 5.1 m away
+    states = np.array([[-3.0, 0.0], [-3.0, 4.9], [2.1, 0.0]])  # 4.9 m and 5.1 m away
     humans = np.array([[-3.0, 4.0], [2.5, 0.0]])  # 4 m and 5.5 m away
     v = sense(0, 3, 0.3, ids, states, np.array([10, 11]), humans, env, 5.0)
     assert list(v.neighbor_ids) == [1]

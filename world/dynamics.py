@@ -2,9 +2,10 @@
 
 All three are forward-Euler discretizations of x' = f(x) + g(x) u (DESIGN §4):
 
-- ``single_integrator``:  x = [px, py],          u = [vx, vy] [m/s];     p+ = p + u dt
-- ``double_integrator``:  x = [px, py, vx, vy],  u = [ax, ay] [m/s^2];   p+ = p + v dt, v+ = v + u dt
-- ``unicycle``:           x = [px, py, theta],   u = [v, omega] [m/s, rad/s];
+- ``single_integrator``: x = [px, py], u = [vx, vy] [m/s]; p+ = p + u dt
+- ``double_integrator``: x = [px, py, vx, vy], u = [ax, ay] [m/s^2];
+  p+ = p + v dt, v+ = v + u dt
+- ``unicycle``: x = [px, py, theta], u = [v, omega] [m/s, rad/s];
   p+ = p + v [cos theta, sin theta] dt, theta+ = theta + omega dt (theta is not wrapped)
 
 Every method accepts one state ``(nx,)`` or a batch ``(..., nx)`` (one row per robot, or one row

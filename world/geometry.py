@@ -22,15 +22,12 @@ default 32 segments per quadrant).
 
 from __future__ import annotations
 
-import logging
 from dataclasses import dataclass, field
 
 import numpy as np
 import shapely
 
 from world.scenario import EnvironmentConfig
-
-log = logging.getLogger(__name__)
 
 QUAD_SEGS = 32  # segments per quarter circle of every disk polygon (DESIGN §4: ≥ 32)
 _EPS = 1e-12  # [m] lengths below this are degenerate
@@ -184,7 +181,7 @@ def convex_pieces(polygon: shapely.Polygon) -> tuple[np.ndarray, ...]:
             joined = a[ia:] + a[:ia]  # starts at v, ends at u
             other = b[ib:] + b[:ib]  # starts at u, ends at v
             candidate = joined + other[1:-1]
-            if is_convex(verts[candidate], tol=tol):
+            if len(set(candidate)) == len(candidate) and is_convex(verts[candidate], tol=tol):
                 faces[f] = candidate
                 del faces[g]
                 merged = True
@@ -298,8 +295,9 @@ class Environment:
         boundary = shapely.orient_polygons(boundary)
         boundary_xy = _ring(boundary)
         convex = is_convex(boundary_xy, tol=1e-12 * boundary.area)
+        planes = halfplanes(boundary_xy)
         hull = shapely.orient_polygons(shapely.convex_hull(boundary))
-        hull_planes = halfplanes(_ring(hull))
+        hull_planes = planes if convex else halfplanes(_ring(hull))
         outside: tuple[np.ndarray, ...] = ()
         if not convex:
             pockets = _polygonal(shapely.difference(hull, boundary))
@@ -333,7 +331,7 @@ class Environment:
             boundary=boundary,
             boundary_xy=boundary_xy,
             boundary_convex=convex,
-            boundary_halfplanes=halfplanes(boundary_xy),
+            boundary_halfplanes=planes,
             hull_halfplanes=hull_planes,
             obstacle_pieces=pieces,
             obstacle_of_piece=np.array(owner, dtype=int),
@@ -482,7 +480,8 @@ def limited_voronoi_cell(
 ):
     """Limited-range Voronoi cell B(p, r) ∩ {closer to p than to every neighbour} ∩ region.
 
-    p: (2,) [m]; neighbors: (K, 2) [m] (those farther than 2r and those at p are ignored);
+    p: (2,) [m]; neighbors: (K, 2) [m] (those too far to cut the disk, and those at p, are
+    ignored);
     radius: r [m]; region: shapely geometry (prepare it when reused) or None for the plane.
     The disk ∩ bisector half-planes is clipped in numpy (it is convex); the one shapely
     intersection with the region happens only when the region does not contain it.
@@ -492,8 +491,7 @@ def limited_voronoi_cell(
     xy = disk_xy(p, radius, quad_segs)
     q = np.asarray(neighbors, dtype=float).reshape(-1, 2)
     if len(q):
-        dist = np.hypot(q[:, 0] - p[0], q[:, 1] - p[1])
-        q = q[(dist > _EPS) & (dist < 2.0 * radius * (1.0 + 1e-6))]
+        q = q[np.hypot(q[:, 0] - p[0], q[:, 1] - p[1]) > _EPS]  # a neighbour at p has no bisector
         xy = _clip_bisectors(xy, p, q)
     if len(xy) < 3:
         return shapely.Polygon()

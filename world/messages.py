@@ -89,3 +89,4 @@ class RobotSpec:
     u_max: np.ndarray  # (nu,)
     v_max: float  # [m/s]
     controller: dict  # the scenario's [controller] table, every field resolved
+    realtime: bool = False  # the world ticks on the wall clock (robots then watch for silence)

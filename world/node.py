@@ -8,6 +8,7 @@ simulation and time (lockstep or real time, DESIGN §3).
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import queue
@@ -53,7 +54,7 @@ class WorldNode:
         self.step_timeout = step_timeout
         self.progress = progress
         self.sim = Simulation(scenario)
-        self.spec = self.sim.spec()
+        self.spec = dataclasses.replace(self.sim.spec(), realtime=realtime)
         self.spec_bytes = proto.encode(self.spec)
         self.rec = RunRecorder(out, self.sim, record_plans=record_plans)
         self.drops = proto.DropCounter(log)
@@ -204,7 +205,8 @@ class WorldNode:
         c = self.sim.crowd
         self.session.put(self.keys.state, proto.encode(proto.WorldState(
             step=self.sim.step, t=self.sim.t, robot_ids=ids, robot_states=states,
-            human_ids=c.ids, humans=c.xy, human_headings=c.heading)))
+            human_ids=c.ids, humans=c.xy, human_headings=c.heading,
+            solve_ms=np.array([self.last_solve_ms.get(int(r), -1.0) for r in ids]))))
         mon = self.rec.safety
         fails = tuple(proto.FailureRecord(f.step, f.robot, f.kind, f.other) for f in mon.failures)
         self.session.put(self.keys.metrics, proto.encode(proto.Metrics(

@@ -40,7 +40,7 @@ import numpy as np
 
 from world.messages import Command, RobotSpec, SensedView, SolverStats
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 
 ROOT = "hmpcc"
 DEFAULT_RUN = "default"
@@ -254,6 +254,7 @@ class WorldState:
     human_ids: np.ndarray
     humans: np.ndarray
     human_headings: np.ndarray
+    solve_ms: np.ndarray | None = None  # (N,) [ms] each robot's last controller step, NaN: none
 
 
 @dataclass(frozen=True, slots=True)
@@ -622,6 +623,7 @@ def _spec_fields(spec: RobotSpec) -> dict:
         "u_min": _pack_array(spec.u_min, _F8),
         "u_max": _pack_array(spec.u_max, _F8),
         "v_max": float(spec.v_max),
+        "realtime": bool(spec.realtime),
         "controller": {str(k): _plain(v) for k, v in spec.controller.items()},
     }
 
@@ -644,6 +646,7 @@ def _read_spec(f: _Fields) -> RobotSpec:
     if len(u_min) == 0 or np.any(u_min > u_max):
         raise f.fail("u_max", "out of range", "need u_min <= u_max, nu >= 1")
     v_max = f.number("v_max", positive=True)
+    realtime = f.flag("realtime")
     controller = f.scalars("controller")
     f.done()
     return RobotSpec(
@@ -659,6 +662,7 @@ def _read_spec(f: _Fields) -> RobotSpec:
         u_max=u_max,
         v_max=v_max,
         controller=controller,
+        realtime=realtime,
     )
 
 
@@ -754,6 +758,9 @@ def encode_world_state(s: WorldState) -> bytes:
             "human_ids": _pack_array(s.human_ids, _I8),
             "humans": _pack_array(np.reshape(s.humans, (-1, 2)), _F8),
             "human_headings": _pack_array(s.human_headings, _F8),
+            "solve_ms": _pack_array(
+                np.full(len(states), -1.0) if s.solve_ms is None else s.solve_ms, _F8
+            ),
         },
     )
 
@@ -765,6 +772,7 @@ def _read_world_state(f: _Fields) -> WorldState:
     human_ids = f.ids("human_ids")
     humans = f.array("humans", (len(human_ids), 2))
     headings = f.array("human_headings", (len(human_ids),))
+    solve_ms = f.array("solve_ms", (len(robot_ids),))
     f.done()
     return WorldState(
         step=step,
@@ -774,6 +782,7 @@ def _read_world_state(f: _Fields) -> WorldState:
         human_ids=human_ids,
         humans=humans,
         human_headings=headings,
+        solve_ms=solve_ms,
     )
 
 

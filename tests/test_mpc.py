@@ -1,0 +1,303 @@
+"""HMPCC MPC on OSQP: the paper's proposition, the chance constraint, obstacles, fallbacks."""
+
+import numpy as np
+import pytest
+from scipy.stats import ncx2
+
+from agents.mpc import HmpccMpc, Plan, chance_kappa, convex_halfplanes
+from agents.prediction import HumanPredictor
+from world.dynamics import make_dynamics
+from world.scenario import ControllerConfig
+
+DT = 0.1  # [s]
+SQUARE = convex_halfplanes([[0, 0], [10, 0], [10, 10], [0, 10]])
+FAR = convex_halfplanes([[-100, -100], [100, -100], [100, 100], [-100, 100]])
+RADIUS = 0.1  # [m]
+
+
+def make(name="single_integrator", boundary=SQUARE, bounds=None, osqp_settings=None, **cfg):
+    dyn = make_dynamics(name)
+    lo, hi = dyn.default_bounds() if bounds is None else bounds
+    return HmpccMpc(
+        dyn, ControllerConfig(**cfg), DT, lo, hi, 1.5, RADIUS, boundary, osqp_settings=osqp_settings
+    )
+
+
+def box(x0, y0, x1, y1):
+    return np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]], float)
+
+
+def dist_to_box(p, b):
+    lo, hi = b.min(axis=0), b.max(axis=0)
+    return np.hypot(*np.maximum(np.maximum(lo - p, p - hi), 0.0).T)
+
+
+def isotropic_predictions(means):
+    """(H, T, 2) means with the default covariances (0.1 + 0.1 j) I."""
+    t = means.shape[1]
+    var = 0.1 + 0.1 * np.arange(1, t + 1)
+    return means, np.broadcast_to(var[:, None, None] * np.eye(2), (len(means), t, 2, 2)).copy()
+
+
+def test_proposition_1_first_input_points_at_the_centroid():
+    """Single integrator, convex, no obstacles or humans: u^0 is parallel to C - p."""
+    mpc = make(boundary=FAR, bounds=([-100.0, -100.0], [100.0, 100.0]))
+    rng = np.random.default_rng(0)
+    for _ in range(6):
+        p = rng.uniform(-5, 5, 2)
+        c = p + rng.uniform(-4, 4, 2)
+        mpc.reset()
+        plan = mpc.solve(p, c, 0.7)
+        assert plan.ok and not plan.fallback
+        d = c - p
+        cosine = plan.u[0] @ d / (np.linalg.norm(plan.u[0]) * np.linalg.norm(d))
+        assert cosine > 0.999, (c, p, plan.u[0])
+        assert np.linalg.norm(plan.states[-1] - c) < np.linalg.norm(d)  # and it gets closer
+
+
+def test_small_disk_approximation_on_its_boundary():
+    """Exact P(|xi - p| < D_s) on the boundary d_M^2 = kappa: 0.120, 0.107, 0.101 (j = 1..3)."""
+    var = 0.1 * (np.arange(1, 4) + 1)  # Sigma^j = 0.1 (j + 1) I
+    kappa = chance_kappa(var[:, None, None] * np.eye(2), alpha=0.1, safety_distance=0.5)
+    np.testing.assert_allclose(kappa, [3.6652, 2.8542, 2.2789], atol=1e-4)
+    exact = ncx2.cdf(0.5**2 / var, df=2, nc=kappa)  # |xi - p|^2 / var is non-central chi^2
+    np.testing.assert_allclose(exact, [0.120, 0.107, 0.101], atol=1e-3)
+    z = np.random.default_rng(1).standard_normal((200_000, 2))
+    for v, k, pe in zip(var, kappa, exact, strict=True):  # and by sampling
+        xi = np.sqrt(v) * z + [np.sqrt(k * v), 0.0]  # the mean at the boundary distance
+        assert np.mean(np.hypot(xi[:, 0], xi[:, 1]) < 0.5) == pytest.approx(pe, abs=3e-3)
+    # vacuous when the covariance is large (sigma > 1.118 m at alpha 0.1, D_s 0.5)
+    assert chance_kappa(1.3 * np.eye(2), 0.1, 0.5) < 0.0 < chance_kappa(1.2 * np.eye(2), 0.1, 0.5)
+
+
+Z = np.random.default_rng(2).standard_normal((200_000, 2))  # common samples, N(0, I)
+
+
+def check_plan_against_humans(plan, means, covs, alpha=0.1, ds=0.5):
+    """Monte-Carlo check of the steps j whose slack is ~0; returns min(|p^j - mu^j| - r_j).
+
+    Steps farther than 0.5 m outside the kappa-boundary are not sampled (their probability is
+    below 1e-3 at these covariances); every step nearer is, with 200k samples.
+    """
+    kappa = chance_kappa(covs, alpha, ds)  # (H, T)
+    gaps = []
+    for h in range(len(means)):
+        for j in range(means.shape[1]):
+            p = plan.states[j + 1, :2]
+            sigma = np.sqrt(covs[h, j, 0, 0])
+            gap = np.linalg.norm(p - means[h, j]) - np.sqrt(max(kappa[h, j], 0.0)) * sigma
+            gaps.append(gap)
+            if plan.slack[j] < 1e-6 and gap < 0.5:
+                xi = means[h, j] - p + sigma * Z
+                prob = np.mean(xi[:, 0] ** 2 + xi[:, 1] ** 2 < ds**2)
+                assert prob <= alpha + 0.03, (h, j, prob)
+    return min(gaps)
+
+
+def test_chance_constraint_static_human_between_robot_and_centroid():
+    mpc = make()
+    means, covs = isotropic_predictions(np.tile([3.2, 5.05], (1, 10, 1)))
+    x = np.array([2.0, 5.0])
+    closest = np.inf
+    for _ in range(12):  # closed loop: the robot drives toward C, around the human
+        plan = mpc.solve(x, [6.0, 5.0], 1.0, human_means=means, human_covs=covs)
+        assert plan.ok
+        closest = min(closest, check_plan_against_humans(plan, means, covs))
+        x = plan.states[1]
+    assert closest < 0.05  # the constraint was active: the plan went to the kappa-boundary
+    assert np.linalg.norm(x - [6.0, 5.0]) < 4.0 - 0.9  # and it did progress past the human
+
+
+@pytest.mark.parametrize("name", ["single_integrator", "unicycle"])
+def test_chance_constraint_human_walking_at_the_robot(name):
+    mpc = make(name)
+    dyn = mpc.dynamics
+    pred = HumanPredictor(horizon=10, dt=DT)
+    human = np.array([5.0, 5.1])
+    x = dyn.initial_state([2.0, 5.0, 0.0])
+    closest = np.inf
+    for step in range(14):
+        pred.observe(step, [0], human[None])
+        means, covs = pred.predict([0])
+        plan = mpc.solve(x, [7.0, 5.0], 1.0, human_means=means, human_covs=covs)
+        assert plan.ok
+        if step >= 1:  # from the second observation on, the human is predicted to walk
+            closest = min(closest, check_plan_against_humans(plan, means, covs))
+        x = dyn.step(x, plan.u[0], DT)
+        human = human + [-1.0 * DT, 0.0]  # 1 m/s straight at the robot
+    assert closest < 0.05
+
+
+@pytest.mark.parametrize("name", ["single_integrator", "double_integrator"])
+def test_box_obstacle_in_the_way(name):
+    mpc = make(name)
+    b = box(4.0, 4.7, 4.6, 5.3)
+    x = mpc.dynamics.initial_state([1.0, 5.0])
+    for _ in range(70):
+        plan = mpc.solve(x, [9.0, 5.4], 1.0, obstacles=(b,))
+        assert plan.ok
+        assert np.all(dist_to_box(plan.positions, b) >= 0.5 - 1e-2)  # D_s, after SQP
+        x = mpc.dynamics.step(x, plan.u[0], DT)
+        assert dist_to_box(x[None, :2], b)[0] >= 0.5 - 1e-2
+    assert np.linalg.norm(x[:2] - [9.0, 5.4]) < 0.5  # it went around, not stuck behind
+
+
+def test_boundary_is_never_crossed():
+    mpc = make()  # a centroid outside the square: the plan stops at the wall, less the radius
+    x = np.array([8.0, 5.0])
+    for _ in range(20):
+        plan = mpc.solve(x, [12.0, 5.0], 1.0)
+        # OSQP's tolerance is eps_abs + eps_rel |Az|_inf ~ 3e-3 m here
+        assert np.all(plan.positions[:, 0] <= 10.0 - RADIUS + 5e-3)
+        x = plan.states[1]
+    assert x[0] == pytest.approx(10.0 - RADIUS, abs=1e-2)
+
+
+def test_circle_obstacle_and_buffered_voronoi_rows():
+    mpc = make()
+    x = np.array([2.0, 2.0])
+    neighbor = np.array([4.0, 2.0])  # in the way: the bisector is x = 3
+    for _ in range(30):
+        plan = mpc.solve(x, [6.0, 2.0], 1.0, circles=[[2.0, 3.2, 0.3]], neighbors=[neighbor])
+        assert plan.ok
+        # (p_l - p_0)' p <= (p_l - p_0)'(p_0 + p_l) / 2 - radius |p_l - p_0|
+        n = (neighbor - x) / np.linalg.norm(neighbor - x)  # the row in metres
+        assert np.all(plan.positions @ n <= n @ (x + neighbor) / 2 - RADIUS + 5e-3)
+        assert np.all(np.hypot(*(plan.positions - [2.0, 3.2]).T) - 0.3 >= 0.5 - 1e-2)
+        x = plan.states[1]
+        assert np.linalg.norm(x - neighbor) >= 2 * RADIUS  # no contact, even when going round
+    assert x[0] > 2.9 - 5e-3  # it pressed on to its buffered cell (and may slip round it)
+
+
+def test_pushed_inside_the_safety_distance_is_relaxed_not_infeasible():
+    """A robot already 0.3 m from a box (D_s = 0.5) still gets a QP plan that never closes in."""
+    mpc = make()
+    b = box(4.0, 4.0, 6.0, 6.0)
+    x = np.array([3.7, 5.0])
+    d0 = dist_to_box(x[None], b)[0]
+    plan = mpc.solve(x, [5.0, 5.0], 1.0, obstacles=(b,))  # the centroid is behind the box
+    assert plan.ok and not plan.fallback
+    assert np.all(dist_to_box(plan.positions, b) >= d0 - 1e-3)
+    # and with a neighbour closer than the buffered cell allows
+    plan = mpc.solve(x, [5.0, 5.0], 1.0, neighbors=[[3.75, 5.0]])
+    assert plan.ok and not plan.fallback
+    assert np.all(plan.positions[:, 0] <= x[0] + 1e-3)
+
+
+def test_fallback_never_returns_nan():
+    mpc = make("double_integrator")
+    lo, hi = mpc.u_min, mpc.u_max
+    x = np.array([5.0, 5.0, 1.0, -0.5])
+    plan = mpc.solve(x, [np.nan, 5.0], 1.0)  # no previous plan: brake
+    assert plan.fallback and not plan.ok and "stopped" in plan.status
+    assert np.all(np.isfinite(plan.u)) and np.all(np.isfinite(plan.states))
+    assert np.all((plan.u >= lo - 1e-12) & (plan.u <= hi + 1e-12))
+    np.testing.assert_allclose(plan.u[0], [-1.5, 1.5])  # the braking acceleration
+    good = mpc.solve(x, [7.0, 5.0], 1.0)
+    assert good.ok
+    x1 = mpc.dynamics.step(x, good.u[0], DT)
+    means, covs = isotropic_predictions(np.full((1, 10, 2), np.nan))
+    plan = mpc.solve(x1, [7.0, 5.0], 1.0, human_means=means, human_covs=covs)
+    assert plan.fallback and "shifted previous plan" in plan.status
+    np.testing.assert_allclose(plan.u[:-1], good.u[1:])  # the previous plan, shifted
+    assert np.all(np.isfinite(plan.u)) and np.all(np.abs(plan.u) <= 1.5 + 1e-12)
+    # every solve's status is checked: a QP reported infeasible gives a fallback too
+    uni = make("unicycle")
+    solve = uni._osqp.solve
+
+    def infeasible(raise_error=False):
+        res = solve(raise_error=raise_error)
+        res.info.status, res.info.status_val = "primal infeasible", 3
+        return res
+
+    uni._osqp.solve = infeasible
+    plan = uni.solve([5.0, 5.0, 0.0], [8.0, 6.0], 1.0)
+    assert plan.fallback and "primal infeasible" in plan.status
+    assert np.all(plan.u == 0.0)  # no previous plan: the unicycle stops
+    # an iteration limit hit far from convergence: the iterate is checked against the rows
+    starved = make("unicycle", osqp_settings={"max_iter": 1, "check_termination": 1})
+    means, covs = isotropic_predictions(np.tile([5.6, 5.0], (1, 10, 1)))
+    plan = starved.solve([5.0, 5.0, 0.0], [8.0, 5.0], 1.0, human_means=means, human_covs=covs)
+    assert "maximum iterations" in plan.status
+    assert plan.fallback or "accepted" in plan.status
+    assert np.all(np.isfinite(plan.u)) and np.all(np.abs(plan.u) <= 1.5)
+    with pytest.raises(ValueError):  # inconsistent bounds are refused up front
+        make(bounds=([1.0, -1.5], [-1.0, 1.5]))
+    with pytest.raises(ValueError):
+        mpc.solve(x[:2], [7.0, 5.0], 1.0)
+
+
+def test_sparsity_pattern_is_fixed():
+    mpc = make("unicycle", max_obstacles=3, max_humans=2, max_neighbors=2)
+    nnz0 = mpc.nnz
+    sent = []
+    original = mpc._osqp.update
+
+    def spy(**kwargs):
+        if "Ax" in kwargs:
+            sent.append(len(kwargs["Ax"]))
+        original(**kwargs)
+
+    mpc._osqp.update = spy
+    rng = np.random.default_rng(4)
+    x = np.array([5.0, 5.0, 0.3])
+    for k in range(25):
+        n_obs, n_hum, n_nbr = k % 5, k % 4, k % 3  # more than reserved, sometimes
+        obstacles = tuple(box(*(c - 0.3), *(c + 0.3)) for c in rng.uniform(1, 9, (n_obs, 2)))
+        means, covs = isotropic_predictions(rng.uniform(1, 9, (n_hum, 1, 2)) + np.zeros((1, 10, 1)))
+        plan = mpc.solve(
+            x,
+            rng.uniform(3, 7, 2),
+            1.0,
+            obstacles,
+            rng.uniform(1, 9, (k % 2, 3)),
+            rng.uniform(1, 9, (n_nbr, 2)),
+            means,
+            covs,
+        )
+        assert np.all(np.isfinite(plan.u))
+        assert mpc.nnz == nnz0
+        x = mpc.dynamics.step(x, plan.u[0], DT)
+    assert sent and set(sent) == {nnz0[0]}
+
+
+@pytest.mark.parametrize("name", ["unicycle", "double_integrator"])
+def test_plans_move_toward_the_centroid_within_bounds(name):
+    mpc = make(name)
+    dyn = mpc.dynamics
+    x = dyn.initial_state([1.0, 1.0, 2.5])  # the unicycle starts facing away
+    c = np.array([6.0, 6.0])
+    decreasing = 0
+    for _ in range(70):
+        plan = mpc.solve(x, c, 1.0)
+        assert plan.ok
+        assert np.all(np.abs(plan.u) <= 1.5 + 1e-3)
+        if name == "double_integrator":
+            assert np.all(np.abs(plan.states[:, 2:4]) <= 1.5 + 1e-3)
+        d = np.linalg.norm(plan.states[:, :2] - c, axis=1)
+        if d[0] > 3.0:  # far from C (no overshoot within the horizon): closer at each step
+            # (a unicycle still turning may drift by millimetres at the horizon's end)
+            assert np.all(np.diff(d) <= 1e-2) and d[-1] < d[0] - 0.3, d
+            decreasing += 1
+        x = dyn.step(x, plan.u[0], DT)
+    assert decreasing >= 10
+    assert np.linalg.norm(x[:2] - c) < 0.5  # and the closed loop got there
+
+
+def test_deterministic_and_typed():
+    plans = []
+    for _ in range(2):
+        mpc = make("unicycle")
+        means, covs = isotropic_predictions(np.tile([4.0, 4.2], (1, 10, 1)))
+        x = np.array([2.0, 2.0, 0.0])
+        out = []
+        for _ in range(5):
+            plan = mpc.solve(
+                x, [6.0, 6.0], 1.0, (box(4.5, 2.0, 5.0, 3.0),), None, None, means, covs
+            )
+            out.append(plan.u.copy())
+            x = mpc.dynamics.step(x, plan.u[0], DT)
+        plans.append(np.array(out))
+    np.testing.assert_array_equal(plans[0], plans[1])
+    assert isinstance(plan, Plan) and plan.u.shape == (10, 2) and plan.states.shape == (11, 3)
+    assert plan.slack.shape == (10,) and {"linearize", "update", "solve"} <= set(plan.timings)
