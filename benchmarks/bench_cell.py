@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import time
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
@@ -18,8 +19,15 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import numpy as np  # noqa: E402
 
 from agents.cell import CellModel  # noqa: E402
-from world.geometry import QUAD_SEGS, Environment  # noqa: E402
+from world.density import Density  # noqa: E402
+from world.geometry import (  # noqa: E402
+    QUAD_SEGS,
+    Environment,
+    limited_voronoi_cells,
+    voronoi_partition,
+)
 from world.messages import RobotSpec, SensedView  # noqa: E402
+from world.quadrature import batch_moments  # noqa: E402
 from world.scenario import EnvironmentConfig  # noqa: E402
 
 R = 5.0  # [m] sensing range
@@ -111,6 +119,26 @@ def main(evaluations: int, seed: int, quad_segs: int) -> None:
             print(_row(f"    total, {k} neighbours", by_k[k]))
 
 
+def world_metrics(rng: np.random.Generator, repeats: int = 20) -> None:
+    """The world's per-step coverage work: unlimited and limited cells of N robots, batched."""
+    env = Environment.from_config(EnvironmentConfig(obstacles=(WALL,)))
+    density = Density.from_arrays([0.5, 0.5], rng.uniform(1, 9, (2, 2)), [1.75 * np.eye(2)] * 2)
+    for n in (6, 30):
+        cells_ms, moments_ms = [], []
+        for _ in range(repeats):
+            pts = rng.uniform(0.5, 9.5, (n, 2))
+            t0 = time.perf_counter()
+            cells = voronoi_partition(pts, env.free) + limited_voronoi_cells(pts, R / 2, env.free)
+            t1 = time.perf_counter()
+            batch_moments(cells, density)
+            t2 = time.perf_counter()
+            cells_ms.append(1e3 * (t1 - t0))
+            moments_ms.append(1e3 * (t2 - t1))
+        print(f"world metrics, {n} robots (unlimited + limited cells, batched moments):")
+        print(_row("  cells", cells_ms))
+        print(_row("  batch_moments", moments_ms))
+
+
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--evaluations", type=int, default=1000)
@@ -118,3 +146,4 @@ if __name__ == "__main__":
     parser.add_argument("--quad-segs", type=int, default=QUAD_SEGS, help="disk segments / 4")
     args = parser.parse_args()
     main(args.evaluations, args.seed, args.quad_segs)
+    world_metrics(np.random.default_rng(args.seed))

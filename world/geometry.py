@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import shapely
+from scipy.spatial import Delaunay, QhullError
 
 from world.scenario import EnvironmentConfig
 
@@ -502,21 +503,35 @@ def limited_voronoi_cell(
 
 
 def limited_voronoi_cells(points: np.ndarray, radius: float, region=None, quad_segs=QUAD_SEGS):
-    """The limited cells of all points (N, 2) [m], each with every other point as neighbour.
+    """The limited cells of all points (N, 2) [m], each against every other point.
 
+    Only Delaunay neighbours can bound a Voronoi cell, so each cell is clipped by those alone.
     Coincident points: the first keeps the cell, the later ones get empty cells (so the cells
     still partition the union of the disks).  Returns a list of N shapely geometries.
     """
     points = np.asarray(points, dtype=float).reshape(-1, 2)
     first = _first_occurrence(points)
-    cells = []
-    for i, p in enumerate(points):
-        if first[i] != i:
-            cells.append(shapely.Polygon())
-            continue
-        others = np.delete(points, i, axis=0)
-        cells.append(limited_voronoi_cell(p, others, radius, region, quad_segs))
+    unique = np.flatnonzero(first == np.arange(len(points)))
+    neighbours = _delaunay_neighbours(points[unique])
+    cells = [shapely.Polygon()] * len(points)
+    for k, i in enumerate(unique):
+        nb = points[unique[neighbours[k]]]
+        cells[i] = limited_voronoi_cell(points[i], nb, radius, region, quad_segs)
     return cells
+
+
+def _delaunay_neighbours(points: np.ndarray) -> list[np.ndarray]:
+    """Indices of the Delaunay neighbours of each of N distinct points (all others if N < 4 or
+    the points are collinear)."""
+    n = len(points)
+    everyone = [np.delete(np.arange(n), i) for i in range(n)]
+    if n < 4:
+        return everyone
+    try:
+        indptr, indices = Delaunay(points).vertex_neighbor_vertices
+    except QhullError:  # collinear points: no triangulation, every point may matter
+        return everyone
+    return [indices[indptr[i] : indptr[i + 1]] for i in range(n)]
 
 
 def _first_occurrence(points: np.ndarray) -> np.ndarray:

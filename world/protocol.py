@@ -50,7 +50,7 @@ _MAX_DIM = 1_000_000  # no array axis is longer (a forged shape never reaches nu
 _MAX_STR = 4096  # [characters]
 
 # kill: the world drops `robot`; leave: a robot exits by itself; stop: the world ends the run
-CONTROL_OPS = ("kill", "leave", "stop")
+CONTROL_OPS = ("kill", "leave", "crash", "stop")
 
 
 class ProtocolError(ValueError):
@@ -287,7 +287,8 @@ class Metrics:
 
 @dataclass(frozen=True, slots=True)
 class Control:
-    """A launcher request: "kill" (world drops ``robot``), "leave" (a robot exits), "stop"."""
+    """A launcher request: "kill" (world drops ``robot``), "leave" (a robot exits), "crash" (a
+    robot kills itself abruptly, as `kill --hard` across hosts), "stop" (the world ends the run)."""
 
     op: str
     robot: int | None = None
