@@ -54,7 +54,7 @@ _BARY = np.array(
 )
 _WEIGHTS = np.array([9.0 / 40.0, _W1, _W1, _W1, _W2, _W2, _W2])
 
-_ERROR_CONSTANT = 1e-12  # C of the a-priori estimate (see the module docstring)
+_ERROR_CONSTANT = 1e-6  # C of the a-priori estimate (see the module docstring)
 _MAX_PASSES = 24
 _MAX_TRIANGLES = 400_000  # refinement stops (with a warning) beyond this many live triangles
 
