@@ -12,8 +12,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from world.density import Density
-from world.geometry import Environment, limited_voronoi_cell, voronoi_partition
-from world.quadrature import moments
+from world.geometry import Environment, limited_voronoi_cells, voronoi_partition
+from world.quadrature import batch_moments, moments
 
 # [m] a D_s intrusion is judged with the solver's tolerance (DESIGN §7, §9)
 SAFETY_TOLERANCE = 1e-3
@@ -24,11 +24,6 @@ class Coverage:
     H: float
     E: float
     Hr: float
-
-
-def _spread(first, second, mass, p):
-    """∫ ‖q − p‖² φ from the moments of a cell."""
-    return second - 2.0 * float(np.dot(p, first)) + float(np.dot(p, p)) * mass
 
 
 class CoverageMetrics:
@@ -43,21 +38,20 @@ class CoverageMetrics:
     def __call__(self, positions: np.ndarray) -> Coverage:
         """positions: (N, 2) [m] of the live robots."""
         positions = np.asarray(positions, float).reshape(-1, 2)
-        if len(positions) == 0 or self.total_mass <= 0.0:
+        n = len(positions)
+        if n == 0 or self.total_mass <= 0.0:
             return Coverage(H=0.0, E=0.0, Hr=0.0)
-        H = Hr = covered = 0.0
         cells = voronoi_partition(positions, self.env.free)
-        for i, (p, cell) in enumerate(zip(positions, cells, strict=True)):
-            mass, first, second = moments(cell, self.density)
-            d = np.hypot(*(positions - p).T)
-            near = (d <= 2.0 * self.r) & (np.arange(len(positions)) != i)
-            lim = limited_voronoi_cell(p, positions[near], self.r, self.env.free)
-            lmass, lfirst, lsecond = moments(lim, self.density)
-            spread = _spread(first, second, mass, p)
-            H -= spread
-            Hr -= _spread(lfirst, lsecond, lmass, p) + self.r**2 * max(mass - lmass, 0.0)
-            covered += lmass
-        return Coverage(H=H, E=covered / self.total_mass, Hr=Hr)
+        limited = limited_voronoi_cells(positions, self.r, self.env.free)
+        mass, first, second = batch_moments(list(cells) + list(limited), self.density)
+        p2 = np.einsum("ij,ij->i", positions, positions)
+        # ∫ ‖q − p‖² φ = ∫‖q‖²φ − 2 p·∫qφ + ‖p‖² ∫φ, per cell
+        spread = second - 2.0 * np.einsum("ij,ij->i", first, np.tile(positions, (2, 1))) \
+            + np.tile(p2, 2) * mass
+        full, lim = slice(0, n), slice(n, 2 * n)
+        H = -float(np.sum(spread[full]))
+        Hr = -float(np.sum(spread[lim] + self.r**2 * np.maximum(mass[full] - mass[lim], 0.0)))
+        return Coverage(H=H, E=float(np.sum(mass[lim])) / self.total_mass, Hr=Hr)
 
 
 @dataclass(frozen=True, slots=True)
