@@ -20,8 +20,14 @@ from collections import defaultdict
 import zenoh
 
 from world import protocol as proto
-from world.zenoh_io import (DEFAULT_ENDPOINT, add_zenoh_args, alive_keys, config_from_args,
-                            open_session, session_config)
+from world.zenoh_io import (
+    DEFAULT_ENDPOINT,
+    add_zenoh_args,
+    alive_keys,
+    config_from_args,
+    open_session,
+    session_config,
+)
 
 
 def _client(args):

@@ -9,15 +9,25 @@ import threading
 import time
 
 import numpy as np
-import pytest
 
 from hmpcc_launch.inprocess import run_inprocess
 from world import protocol as proto
 from world.scenario import dump_scenario, load_scenario, resolve, with_overrides
 
-from .distributed_util import (ROOT, TCP_ESTABLISHED, TCP_LISTEN, endpoint, free_port, kill_all,
-                               launch, launch_bg, robot_pids, tcp_sockets, wait_until,
-                               world_pids)
+from .distributed_util import (
+    ROOT,
+    TCP_ESTABLISHED,
+    TCP_LISTEN,
+    endpoint,
+    free_port,
+    kill_all,
+    launch,
+    launch_bg,
+    robot_pids,
+    tcp_sockets,
+    wait_until,
+    world_pids,
+)
 
 
 def small_crowd(seed=5, duration=2.0, robots=3, humans=2):
@@ -54,15 +64,15 @@ def test_lockstep_run_equals_the_inprocess_run_byte_for_byte(tmp_path):
 def test_a_far_robot_does_not_change_another_robots_trajectory(tmp_path):
     """Robot 1 moved (staying beyond R of robot 0): robot 0's trajectory is the same bytes."""
     base = load_scenario("convex")
-    text = f"""
+    text = """
 name = "far"
 seed = 1
 duration = 1.5
 [environment]
 boundary = [[-10.0, -5.0], [10.0, -5.0], [10.0, 5.0], [-10.0, 5.0]]
 [density]
-components = [{{weight = 0.5, mean = [-7.0, 0.0], cov = [[1.0, 0.0], [0.0, 1.0]]}},
-              {{weight = 0.5, mean = [7.0, 0.0], cov = [[1.0, 0.0], [0.0, 1.0]]}}]
+components = [{weight = 0.5, mean = [-7.0, 0.0], cov = [[1.0, 0.0], [0.0, 1.0]]},
+              {weight = 0.5, mean = [7.0, 0.0], cov = [[1.0, 0.0], [0.0, 1.0]]}]
 [robots]
 count = 2
 dynamics = "single_integrator"

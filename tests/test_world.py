@@ -89,7 +89,8 @@ def test_safety_monitor_flags_contacts_once_and_intrusions():
 
 def test_coverage_metrics_against_a_grid_reference():
     env = Environment.from_config(MAZE)
-    dens = Density.from_arrays([0.6, 0.4], [[-3, 2], [3, -2]], [np.eye(2), [[1.5, 0.2], [0.2, 0.8]]])
+    dens = Density.from_arrays([0.6, 0.4], [[-3, 2], [3, -2]],
+                               [np.eye(2), [[1.5, 0.2], [0.2, 0.8]]])
     metrics = CoverageMetrics(env, dens, sensing_range=5.0)
     pos = np.array([[-3.0, 1.5], [3.2, -2.0], [0.0, 0.0], [-4.0, -4.0]])
     got = metrics(pos)

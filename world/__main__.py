@@ -15,8 +15,8 @@ def main(source: str, out: str | None, run_id: str, realtime: bool, record_plans
          unbounded: bool, start_timeout: float, step_timeout: float, quiet: bool, zargs) -> int:
     from dataclasses import replace
 
-    from world.progress import Progress
     from world.node import WorldNode, install_signal_handlers
+    from world.progress import Progress
     from world.scenario import ScenarioError, load_scenario, resolve
     from world.zenoh_io import config_from_args, open_session
 

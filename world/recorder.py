@@ -74,8 +74,9 @@ class RunRecorder:
         if self.out is not None:
             has_heading = sim.scenario.robots.dynamics == "unicycle"
             for rid, x in zip(ids, states, strict=True):
+                theta = float(x[2]) if has_heading else 0.0
                 self._states.writerow([sim.step, repr(sim.t), "robot", int(rid), repr(float(x[0])),
-                                       repr(float(x[1])), repr(float(x[2]) if has_heading else 0.0)])
+                                       repr(float(x[1])), repr(theta)])
             for hid, hxy, th in zip(sim.crowd.ids, sim.crowd.xy, sim.crowd.heading, strict=True):
                 self._states.writerow([sim.step, repr(sim.t), "human", int(hid),
                                        repr(float(hxy[0])), repr(float(hxy[1])), repr(float(th))])
