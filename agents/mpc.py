@@ -27,21 +27,34 @@ Decisions of our own, beyond the paper:
   point gives a lower bound (a conservative row); inside, the projection is the least
   conservative choice and stays well conditioned when p nears the mean. Rows with
   kappa <= ``KAPPA_MIN`` are vacuous (infinite bounds).
-- Feasibility by construction: a hard row (boundary, obstacle, neighbour, velocity) that the
-  *stopped* trajectory (the dynamics' stopped input rolled through the linearized model from x^0)
-  violates at step j is relaxed to that trajectory's value at j. A robot pushed inside D_s, or
-  closer to a neighbour than the buffer allows, must then do no worse than stopping at every
-  step (and its cost drives it out); a double integrator that cannot brake in time gets the best
-  row it can reach. Every row that stopping satisfies is kept exactly. The QP is thus never
-  infeasible; what is left to fail is numerics (iteration limit, non-finite data).
+- The price of violating a chance row is w_j |grad d_M^2| per metre in the paper's problem,
+  ~900 at j = 1. It is capped at ``CHANCE_PRICE_CAP`` = 50 per metre (the slack's coefficient in
+  the metric row is raised accordingly). The slack stays exactly 0 wherever the row's multiplier
+  is below the cap, which covers every case where the row can be met (coverage gradients are
+  2 |p - C| <~ 10); only conflicts (two humans closing in, a human pushing the robot against a
+  wall or a neighbour) trade differently. Multipliers of ~900 made ADMM stall for thousands of
+  iterations in exactly those situations, which is when a plan is needed most.
 - A chance row that no input sequence within the bounds can meet (a human walking into the robot
   faster than it can leave; the step-1 position of a double integrator is not even steerable) is
   relaxed to ``REACH_MARGIN`` short of the best value the inputs can reach, computed in closed
-  form from the linearized model. Its slack would be forced anyway, at a price of
-  w_j |grad d_M^2| ~ 900 per metre that makes the QP stiff for ADMM. ``Plan.slack`` includes
-  the forced part.
-- Fallback (``fallback=True``, never NaN): the previous plan shifted by one step if its rollout
-  from x^0 still meets the hard constraints (to ``FEASIBILITY_TOL``), else the stopped input.
+  form from the linearized model. ``Plan.slack`` reports the shortfall on the unrelaxed rows.
+- Feasibility of the hard rows: the boundary, neighbour and velocity rows that the *stopped*
+  trajectory (the dynamics' stopped input rolled through the linearized model from x^0) violates
+  at step j are relaxed to that trajectory's value at j; an obstacle row is relaxed only where
+  the true stopped trajectory is closer than D_s + margin, and then becomes the stopped point's
+  own supporting half-plane at the distance stopping keeps. A robot pushed inside D_s, or closer
+  to a neighbour than the buffer allows, must do no worse than stopping at every step (and its
+  cost drives it out); a double integrator that cannot brake in time gets the best row it can
+  reach. Every row that stopping meets is kept exactly.
+- Every solve's status is checked. An iterate at the iteration limit (``max_iter``, or OSQP's
+  "solved inaccurate") is used, and the SQP loop stops, if its rollout meets the hard rows to
+  ``HARD_ROW_TOL``: it is then a feasible, if suboptimal, plan (the chance rows are soft; the
+  slack is raised to what they need). Otherwise, and for infeasible or non-finite results, the
+  last solved SQP iterate is kept, and without one the fallback (``fallback=True``, never NaN)
+  is the previous plan shifted by one step if its rollout from x^0 still meets the hard
+  constraints (to ``FEASIBILITY_TOL``), else the stopped input.
+- Inputs are clipped into their bounds and, for the double integrator, into the velocity limits
+  along the rollout, so that the plan meets them exactly, not only to the QP's tolerance.
 
 One ``osqp.OSQP`` per instance is set up once with a fixed sparsity pattern: rows are reserved
 for ``max_obstacles`` pieces + circles (nearest first), ``max_humans`` and ``max_neighbors`` per
@@ -66,11 +79,15 @@ from world.dynamics import condensed
 from world.scenario import ControllerConfig
 
 log = logging.getLogger("hmpcc.mpc")
+_clock = time.perf_counter  # [s] the timer of Plan.timings (a benchmark may use CPU time)
 
 FEASIBILITY_TOL = 1e-3  # [m] hard-constraint tolerance of the fallback check (solver tolerance)
+HARD_ROW_TOL = 5e-3  # [m] an unconverged iterate must meet the hard rows to this (< margin)
 KAPPA_MIN = 1e-3  # chance rows with kappa below this are vacuous (the ellipse is a point)
 SLACK_QUADRATIC = 1.0  # weight of delta^2 (next to w_j <= Omega = 100), for conditioning
+CHANCE_PRICE_CAP = 50.0  # [per m] largest price of a chance-row violation (see above)
 REACH_MARGIN = 0.02  # [m] an unreachable chance row is relaxed to this short of the best reach
+PRUNE_PAD = 0.05  # [m] margin on the reach beyond which rows are left out
 DIRECTION_EPS = 1e-9  # [m] below this length a direction is undefined
 OSQP_DEFAULTS = {
     "eps_abs": 1e-3,  # rows are in metres: ~1 mm, inside obstacle_margin
@@ -89,15 +106,14 @@ _USABLE = (  # statuses whose iterate may be checked and used
     int(osqp.SolverStatus.OSQP_SOLVED_INACCURATE),
     int(osqp.SolverStatus.OSQP_MAX_ITER_REACHED),
 )
-HARD_ROW_TOL = 5e-3  # [m] an unconverged iterate must meet the hard rows to this (< margin)
-CHANCE_ROW_TOL = 2e-2  # [m] ... and the chance rows to this
 
 
 @dataclass(frozen=True, slots=True)
 class Plan:
     """The result of one ``HmpccMpc.solve``.
 
-    ok:             True when the plan is an OSQP solution (not a fallback)
+    ok:             True when the plan comes from this solve's QP (converged, or an iterate at
+                    the iteration limit that meets the hard rows: status "... (accepted)")
     u:              (T, nu) inputs u^0..u^(T-1), within the bounds, always finite
     states:         (T+1, nx) the inputs rolled through the true dynamics; states[0] = x^0
     iterations:     SQP iterations run
@@ -281,6 +297,8 @@ class HmpccMpc:
         self._n_nbr = int(cfg.max_neighbors) if cfg.robot_avoidance == "bvc" else 0
         self._slack_w = cfg.slack_weight * (1.0 - np.arange(t) / t)  # w_j, j = 1..T
         self._zeta = 1.0 / cfg.slack_weight  # delta per unit of the QP's slack variable zeta
+        self._w_cap = (self._slack_w / CHANCE_PRICE_CAP)[:, None]  # (T, 1) [m per d_M^2]
+        self._log_term = 2.0 * np.log(cfg.alpha / (np.pi * cfg.safety_distance**2))
         self._build_pattern()
         settings = {**OSQP_DEFAULTS, **(osqp_settings or {})}
         self._osqp = osqp.OSQP()
@@ -501,7 +519,7 @@ class HmpccMpc:
         Non-finite data gives a fallback plan (never an exception, never NaN); wrong shapes
         raise ValueError.
         """
-        t_start = time.perf_counter()
+        t_start = _clock()
         timings = {"setup": 0.0, "linearize": 0.0, "update": 0.0, "solve": 0.0}
         t = self.T
         x0 = np.asarray(x0, dtype=float).reshape(-1)
@@ -528,7 +546,7 @@ class HmpccMpc:
                 x0, pieces, circles, neighbors, "non-finite input", 0, 0, timings, t_start
             )
 
-        ts = time.perf_counter()
+        ts = _clock()
         ctx = self._prepare(x0, pieces, circles, neighbors, means, covs)
         scale = 1.0 if self.config.coverage_scale == "mass" else max(float(mass), 0.0)
         q = np.zeros(self._n)
@@ -539,16 +557,16 @@ class HmpccMpc:
         x_bar = self.dynamics.rollout(x0, u_bar, self.dt)
         # with a linear model and no obstacle or human rows nothing is relinearized: one QP
         sqp_max = self.config.sqp_iterations if ctx["relinearize"] else 1
-        timings["setup"] += 1e3 * (time.perf_counter() - ts)
+        timings["setup"] += 1e3 * (_clock() - ts)
 
         best = None
         status = "unsolved"
         qp_iter = 0
         it = 0
         for it in range(1, sqp_max + 1):
-            tl = time.perf_counter()
-            a_data, lo, hi, forced = self._assemble(x0, x_bar, u_bar, ctx)
-            tu = time.perf_counter()
+            tl = _clock()
+            a_data, lo, hi, chance = self._assemble(x0, x_bar, u_bar, ctx)
+            tu = _clock()
             kwargs = {"l": lo, "u": hi}
             if it == 1:
                 kwargs["q"] = q
@@ -562,9 +580,9 @@ class HmpccMpc:
             if it == 1:
                 z0 = np.concatenate([(x_bar[1:] - x0).ravel(), u_bar.ravel(), zeta0])
                 self._osqp.warm_start(x=z0, y=y0)
-            tv = time.perf_counter()
+            tv = _clock()
             res = self._osqp.solve(raise_error=False)
-            tw = time.perf_counter()
+            tw = _clock()
             timings["linearize"] += 1e3 * (tu - tl)
             timings["update"] += 1e3 * (tv - tu)
             timings["solve"] += 1e3 * (tw - tv)
@@ -576,14 +594,15 @@ class HmpccMpc:
                 u_new = self._clean_inputs(x0, z[self._iu])
                 x_new = self.dynamics.rollout(x0, u_new, self.dt)
                 zeta = np.maximum(z[self._idl], 0.0)
-                if code != _SOLVED:  # an unconverged iterate is used only if it meets the rows
-                    ok = self._iterate_ok(a_data, lo, hi, x0, x_new, u_new, z[self._idl])
+                if code != _SOLVED:  # an unconverged iterate is used if it meets the hard rows
+                    ok, zeta = self._iterate_ok(a_data, lo, hi, x0, x_new, u_new, zeta)
             if not ok:
                 status = res.info.status if best is None else f"solved; then {res.info.status}"
                 log.debug("SQP iteration %d: %s", it, res.info.status)
                 break
             status = res.info.status if code == _SOLVED else f"{res.info.status} (accepted)"
-            best = (u_new, x_new, zeta, zeta * self._zeta + forced, np.array(res.y))
+            slack = self._slack_used(x_new, ctx["p0"], chance)
+            best = (u_new, x_new, zeta, slack, np.array(res.y))
             move = np.max(np.abs(x_new[1:, :2] - x_bar[1:, :2]))
             u_bar, x_bar = u_new, x_new
             if move < self.config.sqp_tolerance or code != _SOLVED:
@@ -595,8 +614,18 @@ class HmpccMpc:
             )
         u_plan, x_plan, zeta, slack, y = best
         self._prev = {"u": u_plan, "states": x_plan, "zeta": zeta, "y": y}
-        timings["total"] = 1e3 * (time.perf_counter() - t_start)
+        timings["total"] = 1e3 * (_clock() - t_start)
         return Plan(True, u_plan, x_plan, it, qp_iter, status, False, slack, timings)
+
+    def _slack_used(self, states, p0, chance) -> np.ndarray:
+        """delta^j (T,) [d_M^2]: the largest shortfall of a plan on step j's chance rows (as
+        linearized, before any relaxation), i.e. the slack the paper's problem would need."""
+        if chance is None:
+            return np.zeros(self.T)
+        ghx, ghy, inv_gn, rhs, active = chance
+        have = ghx * (states[1:, 0:1] - p0[0]) + ghy * (states[1:, 1:2] - p0[1])
+        short = np.where(active, np.maximum(rhs - have, 0.0) / inv_gn, 0.0)
+        return np.max(short, axis=1)
 
     def _clean_inputs(self, x0: np.ndarray, u: np.ndarray) -> np.ndarray:
         """Inputs (T, nu) clipped into the bounds and, for the double integrator, into the
@@ -620,16 +649,26 @@ class HmpccMpc:
             vx, vy = vx + u[k, 0] * dt, vy + u[k, 1] * dt
         return u
 
-    def _iterate_ok(self, a_data, lo, hi, x0, states, u, zeta) -> bool:
-        """True if a plan (its rollout, inputs and zeta) meets the QP's inequality rows."""
-        z = np.concatenate([(states[1:] - x0).ravel(), u.ravel(), zeta])
+    def _iterate_ok(self, a_data, lo, hi, x0, states, u, zeta):
+        """Check an unconverged plan (its rollout and inputs) against the QP's rows.
+
+        It is usable if it meets the hard rows (boundary, obstacles, neighbours, velocity) to
+        ``HARD_ROW_TOL``: the chance rows are soft, so the slack is raised to what they need.
+        Returns (usable, zeta (T,)).
+        """
+        z = np.concatenate([(states[1:] - x0).ravel(), u.ravel(), np.zeros(self.T)])
         a = sp.csc_matrix((a_data, self._a_ind, self._a_ptr), shape=(self._m, self._n))
         r = a @ z
         viol = np.maximum(lo - r, r - hi)
         rows = self._rows
-        hard = [rows[k].ravel() for k in ("bnd", "obs", "nbr", "vel") if k in rows]
-        hard_ok = not hard or np.max(viol[np.concatenate(hard)], initial=0.0) <= HARD_ROW_TOL
-        return bool(hard_ok and np.max(viol[rows["hum"].ravel()], initial=0.0) <= CHANCE_ROW_TOL)
+        hard = np.concatenate([rows[k].ravel() for k in ("bnd", "obs", "nbr", "vel") if k in rows])
+        if np.max(viol[hard], initial=0.0) > HARD_ROW_TOL:
+            return False, zeta
+        if self._n_hum:
+            coef = a_data[self._pos_hum_d]  # (T, H) zeta's coefficient in each chance row
+            short = np.where(coef > 0.0, viol[rows["hum"]] / np.where(coef > 0, coef, 1.0), 0.0)
+            zeta = np.maximum(zeta, np.max(short, axis=1, initial=0.0))
+        return True, zeta
 
     # ------------------------------------------------------------------ per solve
     def _guess(self, x0: np.ndarray):
@@ -652,29 +691,34 @@ class HmpccMpc:
         p0 = x0[:2]
         ctx: dict = {"p0": p0}
 
+        # Rows that no plan can make active are left out: obstacles, humans and neighbours
+        # farther than the robot can travel in the horizon (plus D_s); the true constraint
+        # then holds along any plan, and its linearized row would only add conservatism.
+        reach = t * self.dt * self._speed_bound(x0)  # [m]
+        far = reach + cfg.safety_distance + cfg.obstacle_margin + PRUNE_PAD
+        xs, _ = self.dynamics.stopped_rollout(x0, t, self.dt, self.u_min, self.u_max)  # true
+
         # obstacles: the nearest pieces and circles first
-        n_p, n_c = len(pieces), len(circles)
+        n_p = len(pieces)
         edges = _edges(pieces) if n_p else None
-        if n_p + n_c <= self._n_obs:  # every piece gets its rows
-            ctx["circles"], ctx["n_obs"] = circles, n_p + n_c
-            if n_p:
-                ctx["pieces"] = edges
-        else:
-            d_pieces = _support(p0[:1], p0[1:], edges)[3][0] if n_p else np.zeros(0)
-            d_circ = np.hypot(p0[0] - circles[:, 0], p0[1] - circles[:, 1]) - circles[:, 2]
-            order = np.argsort(np.concatenate([d_pieces, d_circ]), kind="stable")[: self._n_obs]
-            sel_p = order[order < n_p]
-            ctx["circles"] = circles[order[order >= n_p] - n_p]
-            ctx["n_obs"] = len(order)
-            if len(sel_p):
-                ctx["pieces"] = _select_edges(edges, sel_p)
+        d_pieces = _support(p0[:1], p0[1:], edges)[3][0] if n_p else np.zeros(0)
+        d_circ = np.hypot(p0[0] - circles[:, 0], p0[1] - circles[:, 1]) - circles[:, 2]
+        dist = np.concatenate([d_pieces, d_circ])
+        order = np.argsort(dist, kind="stable")
+        order = order[dist[order] < far][: self._n_obs]
+        sel_p = order[order < n_p]
+        ctx["circles"] = circles[order[order >= n_p] - n_p]
+        ctx["n_obs"] = len(order)
+        if len(sel_p):
+            ctx["pieces"] = edges if len(sel_p) == n_p else _select_edges(edges, sel_p)
 
         # buffered Voronoi cell: n' p~ <= |p_l - p_0| / 2 - radius (centred on p_0)
         if self._n_nbr and len(neighbors):
             d = neighbors - p0
             dist = np.hypot(d[:, 0], d[:, 1])
             keep = np.argsort(dist, kind="stable")
-            keep = keep[dist[keep] > DIRECTION_EPS][: self._n_nbr]
+            near = (dist[keep] > DIRECTION_EPS) & (0.5 * dist[keep] - self.radius < far)
+            keep = keep[near][: self._n_nbr]
             if len(keep):
                 nn = np.zeros((self._n_nbr, 2))
                 hb = np.full(self._n_nbr, np.inf)
@@ -684,29 +728,36 @@ class HmpccMpc:
 
         # humans: the nearest (by their first predicted mean) first
         if self._n_hum and len(means):
-            dh = np.hypot(means[:, 0, 0] - p0[0], means[:, 0, 1] - p0[1])
-            keep = np.argsort(dh, kind="stable")[: self._n_hum]
-            mu, cv = means[keep].transpose(1, 0, 2), covs[keep].transpose(1, 0, 2, 3)  # (T, H, ..)
-            s00, s11 = cv[..., 0, 0], cv[..., 1, 1]
-            s01 = 0.5 * (cv[..., 0, 1] + cv[..., 1, 0])
+            dm = np.hypot(means[..., 0] - p0[0], means[..., 1] - p0[1])  # (H, T)
+            s00, s11 = covs[..., 0, 0], covs[..., 1, 1]
+            s01 = 0.5 * (covs[..., 0, 1] + covs[..., 1, 0])
             det = s00 * s11 - s01 * s01
-            kappa = chance_kappa(cv, cfg.alpha, cfg.safety_distance)  # (T, H)
-            fb = p0 - mu  # linearization direction when an iterate sits on a mean
-            fbn = np.hypot(fb[..., 0], fb[..., 1])
-            fbx = np.where(fbn > DIRECTION_EPS, fb[..., 0], 1.0)
-            fby = np.where(fbn > DIRECTION_EPS, fb[..., 1], 0.0)
-            ctx["humans"] = (
-                mu[..., 0],
-                mu[..., 1],
-                s11 / det,
-                -s01 / det,
-                s00 / det,
-                kappa,
-                kappa > KAPPA_MIN,
-                fbx,
-                fby,
-                len(keep),
-            )
+            kappa = -np.log((2.0 * np.pi) ** 2 * det) - self._log_term  # chance_kappa
+            lam = 0.5 * (s00 + s11) + np.sqrt(0.25 * (s00 - s11) ** 2 + s01**2)  # largest
+            r_kappa = np.sqrt(np.maximum(kappa, 0.0) * lam)  # [m] the ellipse's far extent
+            reach_j = reach * np.arange(1, t + 1) / t
+            relevant = np.any(dm - reach_j < r_kappa + PRUNE_PAD, axis=1)
+            keep = np.argsort(dm[:, 0], kind="stable")
+            keep = keep[relevant[keep]][: self._n_hum]
+            if len(keep):
+                mu = means[keep].transpose(1, 0, 2)  # (T, H, 2)
+                s00, s01, s11, det, kappa = (v[keep].T for v in (s00, s01, s11, det, kappa))
+                fb = p0 - mu  # linearization direction when an iterate sits on a mean
+                fbn = np.hypot(fb[..., 0], fb[..., 1])
+                fbx = np.where(fbn > DIRECTION_EPS, fb[..., 0], 1.0)
+                fby = np.where(fbn > DIRECTION_EPS, fb[..., 1], 0.0)
+                ctx["humans"] = (
+                    mu[..., 0],
+                    mu[..., 1],
+                    s11 / det,
+                    -s01 / det,
+                    s00 / det,
+                    kappa,
+                    kappa > KAPPA_MIN,
+                    fbx,
+                    fby,
+                    len(keep),
+                )
 
         ctx["relinearize"] = not self._linear or ctx["n_obs"] > 0 or "humans" in ctx
         if ctx["n_obs"]:
@@ -715,7 +766,6 @@ class HmpccMpc:
             # stopping merely lies behind, the plan rounding a corner, stays exact). A relaxed
             # row is the stopped point's own supporting half-plane, asking for no less distance
             # than stopping keeps.
-            xs, _ = self.dynamics.stopped_rollout(x0, t, self.dt, self.u_min, self.u_max)
             snx, sny, soff = self._obstacle_halfplanes(xs[1:, 0], xs[1:, 1], ctx)
             gap = snx * xs[1:, 0:1] + sny * xs[1:, 1:2] - soff  # (T, O') signed distance [m]
             relax = gap < cfg.safety_distance + cfg.obstacle_margin
@@ -726,7 +776,6 @@ class HmpccMpc:
             a[self._pos_nbr] = ctx["nbr"][0]
         lo, hi = self._l0.copy(), self._u0.copy()
         if self._linear:  # the model, and so every hard row, is fixed for the whole solve
-            xs, _ = self.dynamics.stopped_rollout(x0, t, self.dt, self.u_min, self.u_max)
             e_k = self._a_lin @ x0 - x0  # affine terms of the centred model
             lo[self._rows["dyn"]] = hi[self._rows["dyn"]] = e_k
             ctx["stop"] = xs[1:] - x0  # (T, nx) centred stopped trajectory
@@ -737,6 +786,15 @@ class HmpccMpc:
             ctx["u_stop"] = np.tile(u_s, t)  # (T nu,)
         ctx["base"] = (a, lo, hi)
         return ctx
+
+    def _speed_bound(self, x0) -> float:
+        """[m/s] an upper bound of the robot's planar speed over the horizon."""
+        lo, hi = np.abs(self.u_min), np.abs(self.u_max)
+        if self.dynamics.name == "unicycle":
+            return float(max(lo[0], hi[0]))
+        if self._has_vel:
+            return float(np.hypot(*np.maximum(self.v_max, np.abs(x0[2:4]))))
+        return float(np.hypot(*np.maximum(lo, hi)))
 
     def _hard_rows(self, x0, stop, lo, hi, ctx) -> None:
         """Bounds of the boundary, neighbour and velocity rows, relaxed to the stopped
@@ -755,7 +813,7 @@ class HmpccMpc:
 
     # ------------------------------------------------------------------ per SQP iteration
     def _assemble(self, x0, x_bar, u_bar, ctx):
-        """A's data, l, u and the forced slack (T,) for the linearization at x_bar, u_bar."""
+        """A's data, l, u and the chance rows (or None) for the linearization at x_bar, u_bar."""
         t = self.T
         cfg = self.config
         rows = self._rows
@@ -792,7 +850,7 @@ class HmpccMpc:
                 need = np.where(relax, np.minimum(need, have), need)
             lo[rows["obs"][:, :n_obs]] = need
 
-        forced = np.zeros(t)
+        chance = None
         if "humans" in ctx:
             ghx, ghy, inv_gn, rhs, active, h = self._chance_rows(x_bar[1:, 0], x_bar[1:, 1], ctx)
             # The iterate itself is a trajectory of the linearized model within the bounds:
@@ -807,19 +865,19 @@ class HmpccMpc:
                 best = ghx * free[:, None, 0] + ghy * free[:, None, 1]
                 best += np.sum(np.maximum(cu * self.u_min, cu * self.u_max), axis=(2, 3))
                 reach = np.minimum(rhs, best - REACH_MARGIN)
-                forced = np.max(np.where(active, (rhs - reach) / inv_gn, 0.0), axis=1)  # d_M^2
             else:
                 reach = rhs
             vals = np.zeros((t, self._n_hum, 3))
             vals[:, :h, 0] = np.where(active, ghx, 0.0)
             vals[:, :h, 1] = np.where(active, ghy, 0.0)
-            vals[:, :h, 2] = np.where(active, inv_gn * self._zeta, 0.0)
+            vals[:, :h, 2] = np.where(active, self._zeta * np.maximum(inv_gn, self._w_cap), 0.0)
             a[self._pos_hum3] = vals
             lo[rows["hum"][:, :h]] = np.where(active, reach, -np.inf)
-        return a, lo, hi, forced
+            chance = (ghx, ghy, inv_gn, rhs, active)
+        return a, lo, hi, chance
 
     def _free_linear(self, e_k) -> np.ndarray:
-        """(T, nx) free response of the constant linear model (see ``_condensed``)."""
+        """(T, nx) free response of the constant linear model (see ``condensed``)."""
         free = np.empty((self.T, self.nx))
         x = np.zeros(self.nx)
         for j in range(self.T):
@@ -904,7 +962,7 @@ class HmpccMpc:
             y = self._prev["y"][self._shift_perm]
             self._prev = {"u": plan_u, "states": plan_x, "zeta": zeta, "y": y}
         log.warning("MPC fallback to the %s (%s)", kind, status)
-        timings["total"] = 1e3 * (time.perf_counter() - t_start)
+        timings["total"] = 1e3 * (_clock() - t_start)
         return Plan(
             False,
             plan_u,

@@ -301,3 +301,18 @@ def test_deterministic_and_typed():
     np.testing.assert_array_equal(plans[0], plans[1])
     assert isinstance(plan, Plan) and plan.u.shape == (10, 2) and plan.states.shape == (11, 3)
     assert plan.slack.shape == (10,) and {"linearize", "update", "solve"} <= set(plan.timings)
+
+
+def test_coverage_scale_none_weighs_by_the_mass():
+    """coverage_scale "none": the cost M |p - C|^2; "mass": |p - C|^2 (the same at M = 1)."""
+    free = {"boundary": FAR, "bounds": ([-100.0, -100.0], [100.0, 100.0])}
+    by_mass = make(coverage_scale="none", **free)
+    unit = make(coverage_scale="mass", **free)
+    p, c = np.zeros(2), np.array([2.0, 1.0])
+    np.testing.assert_allclose(by_mass.solve(p, c, 1.0).u, unit.solve(p, c, 0.3).u, atol=1e-3)
+    speeds = []
+    for mass in (0.05, 1.0, 20.0):
+        by_mass.reset()
+        speeds.append(np.linalg.norm(by_mass.solve(p, c, mass).u[0]))
+    assert speeds[0] < speeds[1] < speeds[2]  # more mass, a stronger pull
+    assert by_mass.nnz == unit.nnz
