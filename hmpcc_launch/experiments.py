@@ -60,12 +60,23 @@ class ExperimentSet:
 
 
 SETS: dict[str, ExperimentSet] = {
-    "convex": ExperimentSet("convex", "A", "convex", "double_integrator", (6,), (0,), 10.0,
-                            ("hmpcc", "baseline")),
-    "maze": ExperimentSet("maze", "B", "maze", "single_integrator", (4, 6, 8, 10), (0,), 15.0,
-                          ("hmpcc", "baseline")),
-    "crowd": ExperimentSet("crowd", "C", "crowd", "unicycle", (6,), (3, 6, 9), 15.0,
-                           ("hmpcc", "baseline", "hmpcc-static"), alpha=0.1),
+    "convex": ExperimentSet(
+        "convex", "A", "convex", "double_integrator", (6,), (0,), 10.0, ("hmpcc", "baseline")
+    ),
+    "maze": ExperimentSet(
+        "maze", "B", "maze", "single_integrator", (4, 6, 8, 10), (0,), 15.0, ("hmpcc", "baseline")
+    ),
+    "crowd": ExperimentSet(
+        "crowd",
+        "C",
+        "crowd",
+        "unicycle",
+        (6,),
+        (3, 6, 9),
+        15.0,
+        ("hmpcc", "baseline", "hmpcc-static"),
+        alpha=0.1,
+    ),
 }
 EXPERIMENTS = (*SETS, "all")
 
@@ -94,12 +105,36 @@ AUTHORS_CODE = {
 }
 
 RESULT_COLUMNS = (
-    "set", "paper_set", "config", "controller", "dynamics", "robots", "humans", "duration",
-    "runs", "failed", "success_rate", "safe_rate", "E_mean", "E_std", "H_mean", "H_std",
-    "Hr_mean", "Hr_std", "min_robot_human_mean", "min_robot_human_min",
-    "min_robot_obstacle_mean", "min_robot_obstacle_min", "min_robot_robot_mean",
-    "min_robot_robot_min", "fallbacks_mean", "fallbacks_total", "missed_commands",
-    "step_ms_p50", "step_ms_p99", "wall_s_mean",
+    "set",
+    "paper_set",
+    "config",
+    "controller",
+    "dynamics",
+    "robots",
+    "humans",
+    "duration",
+    "runs",
+    "failed",
+    "success_rate",
+    "safe_rate",
+    "E_mean",
+    "E_std",
+    "H_mean",
+    "H_std",
+    "Hr_mean",
+    "Hr_std",
+    "min_robot_human_mean",
+    "min_robot_human_min",
+    "min_robot_obstacle_mean",
+    "min_robot_obstacle_min",
+    "min_robot_robot_mean",
+    "min_robot_robot_min",
+    "fallbacks_mean",
+    "fallbacks_total",
+    "missed_commands",
+    "step_ms_p50",
+    "step_ms_p99",
+    "wall_s_mean",
 )
 _DISTANCES = ("robot_human", "robot_obstacle", "robot_robot")
 
@@ -125,8 +160,9 @@ class RunSpec:
         return Path(self.set, self.config, self.controller, f"seed{self.seed:02d}")
 
 
-def plan_runs(name: str, runs: int, *, robots: Sequence[int] | None = None,
-              duration: float | None = None) -> list[RunSpec]:
+def plan_runs(
+    name: str, runs: int, *, robots: Sequence[int] | None = None, duration: float | None = None
+) -> list[RunSpec]:
     """The runs of experiment `name` (a set name or "all"): seeds 0..runs-1 per configuration.
 
     `robots` replaces the sets' robot counts and `duration` [s] their durations.  Raises
@@ -141,7 +177,7 @@ def plan_runs(name: str, runs: int, *, robots: Sequence[int] | None = None,
     if duration is not None and not (duration > 0 and math.isfinite(duration)):
         raise ValueError(f"--duration must be a positive number of seconds, got {duration}")
     out = []
-    for es in (SETS.values() if name == "all" else [SETS[name]]):
+    for es in SETS.values() if name == "all" else [SETS[name]]:
         counts = tuple(robots) if robots is not None else es.robots
         for n in counts:
             for h in es.humans:
@@ -149,9 +185,18 @@ def plan_runs(name: str, runs: int, *, robots: Sequence[int] | None = None,
                 for ctrl in es.controllers:
                     for seed in range(runs):
                         plans = (es.name, h, ctrl, seed) == SNAPSHOT_RUN
-                        out.append(RunSpec(es.name, config, ctrl, n, h, seed,
-                                           duration if duration is not None else es.duration,
-                                           record_plans=plans))
+                        out.append(
+                            RunSpec(
+                                es.name,
+                                config,
+                                ctrl,
+                                n,
+                                h,
+                                seed,
+                                duration if duration is not None else es.duration,
+                                record_plans=plans,
+                            )
+                        )
     return out
 
 
@@ -163,9 +208,15 @@ def make_scenario(spec: RunSpec) -> Scenario:
     """
     es = SETS[spec.set]
     kind, extra = CONTROLLERS[spec.controller]
-    s = with_overrides(load_scenario(es.scenario), seed=spec.seed, robots=spec.robots,
-                       humans=spec.humans, duration=spec.duration, controller=kind,
-                       dynamics=es.dynamics)
+    s = with_overrides(
+        load_scenario(es.scenario),
+        seed=spec.seed,
+        robots=spec.robots,
+        humans=spec.humans,
+        duration=spec.duration,
+        controller=kind,
+        dynamics=es.dynamics,
+    )
     if es.alpha is not None:
         extra = {"alpha": es.alpha, **extra}
     if extra:
@@ -226,8 +277,12 @@ def run_task(task: RunTask) -> RunOutcome:
         if task.inprocess:
             from hmpcc_launch.inprocess import run_inprocess
 
-            run_inprocess(load_scenario(run_dir / "scenario.toml"), run_dir,
-                          record_plans=task.record_plans, progress=False)
+            run_inprocess(
+                load_scenario(run_dir / "scenario.toml"),
+                run_dir,
+                record_plans=task.record_plans,
+                progress=False,
+            )
             code, message = 0, ""
         else:
             code, message = _run_distributed(task)
@@ -243,13 +298,25 @@ def _run_distributed(task: RunTask) -> tuple[int, str]:
     from hmpcc_launch.distributed import child_env
 
     run_dir = Path(task.run_dir)
-    cmd = [sys.executable, str(LAUNCH), "run", str(run_dir / "scenario.toml"),
-           "--run-id", task.run_id, "--listen", f"tcp/127.0.0.1:{_free_port()}",
-           "--out", str(run_dir), "--quiet", "--json"]
+    cmd = [
+        sys.executable,
+        str(LAUNCH),
+        "run",
+        str(run_dir / "scenario.toml"),
+        "--run-id",
+        task.run_id,
+        "--listen",
+        f"tcp/127.0.0.1:{_free_port()}",
+        "--out",
+        str(run_dir),
+        "--quiet",
+        "--json",
+    ]
     if task.record_plans:
         cmd.append("--record-plans")
-    proc = subprocess.Popen(cmd, cwd=ROOT, env=child_env(), stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        cmd, cwd=ROOT, env=child_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
     try:
         _, err = proc.communicate(timeout=task.timeout)
     except subprocess.TimeoutExpired:
@@ -263,9 +330,15 @@ def _run_distributed(task: RunTask) -> tuple[int, str]:
     return proc.returncode, _tail(err)
 
 
-def run_tasks(tasks: Sequence, worker: Callable, executor: Executor, *,
-              attempts: int = ATTEMPTS, on_done: Callable | None = None,
-              on_retry: Callable | None = None) -> list[tuple[RunOutcome, int]]:
+def run_tasks(
+    tasks: Sequence,
+    worker: Callable,
+    executor: Executor,
+    *,
+    attempts: int = ATTEMPTS,
+    on_done: Callable | None = None,
+    on_retry: Callable | None = None,
+) -> list[tuple[RunOutcome, int]]:
     """Run every task through `executor`, retrying a failed one up to `attempts` times in all.
 
     worker(task) -> RunOutcome.  `on_done(index, outcome, attempts_used)` is called once per
@@ -282,22 +355,27 @@ def run_tasks(tasks: Sequence, worker: Callable, executor: Executor, *,
 
     for i in range(len(tasks)):
         submit(i)
-    while pending:
-        done, _ = wait(list(pending), return_when=FIRST_COMPLETED)
-        for fut in done:
-            i = pending.pop(fut)
-            try:
-                outcome = fut.result()
-            except Exception as e:  # noqa: BLE001 - e.g. a worker process that died
-                outcome = RunOutcome(False, -1, f"{type(e).__name__}: {e}", 0.0)
-            if not outcome.ok and used[i] < attempts:
-                if on_retry is not None:
-                    on_retry(i, outcome)
-                submit(i)
-                continue
-            results[i] = (outcome, used[i])
-            if on_done is not None:
-                on_done(i, outcome, used[i])
+    try:
+        while pending:
+            done, _ = wait(list(pending), return_when=FIRST_COMPLETED)
+            for fut in done:
+                i = pending.pop(fut)
+                try:
+                    outcome = fut.result()
+                except Exception as e:  # noqa: BLE001 - e.g. a worker process that died
+                    outcome = RunOutcome(False, -1, f"{type(e).__name__}: {e}", 0.0)
+                if not outcome.ok and used[i] < attempts:
+                    if on_retry is not None:
+                        on_retry(i, outcome)
+                    submit(i)
+                    continue
+                results[i] = (outcome, used[i])
+                if on_done is not None:
+                    on_done(i, outcome, used[i])
+    except BaseException:  # Ctrl-C: start nothing more (the runs in flight get SIGINT too)
+        for fut in pending:
+            fut.cancel()
+        raise
     return results  # type: ignore[return-value]
 
 
@@ -323,42 +401,77 @@ class SetTiming:
 
 
 def prepare_run(root: Path, spec: RunSpec, inprocess: bool, resume: bool) -> bool:
-    """Write the run folder's scenario.toml and experiment.json; False if it is already done."""
+    """Write the run folder's scenario.toml and experiment.json; False if it is already done
+    (with `resume`: a finished run of the same resolved scenario)."""
     run_dir = root / spec.path
     meta_file = run_dir / "experiment.json"
+    scenario = make_scenario(spec)
     if resume and meta_file.exists() and (run_dir / "summary.json").exists():
-        if json.loads(meta_file.read_text()).get("status") == "ok":
-            return False
+        done = json.loads(meta_file.read_text()).get("status") == "ok"
+        if done and load_scenario(run_dir / "scenario.toml") == scenario:
+            return False  # finished, with the very scenario this experiment asks for
     run_dir.mkdir(parents=True, exist_ok=True)
-    dump_scenario(make_scenario(spec), run_dir / "scenario.toml")
+    dump_scenario(scenario, run_dir / "scenario.toml")
     _write_meta(run_dir, spec, inprocess, "pending", 0, None, None)
     return True
 
 
-def _write_meta(run_dir: Path, spec: RunSpec, inprocess: bool, status: str, attempts: int,
-                outcome: RunOutcome | None, run_id: str | None) -> None:
-    meta = {"set": spec.set, "paper_set": SETS[spec.set].paper, "config": spec.config,
-            "controller": spec.controller, "robots": spec.robots, "humans": spec.humans,
-            "seed": spec.seed, "duration": spec.duration, "record_plans": spec.record_plans,
-            "mode": "inprocess" if inprocess else "distributed", "status": status,
-            "attempts": attempts, "run_id": run_id,
-            "exit_code": None if outcome is None else outcome.code,
-            "message": None if outcome is None else outcome.message,
-            "wall_s": None if outcome is None else outcome.wall_s,
-            "command": " ".join(rerun_command(run_dir, inprocess, spec.record_plans))}
+def _write_meta(
+    run_dir: Path,
+    spec: RunSpec,
+    inprocess: bool,
+    status: str,
+    attempts: int,
+    outcome: RunOutcome | None,
+    run_id: str | None,
+) -> None:
+    meta = {
+        "set": spec.set,
+        "paper_set": SETS[spec.set].paper,
+        "config": spec.config,
+        "controller": spec.controller,
+        "robots": spec.robots,
+        "humans": spec.humans,
+        "seed": spec.seed,
+        "duration": spec.duration,
+        "record_plans": spec.record_plans,
+        "mode": "inprocess" if inprocess else "distributed",
+        "status": status,
+        "attempts": attempts,
+        "run_id": run_id,
+        "exit_code": None if outcome is None else outcome.code,
+        "message": None if outcome is None else outcome.message,
+        "wall_s": None if outcome is None else outcome.wall_s,
+        "command": " ".join(rerun_command(run_dir, inprocess, spec.record_plans)),
+    }
     (run_dir / "experiment.json").write_text(json.dumps(meta, indent=2) + "\n")
 
 
-def run_set(root: Path, specs: list[RunSpec], *, inprocess: bool, jobs: int, resume: bool,
-            progress: bool, label: str) -> SetTiming:
+def run_set(
+    root: Path,
+    specs: list[RunSpec],
+    *,
+    inprocess: bool,
+    jobs: int,
+    resume: bool,
+    progress: bool,
+    label: str,
+) -> SetTiming:
     """Prepare and run the runs of one set; record every outcome in its experiment.json."""
     timing = SetTiming(label, runs=len(specs))
     t0 = time.perf_counter()
     todo = [s for s in specs if prepare_run(root, s, inprocess, resume)]
     stamp = f"{os.getpid()}-{int(time.time())}"
-    tasks = [RunTask(str(root / s.path), inprocess, s.record_plans,
-                     f"exp-{stamp}-{s.set}-{s.config}-{s.controller}-{s.seed}",
-                     timeout=max(300.0, 60.0 * s.duration)) for s in todo]
+    tasks = [
+        RunTask(
+            str(root / s.path),
+            inprocess,
+            s.record_plans,
+            f"exp-{stamp}-{s.set}-{s.config}-{s.controller}-{s.seed}",
+            timeout=max(300.0, 60.0 * s.duration),
+        )
+        for s in todo
+    ]
     skipped = len(specs) - len(todo)
     if skipped:
         log.warning("%s: %d runs already done (--resume), %d to run", label, skipped, len(todo))
@@ -366,21 +479,36 @@ def run_set(root: Path, specs: list[RunSpec], *, inprocess: bool, jobs: int, res
     done = skipped
 
     def on_retry(i, outcome):
-        log.warning("run %s failed (exit %d: %s); retrying once", todo[i].path, outcome.code,
-                    outcome.message)
+        log.warning(
+            "run %s failed (exit %d: %s); retrying once",
+            todo[i].path,
+            outcome.code,
+            outcome.message,
+        )
 
     def on_done(i, outcome, used):
         nonlocal done
         done += 1
         status = "ok" if outcome.ok else "failed"
-        _write_meta(root / todo[i].path, todo[i], inprocess, status, used, outcome,
-                    tasks[i].run_id if not inprocess else None)
+        _write_meta(
+            root / todo[i].path,
+            todo[i],
+            inprocess,
+            status,
+            used,
+            outcome,
+            tasks[i].run_id if not inprocess else None,
+        )
         if outcome.ok:
             timing.run_wall.append(outcome.wall_s)
         else:
             timing.failed += 1
-            log.error("run %s FAILED twice (exit %d: %s); not counted", todo[i].path,
-                      outcome.code, outcome.message)
+            log.error(
+                "run %s FAILED twice (exit %d: %s); not counted",
+                todo[i].path,
+                outcome.code,
+                outcome.message,
+            )
         bar.update(done, f"failed {timing.failed}" if timing.failed else "")
 
     bar.update(done)
@@ -426,9 +554,14 @@ def _finite_mean(values) -> float | None:
 
 def _group_key(rec: dict) -> tuple:
     es = SETS[rec["set"]]
-    return (list(SETS).index(rec["set"]), rec["robots"], rec["humans"],
-            es.controllers.index(rec["controller"]) if rec["controller"] in es.controllers
-            else len(es.controllers))
+    return (
+        list(SETS).index(rec["set"]),
+        rec["robots"],
+        rec["humans"],
+        es.controllers.index(rec["controller"])
+        if rec["controller"] in es.controllers
+        else len(es.controllers),
+    )
 
 
 def aggregate(records: list[dict], failed: Sequence[dict] = ()) -> list[dict]:
@@ -453,14 +586,26 @@ def aggregate(records: list[dict], failed: Sequence[dict] = ()) -> list[dict]:
         H = np.array([s["final"]["H"] for s in sums], float)
         Hr = np.array([s["final"].get("Hr", math.nan) for s in sums], float)
         first = recs[0]
-        row = {"set": key[0], "paper_set": SETS[key[0]].paper, "config": key[1],
-               "controller": key[2], "dynamics": first["summary"].get("dynamics", ""),
-               "robots": first["robots"], "humans": first["humans"],
-               "duration": first["duration"], "runs": len(recs), "failed": n_failed.get(key, 0),
-               "success_rate": float(np.mean([bool(s["success"]) for s in sums])),
-               "safe_rate": float(np.mean([bool(s["safe"]) for s in sums])),
-               "E_mean": float(E.mean()), "E_std": _std(E), "H_mean": float(H.mean()),
-               "H_std": _std(H), "Hr_mean": float(np.mean(Hr)), "Hr_std": _std(Hr)}
+        row = {
+            "set": key[0],
+            "paper_set": SETS[key[0]].paper,
+            "config": key[1],
+            "controller": key[2],
+            "dynamics": first["summary"].get("dynamics", ""),
+            "robots": first["robots"],
+            "humans": first["humans"],
+            "duration": first["duration"],
+            "runs": len(recs),
+            "failed": n_failed.get(key, 0),
+            "success_rate": float(np.mean([bool(s["success"]) for s in sums])),
+            "safe_rate": float(np.mean([bool(s["safe"]) for s in sums])),
+            "E_mean": float(E.mean()),
+            "E_std": _std(E),
+            "H_mean": float(H.mean()),
+            "H_std": _std(H),
+            "Hr_mean": float(np.mean(Hr)),
+            "Hr_std": _std(Hr),
+        }
         for d in _DISTANCES:
             vals = [s["min_distances"].get(d) for s in sums]
             row[f"min_{d}_mean"] = _finite_mean(vals)
@@ -476,9 +621,17 @@ def aggregate(records: list[dict], failed: Sequence[dict] = ()) -> list[dict]:
         rows.append(row)
     for key, count in n_failed.items():  # configurations where every run failed
         if key not in groups:
-            rows.append({c: None for c in RESULT_COLUMNS} | {
-                "set": key[0], "paper_set": SETS[key[0]].paper, "config": key[1],
-                "controller": key[2], "runs": 0, "failed": count})
+            rows.append(
+                {c: None for c in RESULT_COLUMNS}
+                | {
+                    "set": key[0],
+                    "paper_set": SETS[key[0]].paper,
+                    "config": key[1],
+                    "controller": key[2],
+                    "runs": 0,
+                    "failed": count,
+                }
+            )
     return rows
 
 
@@ -489,8 +642,9 @@ def _csv_value(v) -> str:
 
 
 def _f(v, digits=3) -> str:
-    return "-" if v is None or (isinstance(v, float) and not math.isfinite(v)) \
-        else f"{v:.{digits}f}"
+    return (
+        "-" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:.{digits}f}"
+    )
 
 
 def _pct(v) -> str:
@@ -524,29 +678,60 @@ def table_one(rows: list[dict]) -> list[str]:
                 return "-"
             return f"{_pct(r['success_rate'])} (safe {_pct(r['safe_rate'])}, n={r['runs']})"
 
-        out.append([str(h),
-                    _f(p["E"]) if p else "-", ours(hm, "E_mean"),
-                    _f(p["H"]) if p else "-", ours(hm, "H_mean"),
-                    _pct(p["baseline"]) if p else "-", rate(bl),
-                    _pct(p["hmpcc"]) if p else "-", rate(hm),
-                    rate(st), ours(st, "E_mean"), ours(bl, "E_mean")])
-    header = ["N_h", "E HMPCC paper", "E HMPCC ours", "H HMPCC paper", "H HMPCC ours",
-              "success baseline paper", "success baseline ours", "success HMPCC paper",
-              "success HMPCC ours", "success HMPCC-static ours", "E HMPCC-static ours",
-              "E baseline ours"]
+        out.append(
+            [
+                str(h),
+                _f(p["E"]) if p else "-",
+                ours(hm, "E_mean"),
+                _f(p["H"]) if p else "-",
+                ours(hm, "H_mean"),
+                _pct(p["baseline"]) if p else "-",
+                rate(bl),
+                _pct(p["hmpcc"]) if p else "-",
+                rate(hm),
+                rate(st),
+                ours(st, "E_mean"),
+                ours(bl, "E_mean"),
+            ]
+        )
+    header = [
+        "N_h",
+        "E HMPCC paper",
+        "E HMPCC ours",
+        "H HMPCC paper",
+        "H HMPCC ours",
+        "success baseline paper",
+        "success baseline ours",
+        "success HMPCC paper",
+        "success HMPCC ours",
+        "success HMPCC-static ours",
+        "E HMPCC-static ours",
+        "E baseline ours",
+    ]
     lines = _md_table(header, out)
     ref = "; ".join(
         f"{h} humans: HMPCC E {a['E']:.3f} ({a['episodes']} episodes), baseline E "
         f"{a['baseline_E']:.3f}, collision-free {a['baseline_ok']}/10"
-        for h, a in AUTHORS_CODE.items())
-    lines += ["", f"Reference, the authors' own code run here (DESIGN §9; their collision flag is "
-                  f"a D_s intrusion, i.e. our *safe*): {ref}. HMPCC never touched a human there."]
+        for h, a in AUTHORS_CODE.items()
+    )
+    lines += [
+        "",
+        f"Reference, the authors' own code run here (DESIGN §9; their collision flag is "
+        f"a D_s intrusion, i.e. our *safe*): {ref}. HMPCC never touched a human there.",
+    ]
     return lines
 
 
-def write_results(root: Path, rows: list[dict], timings: Sequence[SetTiming], *,
-                  command: str, mode: str, failed: Sequence[dict] = (),
-                  figures: Sequence[Path] = ()) -> tuple[Path, Path]:
+def write_results(
+    root: Path,
+    rows: list[dict],
+    timings: Sequence[SetTiming],
+    *,
+    command: str,
+    mode: str,
+    failed: Sequence[dict] = (),
+    figures: Sequence[Path] = (),
+) -> tuple[Path, Path]:
     """Write results.csv and results.md under `root`; returns their paths."""
     csv_path, md_path = root / "results.csv", root / "results.md"
     with open(csv_path, "w", newline="") as f:
@@ -554,16 +739,36 @@ def write_results(root: Path, rows: list[dict], timings: Sequence[SetTiming], *,
         w.writerow(RESULT_COLUMNS)
         for r in rows:
             w.writerow([_csv_value(r.get(c)) for c in RESULT_COLUMNS])
-    md = ["# HMPCC experiments", "",
-          f"`{command}` — {mode} runtime. E and H are the final values of each run, "
-          "mean ± sample std over runs. *success*: no contact with an obstacle, a human or "
-          "a robot and never outside the boundary; *safe*: success and never closer than "
-          "D_s − 1 mm to a human or an obstacle (DESIGN §7). Minimum distances [m]: mean over "
-          "runs of each run's minimum (lowest in brackets). Controller step [ms]: median of the "
-          "runs' medians, largest p99.", ""]
-    header = ["set", "controller", "robots", "humans", "runs", "failed", "success", "safe",
-              "E", "H", "min d robot-human", "min d robot-obstacle", "min d robot-robot",
-              "fallbacks/run", "step ms p50", "step ms p99", "wall s/run"]
+    md = [
+        "# HMPCC experiments",
+        "",
+        f"`{command}` — {mode} runtime. E and H are the final values of each run, "
+        "mean ± sample std over runs. *success*: no contact with an obstacle, a human or "
+        "a robot and never outside the boundary; *safe*: success and never closer than "
+        "D_s − 1 mm to a human or an obstacle (DESIGN §7). Minimum distances [m]: mean over "
+        "runs of each run's minimum (lowest in brackets). Controller step [ms]: median of the "
+        "runs' medians, largest p99.",
+        "",
+    ]
+    header = [
+        "set",
+        "controller",
+        "robots",
+        "humans",
+        "runs",
+        "failed",
+        "success",
+        "safe",
+        "E",
+        "H",
+        "min d robot-human",
+        "min d robot-obstacle",
+        "min d robot-robot",
+        "fallbacks/run",
+        "step ms p50",
+        "step ms p99",
+        "wall s/run",
+    ]
 
     def dist(r, d):
         m = r.get(f"min_{d}_mean")
@@ -574,30 +779,73 @@ def write_results(root: Path, rows: list[dict], timings: Sequence[SetTiming], *,
         if not set_rows:
             continue
         md += [f"## Set {es.paper} — {name} ({es.dynamics}, {set_rows[0]['duration']} s)", ""]
-        md += _md_table(header, [[
-            f"{es.paper} {r['config']}", r["controller"], str(r["robots"]), str(r["humans"]),
-            str(r["runs"]), str(r["failed"]), _pct(r["success_rate"]), _pct(r["safe_rate"]),
-            _pm(r["E_mean"], r["E_std"]), _pm(r["H_mean"], r["H_std"]),
-            dist(r, "robot_human"), dist(r, "robot_obstacle"), dist(r, "robot_robot"),
-            _f(r["fallbacks_mean"], 1), _f(r["step_ms_p50"], 2), _f(r["step_ms_p99"], 1),
-            _f(r["wall_s_mean"], 1)] if r["runs"] else [
-            f"{es.paper} {r['config']}", r["controller"], str(r["robots"]), str(r["humans"]),
-            "0", str(r["failed"])] + ["-"] * 11 for r in set_rows])
+        md += _md_table(
+            header,
+            [
+                [
+                    f"{es.paper} {r['config']}",
+                    r["controller"],
+                    str(r["robots"]),
+                    str(r["humans"]),
+                    str(r["runs"]),
+                    str(r["failed"]),
+                    _pct(r["success_rate"]),
+                    _pct(r["safe_rate"]),
+                    _pm(r["E_mean"], r["E_std"]),
+                    _pm(r["H_mean"], r["H_std"]),
+                    dist(r, "robot_human"),
+                    dist(r, "robot_obstacle"),
+                    dist(r, "robot_robot"),
+                    _f(r["fallbacks_mean"], 1),
+                    _f(r["step_ms_p50"], 2),
+                    _f(r["step_ms_p99"], 1),
+                    _f(r["wall_s_mean"], 1),
+                ]
+                if r["runs"]
+                else [
+                    f"{es.paper} {r['config']}",
+                    r["controller"],
+                    str(r["robots"]),
+                    str(r["humans"]),
+                    "0",
+                    str(r["failed"]),
+                ]
+                + ["-"] * 11
+                for r in set_rows
+            ],
+        )
         md.append("")
         if name == "crowd":
             md += ["### Table I of the paper, beside ours", ""] + table_one(rows) + [""]
     md += ["## Wall time", ""]
-    md += _md_table(["set", "runs", "failed", "wall [s]", "wall [min]", "per run [s]"], [
-        [t.name, str(t.runs), str(t.failed), f"{t.wall_s:.1f}", f"{t.wall_s / 60:.1f}",
-         _f(float(np.mean(t.run_wall)) if t.run_wall else None, 1)] for t in timings])
+    md += _md_table(
+        ["set", "runs", "failed", "wall [s]", "wall [min]", "per run [s]"],
+        [
+            [
+                t.name,
+                str(t.runs),
+                str(t.failed),
+                f"{t.wall_s:.1f}",
+                f"{t.wall_s / 60:.1f}",
+                _f(float(np.mean(t.run_wall)) if t.run_wall else None, 1),
+            ]
+            for t in timings
+        ],
+    )
     if failed:
         md += ["", "## Failed runs (retried once, not counted)", ""]
-        md += [f"- `{f['dir']}`: exit {f.get('exit_code')}: {f.get('message')} — re-run: "
-               f"`{f.get('command')}`" for f in failed]
+        md += [
+            f"- `{f['dir']}`: exit {f.get('exit_code')}: {f.get('message')} — re-run: "
+            f"`{f.get('command')}`"
+            for f in failed
+        ]
     if figures:
         md += ["", "## Figures", ""] + [f"- `{p.relative_to(root)}`" for p in figures]
-    md += ["", "Every run folder holds `scenario.toml` (resolved) and `experiment.json` "
-               "(outcome and the command that re-runs it alone); `runs.csv` lists them all."]
+    md += [
+        "",
+        "Every run folder holds `scenario.toml` (resolved) and `experiment.json` "
+        "(outcome and the command that re-runs it alone); `runs.csv` lists them all.",
+    ]
     md_path.write_text("\n".join(md) + "\n")
     return csv_path, md_path
 
@@ -605,14 +853,30 @@ def write_results(root: Path, rows: list[dict], timings: Sequence[SetTiming], *,
 def write_manifest(root: Path, records: Sequence[dict], failed: Sequence[dict]) -> Path:
     """DIR/runs.csv: one row per run folder with its outcome and its re-run command."""
     path = root / "runs.csv"
-    cols = ("set", "config", "controller", "robots", "humans", "seed", "status", "attempts",
-            "exit_code", "wall_s", "dir", "command")
+    cols = (
+        "set",
+        "config",
+        "controller",
+        "robots",
+        "humans",
+        "seed",
+        "status",
+        "attempts",
+        "exit_code",
+        "wall_s",
+        "dir",
+        "command",
+    )
     with open(path, "w", newline="") as f:
         w = csv.writer(f, lineterminator="\n")
         w.writerow(cols)
         for r in sorted([*records, *failed], key=lambda r: str(r["dir"])):
-            w.writerow([_csv_value(r.get(c)) if c != "dir" else str(r["dir"].relative_to(root))
-                        for c in cols])
+            w.writerow(
+                [
+                    _csv_value(r.get(c)) if c != "dir" else str(r["dir"].relative_to(root))
+                    for c in cols
+                ]
+            )
     return path
 
 
@@ -625,33 +889,60 @@ def _counts(text: str) -> tuple[int, ...]:
     try:
         out = tuple(int(x) for x in text.split(","))
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected counts like 6 or 4,6,8, got {text!r}") \
-            from None
+        raise argparse.ArgumentTypeError(f"expected counts like 6 or 4,6,8, got {text!r}") from None
     if not out or min(out) < 1:
         raise argparse.ArgumentTypeError(f"counts must be positive, got {text!r}")
     return out
 
 
-def run_experiment(name: str, out: Path, *, runs: int = 10, duration: float | None = None,
-                   robots: Sequence[int] | None = None, jobs: int = 2, inprocess: bool = False,
-                   resume: bool = False, figures: bool = True, progress: bool = True,
-                   command: str = "") -> int:
+def run_experiment(
+    name: str,
+    out: Path,
+    *,
+    runs: int = 10,
+    duration: float | None = None,
+    robots: Sequence[int] | None = None,
+    jobs: int = 2,
+    inprocess: bool = False,
+    resume: bool = False,
+    figures: bool = True,
+    progress: bool = True,
+    command: str = "",
+) -> int:
     """Run experiment `name` into `out`, write results and figures; 0 if every run finished."""
     specs = plan_runs(name, runs, robots=robots, duration=duration)
     if jobs < 1:
         raise ValueError(f"--jobs must be at least 1, got {jobs}")
     out.mkdir(parents=True, exist_ok=True)
+    # wall time per set, kept across --resume (a resumed set adds its new wall time)
+    timing_file = out / "timing.json"
+    saved = json.loads(timing_file.read_text()) if resume and timing_file.exists() else {}
     timings = []
     for set_name in SETS:
         set_specs = [s for s in specs if s.set == set_name]
-        if set_specs:
-            timings.append(run_set(out, set_specs, inprocess=inprocess, jobs=jobs,
-                                   resume=resume, progress=progress,
-                                   label=f"set {SETS[set_name].paper} ({set_name})"))
+        if not set_specs:
+            continue
+        t = run_set(
+            out,
+            set_specs,
+            inprocess=inprocess,
+            jobs=jobs,
+            resume=resume,
+            progress=progress,
+            label=f"set {SETS[set_name].paper} ({set_name})",
+        )
+        t.wall_s += saved.get(set_name, {}).get("wall_s", 0.0)
+        saved[set_name] = {"label": t.name, "runs": t.runs, "wall_s": t.wall_s}
+        timing_file.write_text(json.dumps(saved, indent=2) + "\n")
+        timings.append((set_name, t))
     records, failed = collect(out)
     wanted = {(s.set, s.config, s.controller, s.seed) for s in specs}
     records = [r for r in records if (r["set"], r["config"], r["controller"], r["seed"]) in wanted]
     failed = [r for r in failed if (r["set"], r["config"], r["controller"], r["seed"]) in wanted]
+    for set_name, t in timings:  # from the run folders, so that resumed runs count too
+        t.failed = sum(r["set"] == set_name for r in failed)
+        t.run_wall = [r["wall_s"] for r in records if r["set"] == set_name and r.get("wall_s")]
+    timings = [t for _, t in timings]
     rows = aggregate(records, failed)
     figs: list[Path] = []
     if figures:
@@ -663,20 +954,30 @@ def run_experiment(name: str, out: Path, *, runs: int = 10, duration: float | No
             log.error("no figures: %s", e)
     write_manifest(out, records, failed)
     mode = "in-process" if inprocess else "distributed (one process per robot over Zenoh)"
-    csv_path, md_path = write_results(out, rows, timings, command=command, mode=mode,
-                                      failed=failed, figures=figs)
+    csv_path, md_path = write_results(
+        out, rows, timings, command=command, mode=mode, failed=failed, figures=figs
+    )
     for t in timings:
-        print(f"{t.name}: {t.runs} runs, {t.failed} failed, wall {t.wall_s:.1f} s",
-              file=sys.stderr)
-    print(f"results in {csv_path} and {md_path}" + (f", {len(figs)} figures" if figs else ""),
-          file=sys.stderr)
+        print(f"{t.name}: {t.runs} runs, {t.failed} failed, wall {t.wall_s:.1f} s", file=sys.stderr)
+    print(
+        f"results in {csv_path} and {md_path}" + (f", {len(figs)} figures" if figs else ""),
+        file=sys.stderr,
+    )
     return 1 if failed else 0
 
 
 def _command_line(args, out: Path) -> str:
     """The `launch.py experiment` command that reproduces these results."""
-    parts = ["python", "launch.py", "experiment", args.name, "--runs", str(args.runs),
-             "--out", str(out)]
+    parts = [
+        "python",
+        "launch.py",
+        "experiment",
+        args.name,
+        "--runs",
+        str(args.runs),
+        "--out",
+        str(out),
+    ]
     if args.duration is not None:
         parts += ["--duration", repr(args.duration)]
     if args.robots is not None:
@@ -688,18 +989,28 @@ def _command_line(args, out: Path) -> str:
 
 def cmd_experiment(args) -> int:
     if args.name not in EXPERIMENTS:
-        print(f"error: unknown experiment {args.name!r}: choose one of "
-              f"{', '.join(EXPERIMENTS)}", file=sys.stderr)
+        print(
+            f"error: unknown experiment {args.name!r}: choose one of {', '.join(EXPERIMENTS)}",
+            file=sys.stderr,
+        )
         return 2
     stamp = time.strftime("%Y%m%d-%H%M%S")
     out = Path(args.out) if args.out else Path("runs") / "experiments" / f"{args.name}-{stamp}"
     command = _command_line(args, out)
     try:
-        return run_experiment(args.name, out, runs=args.runs, duration=args.duration,
-                              robots=args.robots, jobs=args.jobs, inprocess=args.inprocess,
-                              resume=args.resume, figures=not args.no_figures,
-                              progress=not args.quiet,
-                              command=command)
+        return run_experiment(
+            args.name,
+            out,
+            runs=args.runs,
+            duration=args.duration,
+            robots=args.robots,
+            jobs=args.jobs,
+            inprocess=args.inprocess,
+            resume=args.resume,
+            figures=not args.no_figures,
+            progress=not args.quiet,
+            command=command,
+        )
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -722,31 +1033,41 @@ def cmd_plot(args) -> int:
 def add_experiment_parsers(sub) -> None:
     """Register the `experiment` and `plot` subcommands on argparse subparsers `sub`."""
     p = sub.add_parser(
-        "experiment", help="the paper's experiment sets: convex (A), maze (B), crowd (C), all",
+        "experiment",
+        help="the paper's experiment sets: convex (A), maze (B), crowd (C), all",
         description="Run the paper's experiment sets (DESIGN §9): convex = A (6 double "
-                    "integrators, 10 s), maze = B (4, 6, 8, 10 single integrators, 15 s), crowd "
-                    "= C (6 unicycles, 3, 6, 9 humans, alpha 0.1, 15 s; also hmpcc-static, the "
-                    "no-prediction ablation), or all; hmpcc and baseline on seeds 0..N-1. "
-                    "Writes one run folder per run, results.csv, results.md and the figures.")
+        "integrators, 10 s), maze = B (4, 6, 8, 10 single integrators, 15 s), crowd "
+        "= C (6 unicycles, 3, 6, 9 humans, alpha 0.1, 15 s; also hmpcc-static, the "
+        "no-prediction ablation), or all; hmpcc and baseline on seeds 0..N-1. "
+        "Writes one run folder per run, results.csv, results.md and the figures.",
+    )
     p.add_argument("name", help=f"one of {', '.join(EXPERIMENTS)}")
     p.add_argument("--runs", type=int, default=10, help="seeds per configuration (default 10)")
     p.add_argument("--out", help="output folder (default runs/experiments/<NAME>-<time>)")
     p.add_argument("--duration", type=float, help="[s] override every set's duration")
-    p.add_argument("--robots", type=_counts,
-                   help="robot counts replacing the sets' (e.g. 3, or 4,6)")
+    p.add_argument(
+        "--robots", type=_counts, help="robot counts replacing the sets' (e.g. 3, or 4,6)"
+    )
     p.add_argument("--jobs", type=int, default=2, help="concurrent runs (default 2)")
-    p.add_argument("--inprocess", action="store_true",
-                   help="each run in one process (faster); default: one process per robot")
-    p.add_argument("--resume", action="store_true",
-                   help="keep the runs of --out that already finished")
+    p.add_argument(
+        "--inprocess",
+        action="store_true",
+        help="each run in one process (faster); default: one process per robot",
+    )
+    p.add_argument(
+        "--resume", action="store_true", help="keep the runs of --out that already finished"
+    )
     p.add_argument("--no-figures", action="store_true", help="results only, no figures")
     p.add_argument("--quiet", action="store_true", help="no progress display")
     p.set_defaults(func=cmd_experiment)
 
-    q = sub.add_parser("plot", help="draw one run folder (trajectories, H and E, snapshots)",
-                       description="Draw a run folder: trajectories over the environment and "
-                                   "density, H and E over time, the snapshots when plans.csv "
-                                   "is present (run --record-plans), and --gif an animation.")
+    q = sub.add_parser(
+        "plot",
+        help="draw one run folder (trajectories, H and E, snapshots)",
+        description="Draw a run folder: trajectories over the environment and "
+        "density, H and E over time, the snapshots when plans.csv "
+        "is present (run --record-plans), and --gif an animation.",
+    )
     q.add_argument("run_dir", help="a run folder (with scenario.toml, states.csv, metrics.csv)")
     q.add_argument("--out", help="where to write the figures (default RUN_DIR/figures)")
     q.add_argument("--gif", action="store_true", help="also an animated GIF of the run")

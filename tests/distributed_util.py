@@ -133,3 +133,33 @@ def _addr(hexaddr: str) -> tuple[str, int]:
 
 TCP_LISTEN = "0A"
 TCP_ESTABLISHED = "01"
+
+
+def wait_for_step(port: int, run_id: str, step: int, timeout: float) -> bool:
+    """Watch the run's world/metrics (a real client session) until it reaches `step`."""
+    import threading
+
+    from world import protocol as proto
+    from world.zenoh_io import open_session, session_config
+
+    reached = threading.Event()
+
+    def on_metrics(sample):
+        try:
+            if proto.decode_metrics(sample.payload.to_bytes()).step >= step:
+                reached.set()
+        except proto.ProtocolError:
+            pass
+
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            conf = session_config("client", [endpoint(port)])
+            with open_session(conf) as session:
+                sub = session.declare_subscriber(proto.keys(run_id).metrics, on_metrics)
+                ok = reached.wait(max(0.0, deadline - time.monotonic()))
+                sub.undeclare()
+                return ok
+        except ConnectionError:
+            time.sleep(0.2)  # the world is not listening yet
+    return False

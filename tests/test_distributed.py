@@ -25,6 +25,7 @@ from .distributed_util import (
     launch_bg,
     robot_pids,
     tcp_sockets,
+    wait_for_step,
     wait_until,
     world_pids,
 )
@@ -104,8 +105,7 @@ def test_kill_9_of_a_robot_mid_run_drops_it_and_the_run_ends_normally(tmp_path):
     dump_scenario(s, tmp_path / "s.toml")
     p = launch_bg(*run_args(run_id, port, out, tmp_path / "s.toml", "--realtime"))
     try:
-        assert wait_until(lambda: len(robot_pids(run_id)) == 3, 30)
-        time.sleep(2.0)  # mid-run (real time)
+        assert wait_for_step(port, run_id, 15, 90)  # mid-run (real time)
         victim = robot_pids(run_id)[0]
         kill_all([victim])
         stdout, stderr = p.communicate(timeout=60)
@@ -126,8 +126,8 @@ def test_kill_9_of_the_world_stops_every_robot_and_launch_fails(tmp_path):
     dump_scenario(s, tmp_path / "s.toml")
     p = launch_bg(*run_args(run_id, port, out, tmp_path / "s.toml", "--realtime"))
     try:
-        assert wait_until(lambda: len(robot_pids(run_id)) == 3 and world_pids(run_id), 30)
-        time.sleep(1.5)
+        assert wait_for_step(port, run_id, 10, 90)
+        assert len(robot_pids(run_id)) == 3
         kill_all(world_pids(run_id))
         t0 = time.monotonic()
         assert wait_until(lambda: not robot_pids(run_id), 5.0), robot_pids(run_id)
@@ -144,8 +144,7 @@ def test_add_during_a_live_run_brings_a_robot_that_covers(tmp_path):
     dump_scenario(s, tmp_path / "s.toml")
     p = launch_bg(*run_args(run_id, port, out, tmp_path / "s.toml", "--realtime"))
     try:
-        assert wait_until(lambda: len(robot_pids(run_id)) == 2, 30)
-        time.sleep(1.0)
+        assert wait_for_step(port, run_id, 5, 90)
         r = launch("add", "--run-id", run_id, "--connect", endpoint(port), "--log",
                    tmp_path / "added.log", timeout=60)
         assert r.returncode == 0, r.stderr
@@ -256,8 +255,7 @@ def test_robots_neither_listen_nor_link_to_each_other(tmp_path):
     dump_scenario(s, tmp_path / "s.toml")
     p = launch_bg(*run_args(run_id, port, out, tmp_path / "s.toml", "--realtime"))
     try:
-        assert wait_until(lambda: len(robot_pids(run_id)) == 3, 30)
-        time.sleep(2.0)
+        assert wait_for_step(port, run_id, 10, 90)  # every robot has joined and answers
         for pid in robot_pids(run_id):
             socks = tcp_sockets(pid)
             assert not [x for x in socks if x["state"] == TCP_LISTEN], socks
