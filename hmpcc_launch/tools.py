@@ -27,6 +27,7 @@ from world.zenoh_io import (
     config_from_args,
     open_session,
     session_config,
+    wait_alive,
 )
 
 
@@ -46,6 +47,12 @@ def _endpoints(args) -> list[str]:
 def cmd_add(args) -> int:
     from hmpcc_launch.distributed import ROOT, child_env, robot_command
 
+    keys = proto.keys(args.run_id)
+    with _client(args) as s:  # say so at once when there is no run to join
+        if not wait_alive(s, keys.alive_world, timeout=3.0):
+            print(f"error: no world alive in run {args.run_id!r} at {_endpoints(args)}",
+                  file=sys.stderr)
+            return 1
     cmd = robot_command(args.run_id, _endpoints(args), args.config, False, args.at,
                         announce=True, verbose=args.verbose)
     # The robot outlives this command: its own process group, stdin closed, stdout only for the

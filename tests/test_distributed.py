@@ -9,6 +9,7 @@ import threading
 import time
 
 import numpy as np
+import pytest
 
 from hmpcc_launch.inprocess import run_inprocess
 from world import protocol as proto
@@ -289,3 +290,13 @@ def test_zenoh_and_msgpack_stay_in_their_modules():
                                                "world.metrics", "world.recorder"}, rel
                 if rel.startswith("world/") and isinstance(node, ast.ImportFrom) and node.module:
                     assert not node.module.startswith("agents"), rel
+
+
+@pytest.mark.parametrize("tool", [["list"], ["add"], ["kill", "3"], ["echo", "hmpcc/none/**",
+                                                                  "--count", "1"]])
+def test_tools_say_clearly_when_no_run_answers(tool):
+    port = free_port()  # nobody listens here; the subprocess timeout catches a hang
+    r = launch(*tool, "--run-id", "none", "--connect", endpoint(port), timeout=60)
+    assert r.returncode != 0
+    assert "error" in r.stderr and ("no world" in r.stderr or "is a run live" in r.stderr)
+    assert "Traceback" not in r.stderr
