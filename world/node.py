@@ -149,22 +149,20 @@ class WorldNode:
                     commands[value.robot] = value
         elif kind == "alive":
             self.alive.add(value)
-            with self.lock:
+            with self.lock:  # join callbacks read sim.robots (free poses) under this lock
                 p = self.pending.pop(value, None)
-            if p is not None and value not in self.sim.robots:
-                self.sim.add_robot(value, p.state)
-                self.hosts[value] = p.host
+                if p is not None and value not in self.sim.robots:
+                    self.sim.add_robot(value, p.state)
+                    self.hosts[value] = p.host
         elif kind == "dead":
             self.alive.discard(value)
             with self.lock:
                 p = self.pending.pop(value, None)
-                if p is not None and not self.started and value < self.scenario.robots.count:
-                    self.free_slots.insert(0, value)
-            if self.sim.remove_robot(value):
-                if not self.started and value < self.scenario.robots.count:
-                    with self.lock:  # a slot robot that died before step 0: slot is free again
-                        self.free_slots.insert(0, value)
-                else:
+                removed = self.sim.remove_robot(value)
+                if (p is not None or removed) and not self.started \
+                        and value < self.scenario.robots.count:
+                    self.free_slots.insert(0, value)  # a slot robot gone before step 0: free again
+                elif removed:
                     self.left.append({"robot": value, "step": self.sim.step})
         elif kind == "control" and value.op == "kill" and value.robot is not None:
             self.session.put(self.keys.robot_control(value.robot),
