@@ -4,6 +4,9 @@ import os
 
 for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
+# more zenoh receive threads: a partition's lingering link closes must not stall routing (see
+# hmpcc_launch/distributed.py)
+os.environ.setdefault("ZENOH_RUNTIME", "(rx: (worker_threads: 8))")
 
 import argparse  # noqa: E402
 import logging  # noqa: E402

@@ -139,7 +139,8 @@ def run_robot(session: zenoh.Session, run_id: str, *, at=None, realtime: bool = 
         while not leave.is_set() and not world_gone.is_set():
             view = views.take(timeout=0.1)
             if view is None:
-                if realtime and time.monotonic() - last_view_at > silent_after:
+                # silence counts only once the run has started: step 0 waits for the whole team
+                if realtime and last_step >= 0 and time.monotonic() - last_view_at > silent_after:
                     rlog.warning("no view for %.1f s: stopping", silent_after)
                     break
                 continue

@@ -14,6 +14,9 @@ from world.scenario import Scenario, dump_scenario
 from world.zenoh_io import DEFAULT_ENDPOINT, add_zenoh_args
 
 ROOT = Path(__file__).resolve().parents[1]
+# Zenoh closes a link to an unreachable peer with a 10 s SO_LINGER on its receive pool (2 threads
+# by default): two robots cut off together stalled all routing for 10 s (measured, zenoh 1.10.2).
+ZENOH_RUNTIME = "(rx: (worker_threads: 8))"
 
 
 def add_distributed_run_args(p) -> None:
@@ -33,6 +36,7 @@ def child_env() -> dict:
     env = dict(os.environ)
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         env[var] = "1"
+    env.setdefault("ZENOH_RUNTIME", ZENOH_RUNTIME)
     env["PYTHONPATH"] = str(ROOT) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH")
                                      else "")
     return env

@@ -4,6 +4,15 @@ Host A runs `launch.py router` and the world (`run --world-only`, a peer connect
 router); host B runs one `launch.py add` per robot (clients of the router).  Every byte between
 the hosts crosses the veth link, so cutting that link is a real network partition.  Needs root
 and `ip` (iproute2); skipped with the reason otherwise.
+
+Zenoh 1.10 sets SO_LINGER = 10 s on its TCP links, so closing a link whose peer is unreachable
+(unacknowledged bytes in the socket) blocks the closing thread for up to 10 s.  Lease expiries
+are handled on the RX runtime, which has 2 worker threads by default: when two robots behind the
+cut link expire together, both workers block and the router routes nothing for ~10 s (measured:
+a 10.0-10.3 s gap in the world's metrics in 4 of 5 runs; the robot on host A goes silent and
+stops).  The project's processes therefore start with ``ZENOH_RUNTIME`` giving the RX runtime
+8 workers (no gap in 5 of 5 runs; launch.py, world/__main__.py, agents/__main__.py): this test
+runs the shipped configuration and fails if that default is lost.
 """
 
 import csv
@@ -13,9 +22,9 @@ import os
 import re
 import selectors
 import shutil
-import signal
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from dataclasses import dataclass, field
@@ -59,10 +68,17 @@ class Hosts:
 
     def launch(self, ns: str, *args, **kw) -> subprocess.Popen:
         """`launch.py ARGS` on host `ns` (same pid and mount space, its own network)."""
-        kw.setdefault("stdout", subprocess.PIPE)
-        kw.setdefault("stderr", subprocess.PIPE)
-        p = subprocess.Popen(["ip", "netns", "exec", ns, sys.executable, LAUNCH,
-                              *map(str, args)], cwd=ROOT, text=True, **kw)
+        # output into files unless a pipe is asked for and read: a full pipe blocks the writer
+        kw.setdefault("stdout", tempfile.TemporaryFile())
+        kw.setdefault("stderr", tempfile.TemporaryFile())
+        env = {k: v for k, v in os.environ.items() if k != "ZENOH_RUNTIME"}  # the shipped default
+        p = subprocess.Popen(
+            ["ip", "netns", "exec", ns, sys.executable, LAUNCH, *map(str, args)],
+            cwd=ROOT,
+            text=True,
+            env=env,
+            **kw,
+        )
         self.procs.append(p)
         return p
 
@@ -84,8 +100,14 @@ def hosts():
     n = next(_count)
     tag = f"{os.getpid()}x{n}"
     x = (os.getpid() + n) % 250 + 1
-    h = Hosts(a=f"hmA{tag}", b=f"hmB{tag}", veth_a=f"hva{tag}"[:15], veth_b=f"hvb{tag}"[:15],
-              addr_a=f"10.200.{x}.1", addr_b=f"10.200.{x}.2")
+    h = Hosts(
+        a=f"hmA{tag}",
+        b=f"hmB{tag}",
+        veth_a=f"hva{tag}"[:15],
+        veth_b=f"hvb{tag}"[:15],
+        addr_a=f"10.200.{x}.1",
+        addr_b=f"10.200.{x}.2",
+    )
     made = []
     try:
         r = _ip("netns", "add", h.a, check=False)
@@ -134,35 +156,58 @@ def _read_line(p: subprocess.Popen, timeout: float) -> str:
 
 
 def _start_router(h: Hosts) -> subprocess.Popen:
-    router = h.launch(h.a, "router", "--listen", h.endpoint)
+    router = h.launch(h.a, "router", "--listen", h.endpoint, stdout=subprocess.PIPE)
     line = _read_line(router, 30)
     if not line.startswith("router "):
         router.kill()
-        pytest.fail(f"the router did not start: {line!r} {router.communicate()[1]}")
+        router.wait(10)
+        pytest.fail(f"the router did not start: {line!r} {_text(router.stderr)}")
     return router
 
 
-def _add_robots(h: Hosts, hosts_of_robots, run_id, logdir: Path, realtime=False) -> dict:
-    """Start one `launch.py add` per entry of `hosts_of_robots` at once; {robot id: (ns, pid)}.
+def _add_robots(h: Hosts, hosts_of_robots, run_id, logdir: Path) -> dict:
+    """Start one `launch.py add` per entry of `hosts_of_robots` at once.
 
-    At once, not one after the other: see the report on agents/node.py (a real-time robot
-    gives up when step 0 takes more than 10 ticks to come).
+    {robot id: (host, pid, log path)}.  At once, not one after the other: see the report on
+    agents/node.py (a real-time robot gives up when step 0 takes more than 10 ticks to come).
     """
     adds = []
     for i, ns in enumerate(hosts_of_robots):
-        log = open(logdir / f"add{i}.log", "w")  # the robot inherits it: its own log
-        extra = ["--realtime"] if realtime else []
-        adds.append((ns, log, h.launch(ns, "-v", "add", "--connect", h.endpoint, "--run-id",
-                                       run_id, *extra, stderr=log)))
+        log = logdir / f"robot{i}.log"
+        adds.append(
+            (
+                log,
+                h.launch(
+                    ns,
+                    "-v",
+                    "add",
+                    "--connect",
+                    h.endpoint,
+                    "--run-id",
+                    run_id,
+                    "--log",
+                    log,
+                    stdout=subprocess.PIPE,
+                    stderr=subprocess.PIPE,
+                ),
+                ns,
+            )
+        )
     robots = {}
-    for i, (ns, log, p) in enumerate(adds):
-        out, _ = p.communicate(timeout=60)
-        log.close()
+    for log, p, ns in adds:
+        out, err = p.communicate(timeout=60)
         m = re.match(r"joined robot (\d+) pid (\d+)", out)
-        assert p.returncode == 0 and m, (out, (logdir / f"add{i}.log").read_text()[-2000:])
+        text = log.read_text()[-2000:] if log.exists() else ""
+        assert p.returncode == 0 and m, (out, err, text)
         h.pids.add(int(m[2]))
-        robots[int(m[1])] = (ns, int(m[2]), logdir / f"add{i}.log")
+        robots[int(m[1])] = (ns, int(m[2]), log)
     return robots
+
+
+def _text(f) -> str:
+    """What a process wrote to its (temporary) output file."""
+    f.seek(0)
+    return f.read().decode(errors="replace")[-3000:]
 
 
 def _alive(pid: int) -> bool:
@@ -173,14 +218,22 @@ def _alive(pid: int) -> bool:
     return state != "Z"
 
 
+def _hex_ip(addr: str) -> str:
+    """An IPv4 address as /proc/net/tcp writes it (little-endian hex)."""
+    return "".join(f"{int(b):02X}" for b in reversed(addr.split(".")))
+
+
 def _robot_rows(out: Path) -> list[dict]:
     with open(out / "states.csv") as f:
         return [r for r in csv.DictReader(f) if r["kind"] == "robot"]
 
 
 def _scenario(tmp_path, duration, robots, humans, seed):
-    s = resolve(with_overrides(load_scenario("crowd"), seed=seed, duration=duration,
-                               robots=robots, humans=humans))
+    s = resolve(
+        with_overrides(
+            load_scenario("crowd"), seed=seed, duration=duration, robots=robots, humans=humans
+        )
+    )
     dump_scenario(s, tmp_path / "s.toml")
     return s
 
@@ -190,9 +243,21 @@ def test_router_world_and_robots_on_two_hosts_reproduce_the_inprocess_run(hosts,
     s = _scenario(tmp_path, duration=2.0, robots=3, humans=2, seed=3)
     run_inprocess(s, tmp_path / "inproc", progress=False)
     _start_router(h)
-    world = h.launch(h.a, "run", tmp_path / "s.toml", "--world-only", "--connect", h.endpoint,
-                     "--run-id", run_id, "--out", tmp_path / "dist", "--quiet",
-                     "--start-timeout", "60")
+    world = h.launch(
+        h.a,
+        "run",
+        tmp_path / "s.toml",
+        "--world-only",
+        "--connect",
+        h.endpoint,
+        "--run-id",
+        run_id,
+        "--out",
+        tmp_path / "dist",
+        "--quiet",
+        "--start-timeout",
+        "60",
+    )
     robots = _add_robots(h, [h.b] * s.robots.count, run_id, tmp_path)
     assert sorted(robots) == list(range(s.robots.count))
     for rid, (_, pid, _) in robots.items():  # the robots really are on host B, linked to A only
@@ -201,13 +266,13 @@ def test_router_world_and_robots_on_two_hosts_reproduce_the_inprocess_run(hosts,
         assert not [x for x in socks if x["state"] == TCP_LISTEN], socks
         links = [x for x in socks if x["state"] == TCP_ESTABLISHED]
         assert links and all(x["remote"] == (_hex_ip(h.addr_a), PORT) for x in links), socks
-    stdout, stderr = world.communicate(timeout=120)
-    assert world.returncode == 0, stderr
+    assert world.wait(timeout=120) == 0, _text(world.stderr)
     a = (tmp_path / "inproc" / "states.csv").read_bytes()
     b = (tmp_path / "dist" / "states.csv").read_bytes()
     assert len(a) > 1000 and a == b
-    assert (tmp_path / "inproc" / "metrics.csv").read_bytes() == \
-        (tmp_path / "dist" / "metrics.csv").read_bytes()
+    assert (tmp_path / "inproc" / "metrics.csv").read_bytes() == (
+        tmp_path / "dist" / "metrics.csv"
+    ).read_bytes()
     summary = json.loads((tmp_path / "dist" / "summary.json").read_text())
     assert summary["mode"] == "lockstep" and summary["steps"] == s.steps
     assert summary["solver"]["missed_commands"] == 0 and summary["robots_left"] == []
@@ -216,11 +281,6 @@ def test_router_world_and_robots_on_two_hosts_reproduce_the_inprocess_run(hosts,
     while time.monotonic() < deadline and any(_alive(p) for _, p, _ in robots.values()):
         time.sleep(0.05)
     assert not [r for r, (_, p, _) in robots.items() if _alive(p)]
-
-
-def _hex_ip(addr: str) -> str:
-    """An IPv4 address as /proc/net/tcp writes it (little-endian hex)."""
-    return "".join(f"{int(b):02X}" for b in reversed(addr.split(".")))
 
 
 class _Steps:
@@ -245,18 +305,40 @@ class _Steps:
 
 
 def test_cutting_the_link_mid_run_stops_the_cut_off_robots_and_the_world_drops_them(
-        hosts, tmp_path):
+    hosts, tmp_path
+):
     h, run_id = hosts, "mh-cut"
     s = _scenario(tmp_path, duration=7.0, robots=3, humans=2, seed=4)
     _start_router(h)
-    echo = h.launch(h.a, "echo", f"hmpcc/{run_id}/world/metrics", "--connect", h.endpoint,
-                    "--timeout", "60")
+    echo = h.launch(
+        h.a,
+        "echo",
+        f"hmpcc/{run_id}/world/metrics",
+        "--connect",
+        h.endpoint,
+        "--timeout",
+        "60",
+        stdout=subprocess.PIPE,
+    )
     steps = _Steps(echo)
-    world = h.launch(h.a, "run", tmp_path / "s.toml", "--world-only", "--realtime", "--connect",
-                     h.endpoint, "--run-id", run_id, "--out", tmp_path / "run", "--quiet",
-                     "--start-timeout", "60")
+    world = h.launch(
+        h.a,
+        "run",
+        tmp_path / "s.toml",
+        "--world-only",
+        "--realtime",
+        "--connect",
+        h.endpoint,
+        "--run-id",
+        run_id,
+        "--out",
+        tmp_path / "run",
+        "--quiet",
+        "--start-timeout",
+        "60",
+    )
     # one robot on host A (it keeps its link), two on host B (cut off)
-    robots = _add_robots(h, [h.a, h.b, h.b], run_id, tmp_path, realtime=True)
+    robots = _add_robots(h, [h.a, h.b, h.b], run_id, tmp_path)
     cut_off = sorted(r for r, (ns, _, _) in robots.items() if ns == h.b)
     (kept,) = [r for r, (ns, _, _) in robots.items() if ns == h.a]
     deadline = time.monotonic() + 20
@@ -274,17 +356,32 @@ def test_cutting_the_link_mid_run_stops_the_cut_off_robots_and_the_world_drops_t
                 gone_after[r] = time.monotonic() - t_cut
         time.sleep(0.02)
     assert sorted(gone_after) == cut_off, f"cut-off robots still running after 8 s: {gone_after}"
-    _, stderr = world.communicate(timeout=60)
-    assert world.returncode == 0, stderr
+    assert world.wait(timeout=60) == 0, _text(world.stderr)
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert summary["steps"] == s.steps and summary["mode"] == "realtime"
     left = {e["robot"]: e["step"] for e in summary["robots_left"]}
     assert sorted(left) == cut_off
     rows = _robot_rows(tmp_path / "run")
     last_seen = {r: max(int(x["step"]) for x in rows if int(x["id"]) == r) for r in robots}
-    assert last_seen[kept] == s.steps  # the robot on host A served the whole run
-    report = {r: {"dropped_after_steps": last_seen[r] - cut_step, "robots_left_step": left[r],
-                  "process_gone_after_s": round(gone_after[r], 2)} for r in cut_off}
+    # the robot on host A served the whole run, and the router kept routing through the cut
+    assert last_seen[kept] == s.steps
+    assert summary["solver"]["per_robot"][str(kept)]["steps"] >= s.steps - 2
+    assert "no view for" not in robots[kept][2].read_text()
+    deadline = time.monotonic() + 5.0  # the echo prints the world's last metrics a bit later
+    while time.monotonic() < deadline and steps.last()[1] < s.steps:
+        time.sleep(0.02)
+    with steps.lock:
+        after = [(t, k) for t, k in steps.seen if t >= seen_at]
+    gaps = [b[0] - a[0] for a, b in zip(after, after[1:], strict=False)]
+    assert after[-1][1] == s.steps and max(gaps) < 1.0, f"metrics stalled {max(gaps):.1f} s"
+    report = {
+        r: {
+            "dropped_after_steps": last_seen[r] - cut_step,
+            "robots_left_step": left[r],
+            "process_gone_after_s": round(gone_after[r], 2),
+        }
+        for r in cut_off
+    }
     print(f"cut at step {cut_step}: {report}")
     for r in cut_off:
         # not before the cut, and within ~1.5 s of it (lease 1 s, plus a tick or two)
@@ -294,4 +391,3 @@ def test_cutting_the_link_mid_run_stops_the_cut_off_robots_and_the_world_drops_t
         log = robots[r][2].read_text()
         assert re.search(rf"robot {r} leaves after \d+ commands", log), log[-2000:]
         assert "no view for" in log or "liveliness token is gone" in log, log[-2000:]
-    echo.send_signal(signal.SIGINT)

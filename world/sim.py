@@ -102,10 +102,9 @@ class Simulation:
     def robot_arrays(self) -> tuple[np.ndarray, np.ndarray]:
         """ids (N,) sorted, states (N, nx)."""
         ids = np.array(sorted(self.robots), dtype=int)
-        states = np.array([self.robots[i] for i in ids], float).reshape(len(ids), -1)
-        if len(ids) == 0:
-            states = np.zeros((0, self.dynamics.nx))
-        return ids, states
+        if len(ids) == 0:  # a team that has all left is not an error
+            return ids, np.zeros((0, self.dynamics.nx))
+        return ids, np.array([self.robots[i] for i in ids], float)
 
     # -- sensing and physics ----------------------------------------------------------------
 
