@@ -42,27 +42,55 @@ Decisions of our own, beyond the paper:
   trajectory (the dynamics' stopped input rolled through the linearized model from x^0) violates
   at step j are relaxed to that trajectory's value at j; an obstacle row is relaxed only where
   the true stopped trajectory is closer than D_s + margin, and then becomes the stopped point's
-  own supporting half-plane at the distance stopping keeps. A robot pushed inside D_s, or closer
-  to a neighbour than the buffer allows, must do no worse than stopping at every step (and its
-  cost drives it out); a double integrator that cannot brake in time gets the best row it can
-  reach. Every row that stopping meets is kept exactly.
-- Every solve's status is checked. An iterate at the iteration limit (``max_iter``, or OSQP's
-  "solved inaccurate") is used, and the SQP loop stops, if its rollout meets the hard rows to
-  ``HARD_ROW_TOL``: it is then a feasible, if suboptimal, plan (the chance rows are soft; the
-  slack is raised to what they need). Otherwise, and for infeasible or non-finite results, the
-  last solved SQP iterate is kept, and without one the fallback (``fallback=True``, never NaN)
-  is the previous plan shifted by one step if its rollout from x^0 still meets the hard
-  constraints (to ``FEASIBILITY_TOL``), else the stopped input.
+  own supporting half-plane at the distance stopping keeps, plus ``OBSTACLE_BACKOFF`` (2 mm)
+  where the inputs can reach that: asking for exactly what stopping keeps would let the QP's
+  tolerance (~1 mm a solve) ratchet a robot that its centroid presses against a wall further
+  in at every step. A robot pushed inside D_s, or closer to a neighbour than the buffer allows,
+  must do no worse than stopping at every step (and its cost drives it out); a double
+  integrator that cannot brake in time gets the best row it can reach. Every row that stopping
+  meets is kept exactly.
+- Every solve's status is checked. An iterate of the first SQP iteration at the iteration limit
+  (OSQP's "maximum iterations reached" or "solved inaccurate") is used, and the SQP loop stops,
+  if its rollout meets the hard rows to ``HARD_ROW_TOL``: it is then a feasible, if suboptimal,
+  plan (the chance rows are soft; the slack is raised to what they need). If it does not, ADMM
+  goes on from where it stopped for up to ``max_iter`` more iterations, once, and the result is
+  checked again. A later SQP iteration (a refinement) that stops short keeps the last solved
+  iterate. Otherwise, and for infeasible or non-finite results, the last solved SQP iterate is
+  kept, and without one the fallback (``fallback=True``, never NaN) is the previous plan
+  shifted by one step if its rollout from x^0 still meets the hard constraints (to
+  ``FEASIBILITY_TOL``), else the stopped input.
 - Inputs are clipped into their bounds and, for the double integrator, into the velocity limits
   along the rollout, so that the plan meets them exactly, not only to the QP's tolerance.
 
 One ``osqp.OSQP`` per instance is set up once with a fixed sparsity pattern: rows are reserved
 for ``max_obstacles`` pieces + circles (nearest first), ``max_humans`` and ``max_neighbors`` per
 step; an unused row keeps its explicit zero entries and gets infinite bounds. Each SQP iteration
-writes the values straight into A's CSC data array through precomputed index maps and calls
-``update(q=, l=, u=, Ax=)`` (Ax only when it changed); each solve is warm-started from the
-previous plan shifted by one step (primal and dual). The iteration counts are bounded and no
-setting depends on the wall clock, so results are deterministic.
+writes the values straight into A's CSC data array through precomputed index maps and updates
+q, l, u and A's values (A only when it changed) through OSQP's compiled solver object (the
+Python wrapper's bookkeeping cost ~0.1 ms per iteration); each solve is warm-started from the
+previous plan shifted by one step (primal and dual). Speed, all without changing the problem:
+
+- ``max_iter`` bounds the ADMM iterations of a whole solve, over all its SQP iterations (the
+  first QP may use all of them; a refinement gets what is left, and none is started with fewer
+  than ``MIN_QP_ITERATIONS``); only a first QP whose iterate fails the check above gets a
+  second ``max_iter`` (rare: a fallback is worse than a slow step). The slow solves are
+  conflicts (a human's chance row against a wall, a neighbour or another human: multipliers
+  near ``CHANCE_PRICE_CAP``), which take ADMM ~300-1000 iterations whatever the settings (rho,
+  sigma, alpha, the adaptation's interval and tolerance, scaling: all tried); with a limit per
+  QP three of them made 3000.
+- A fixed variable w = ``ANCHOR`` in a row of its own: OSQP's rho adaptation divides the primal
+  residual by max(|Az|, |z|), which in centred coordinates is ~0 when the best plan is to stay
+  put (a robot pressed against a wall by its centroid). rho then ran to its upper limit and
+  ADMM to the iteration limit; the anchor keeps that norm >= ANCHOR (and adds only
+  eps_rel ANCHOR = 0.1 mm to the primal tolerance).
+- OSQP re-equilibrates A at every update of its values but keeps its iterates scaled the old
+  way: it is warm-started again from the last solution before every refinement. 4 Ruiz passes
+  instead of 10 halve the update's cost (the iterations do not change). rho is carried over
+  from one solve to the next: restarting it at 0.1 saves ~15 % of the iterations on average
+  but costs the conflicts, which come in runs of steps, the rho they had adapted to.
+
+The iteration counts are bounded and no setting depends on the wall clock, so results are
+deterministic.
 """
 
 from __future__ import annotations
@@ -87,25 +115,31 @@ KAPPA_MIN = 1e-3  # chance rows with kappa below this are vacuous (the ellipse i
 SLACK_QUADRATIC = 1.0  # weight of delta^2 (next to w_j <= Omega = 100), for conditioning
 CHANCE_PRICE_CAP = 50.0  # [per m] largest price of a chance-row violation (see above)
 REACH_MARGIN = 0.02  # [m] an unreachable chance row is relaxed to this short of the best reach
+OBSTACLE_BACKOFF = 2e-3  # [m] a relaxed obstacle row asks this beyond stopping (> tolerance)
+ESCAPE_SLACK = 1e-3  # a unicycle plan needing more slack than this tries the turning seeds
+ESCAPE_SPEED = 0.5  # [m/s] speed of the turning seeds (clipped into the bounds)
 PRUNE_PAD = 0.05  # [m] margin on the reach beyond which rows are left out
 DIRECTION_EPS = 1e-9  # [m] below this length a direction is undefined
+MIN_QP_ITERATIONS = 50  # a refinement QP is not started with fewer ADMM iterations left
+ANCHOR = 0.1  # value of the fixed variable w of the anchor row w = ANCHOR (see _build_pattern)
 OSQP_DEFAULTS = {
     "eps_abs": 1e-3,  # rows are in metres: ~1 mm, inside obstacle_margin
     "eps_rel": 1e-3,
     "check_dualgap": False,  # the classic residual criterion (fewer iterations here)
-    "max_iter": 1000,  # then the iterate is checked against the rows (see solve)
+    "max_iter": 1000,  # per solve, all SQP iterations together (see solve)
     "polishing": False,
     "adaptive_rho": 1,  # iteration-based rho adaptation: nothing depends on the wall clock
     "adaptive_rho_interval": 25,
     "check_termination": 5,
+    "scaling": 4,  # Ruiz passes, redone at every update of A: 10 double the update's cost
 }
 
 _SOLVED = int(osqp.SolverStatus.OSQP_SOLVED)
-_USABLE = (  # statuses whose iterate may be checked and used
-    _SOLVED,
+_AT_LIMIT = (  # statuses of a solve stopped by max_iter
     int(osqp.SolverStatus.OSQP_SOLVED_INACCURATE),
     int(osqp.SolverStatus.OSQP_MAX_ITER_REACHED),
 )
+_USABLE = (_SOLVED, *_AT_LIMIT)  # statuses whose iterate may be checked and used
 
 
 @dataclass(frozen=True, slots=True)
@@ -139,6 +173,17 @@ class Plan:
     def positions(self) -> np.ndarray:
         """(T, 2) [m] planned positions p^1..p^T."""
         return self.states[1:, :2]
+
+
+@dataclass(frozen=True, slots=True)
+class _QpResult:
+    """One OSQP solve: iterate x (n,), duals y (m,), ADMM iterations and status."""
+
+    x: np.ndarray
+    y: np.ndarray
+    iter: int
+    status: str
+    status_val: int
 
 
 def convex_halfplanes(polygon) -> tuple[np.ndarray, np.ndarray]:
@@ -221,25 +266,36 @@ def _support(px: np.ndarray, py: np.ndarray, edges: tuple):
     tab, n_p, vm = edges
     ax, ay, bx, by, il2, il, onx, ony, ooff, mask = tab
     n = len(px)
-    apx, apy = px[:, None] - ax, py[:, None] - ay  # (N, E)
-    s = np.clip((apx * bx + apy * by) * il2, 0.0, 1.0)
-    fx, fy = ax + s * bx, ay + s * by
-    dx, dy = px[:, None] - fx, py[:, None] - fy
-    d2 = dx * dx + dy * dy
-    base = np.arange(n_p) * vm
-    rows = np.arange(n)[:, None]
-    j = base + np.argmin(d2.reshape(n, n_p, vm), axis=2)  # (N, P) nearest edge
-    sd = (bx * apy - by * apx) * il + mask  # signed distance to each edge line (+ inside)
-    e = base + np.argmin(sd.reshape(n, n_p, vm), axis=2)  # nearest edge line from inside
-    dist = np.sqrt(d2[rows, j])
-    inside = (sd[rows, e] >= 0.0) | (dist < DIRECTION_EPS)
+    apx = px[:, None] - ax  # (N, E) from each edge's start to p
+    apy = py[:, None] - ay
+    s = apx * bx
+    s += apy * by
+    s *= il2
+    np.maximum(s, 0.0, out=s)
+    np.minimum(s, 1.0, out=s)  # the nearest point's fraction along each edge
+    dx = apx - s * bx  # from each edge's nearest point to p
+    dy = apy - s * by
+    d2 = dx * dx
+    d2 += dy * dy
+    sd = bx * apy
+    sd -= by * apx
+    sd *= il
+    sd += mask  # signed distance to each edge line (+ inside; padding edges +inf)
+    start = np.arange(n)[:, None] * (n_p * vm) + np.arange(n_p) * vm  # (N, P) flat offsets
+    j = start + np.argmin(d2.reshape(n, n_p, vm), axis=2)  # nearest edge (flat index)
+    e = start + np.argmin(sd.reshape(n, n_p, vm), axis=2)  # nearest edge line from inside
+    dist = np.sqrt(d2.ravel()[j])
+    inside = (sd.ravel()[e] >= 0.0) | (dist < DIRECTION_EPS)
     inv = 1.0 / np.maximum(dist, DIRECTION_EPS)
-    fjx, fjy = fx[rows, j], fy[rows, j]
-    nox, noy = dx[rows, j] * inv, dy[rows, j] * inv
+    nox = dx.ravel()[j] * inv
+    noy = dy.ravel()[j] * inv
+    off = nox * px[:, None]
+    off += noy * py[:, None]
+    off -= dist  # n' f = n' p - |p - f| at the nearest point f
+    e %= n_p * vm  # the edge's column in the table
     n_x = np.where(inside, onx[e], nox)
     n_y = np.where(inside, ony[e], noy)
-    off = np.where(inside, ooff[e], nox * fjx + noy * fjy)
-    return n_x, n_y, off, np.where(inside, 0.0, dist)
+    return n_x, n_y, np.where(inside, ooff[e], off), np.where(inside, 0.0, dist)
 
 
 class HmpccMpc:
@@ -312,9 +368,20 @@ class HmpccMpc:
             verbose=False,
             **settings,
         )
+        # The compiled solver object, called directly: the Python wrapper's update and solve
+        # spend ~0.1 ms per SQP iteration on bookkeeping we do not use (derivative caches,
+        # constant look-ups, copying every info field). Its public API is the fallback.
+        raw = getattr(self._osqp, "_solver", None)
+        needed = ("update_data_vec", "update_data_mat", "warm_start", "solve", "info", "solution")
+        self._raw = raw if raw is not None and all(hasattr(raw, k) for k in needed) else None
+        self._infty = float(self._osqp.constant("OSQP_INFTY"))  # OSQP's infinite bound
+        self._budget = int(settings["max_iter"])  # ADMM iterations per solve, SQP included
+        self._max_iter = self._budget  # the limit OSQP holds now
         self._a_sent = self._a_setup  # the Ax OSQP holds (updates that change nothing skipped)
         self._p_sent = self._p_data
         self._prev: dict | None = None  # the last plan: shifted warm start and fallback
+        self._edges_key: tuple | None = None  # the pieces whose edge table is cached
+        self._edges_val: tuple | None = None
 
     # ------------------------------------------------------------------ construction
     def _validate(self) -> None:
@@ -353,10 +420,10 @@ class HmpccMpc:
     def _build_pattern(self) -> None:
         """Rows, columns, the CSC pattern of A and P, and index maps into their data arrays."""
         t, nx, nu = self.T, self.nx, self.nu
-        # Decision vector, in this order: z = [x^1..x^T, u^0..u^(T-1), zeta^1..zeta^T],
-        # the states centred on x^0 (z holds x^j - x^0) and zeta = Omega delta.
+        # Decision vector, in this order: z = [x^1..x^T, u^0..u^(T-1), zeta^1..zeta^T, w],
+        # the states centred on x^0 (z holds x^j - x^0), zeta = Omega delta and w = ANCHOR.
         n_x, n_u = t * nx, t * nu
-        self._n = n = n_x + n_u + t
+        self._n = n = n_x + n_u + t + 1
         ix = np.arange(n_x).reshape(t, nx)  # column of component i of x^j at [j - 1, i]
         iu = n_x + np.arange(n_u).reshape(t, nu)  # column of component i of u^k at [k, i]
         idl = n_x + n_u + np.arange(t)  # column of zeta^j at [j - 1]
@@ -404,6 +471,14 @@ class HmpccMpc:
         e_hum_d = entries(r_hum, idl[:, None])
         r_nbr = rows("nbr", self._n_nbr)
         e_nbr = entries(r_nbr[:, :, None], ix[:, None, 0:2])
+        # The anchor row w = ANCHOR, decoupled from the rest. OSQP's rho adaptation divides the
+        # primal residual by max(|Az|, |z|), which in centred coordinates is ~0 when the best
+        # plan is to stay put (a robot pressed against a wall by its centroid): rho then runs
+        # to its maximum and ADMM stalls for thousands of iterations. The anchor keeps that
+        # norm >= ANCHOR; it only adds eps_rel * ANCHOR = 1e-4 m to the primal tolerance.
+        self._row_anchor = r_anc = nrows[0]
+        nrows[0] += 1
+        e_anc = entries(np.array([r_anc]), np.array([n - 1]))
         self._m = m = nrows[0]
         self._rows = blocks
 
@@ -427,6 +502,7 @@ class HmpccMpc:
         a[pos[e_dyn_i]] = 1.0
         a[pos[e_inp]] = 1.0
         a[pos[e_slk]] = self._zeta  # the row reads delta >= 0 (O(1) values, for eps_rel)
+        a[pos[e_anc]] = 1.0
         if self._has_vel:
             a[pos[e_vel]] = 1.0
         a[pos[e_bnd]] = np.broadcast_to(self._bnd_n, (t, k, 2))
@@ -456,6 +532,7 @@ class HmpccMpc:
         u0[r_inp] = self.u_max
         l0[r_slk] = 0.0
         l0[r_dyn] = u0[r_dyn] = 0.0
+        l0[r_anc] = u0[r_anc] = ANCHOR
         self._l0, self._u0 = l0, u0
 
         # P: one explicit diagonal entry per variable (its upper triangle).
@@ -494,6 +571,55 @@ class HmpccMpc:
         """Forget the previous plan (call it when steps were skipped): cold start next time."""
         self._prev = None
 
+    # ------------------------------------------------------------------ OSQP calls
+    def _qp_update(self, q, lo, hi, ax, px) -> None:
+        """Send q (n,) (or None), the bounds l, u (m,) and the values of A and P (or None)."""
+        inf = self._infty
+        lo, hi = np.maximum(lo, -inf), np.minimum(hi, inf)  # OSQP's infinity, as the wrapper
+        if self._raw is None:
+            kwargs = {"l": lo, "u": hi}
+            for key, value in (("q", q), ("Ax", ax), ("Px", px)):
+                if value is not None:
+                    kwargs[key] = value
+            self._osqp.update(**kwargs)
+            return
+        self._raw.update_data_vec(q=q, l=lo, u=hi)
+        if ax is not None or px is not None:
+            self._raw.update_data_mat(P_x=px, P_i=None, A_x=ax, A_i=None)
+
+    def _qp_max_iter(self, k: int) -> None:
+        """Let the next solve run at most k ADMM iterations."""
+        if k == self._max_iter:
+            return
+        self._max_iter = k
+        if self._raw is None:
+            self._osqp.update_settings(max_iter=k)
+        else:
+            settings = self._osqp.settings
+            settings.max_iter = k
+            self._raw.update_settings(settings)
+
+    def _qp_warm_start(self, x, y) -> None:
+        """Primal (n,) and dual (m,) (or None: keep OSQP's) starting point of the next solve."""
+        if self._raw is None:
+            self._osqp.warm_start(x=x, y=y)
+        else:
+            self._raw.warm_start(x, y)
+
+    def _qp_solve(self) -> _QpResult:
+        """One OSQP solve; its iterate, iterations and status (raises nothing)."""
+        if self._raw is None:
+            res = self._osqp.solve(raise_error=False)
+            info = res.info
+            return _QpResult(
+                np.array(res.x), np.array(res.y), int(info.iter), info.status, info.status_val
+            )
+        self._raw.solve()
+        info, sol = self._raw.info, self._raw.solution
+        return _QpResult(
+            np.array(sol.x), np.array(sol.y), int(info.iter), info.status, int(info.status_val)
+        )
+
     def solve(
         self,
         x0,
@@ -505,6 +631,76 @@ class HmpccMpc:
         human_means=None,
         human_covs=None,
     ) -> Plan:
+        """Plan T steps from the sensed state (arguments as `_solve_once`).
+
+        A unicycle at rest cannot see turning in its linearization (heading moves a position
+        only through the speed), so when its plan needs slack, i.e. a human or a conflict
+        pins it, the SQP is started again from a few turning seeds (left or right at full
+        rate, creeping forward or back) and the plan with the lowest cost wins (coverage +
+        input + the slack's price, on the nonlinear rollout).  Deterministic; it costs extra
+        solves only in those conflicts.
+        """
+        t_start = _clock()
+        args = (x0, centroid, mass, obstacles, circles, neighbors, human_means, human_covs)
+        plan = self._solve_once(*args)
+        if (
+            self.dynamics.name != "unicycle"
+            or plan.fallback
+            or float(np.sum(plan.slack)) < ESCAPE_SLACK
+        ):
+            return plan
+        centroid = np.asarray(centroid, dtype=float).reshape(2)
+        scale = 1.0 if self.config.coverage_scale == "mass" else max(float(mass), 0.0)
+
+        def cost(p: Plan) -> float:
+            cover = scale * np.sum((p.states[1:, :2] - centroid) ** 2)
+            return float(
+                cover + self.config.input_weight * np.sum(p.u**2) + np.sum(self._slack_w * p.slack)
+            )
+
+        best, best_cost, best_prev = plan, cost(plan), self._prev
+        extra_iter = 0
+        seeds = [
+            (v, w) for v in (ESCAPE_SPEED, -ESCAPE_SPEED) for w in (self.u_max[1], self.u_min[1])
+        ]
+        for v, omega in seeds:
+            seed = np.tile([float(np.clip(v, self.u_min[0], self.u_max[0])), omega], (self.T, 1))
+            self._prev = None
+            cand = self._solve_once(*args, guess=seed)
+            if cand is None:
+                continue
+            extra_iter += cand.qp_iterations
+            c = cost(cand)
+            if c < best_cost - 1e-9:
+                best, best_cost, best_prev = cand, c, self._prev
+            if float(np.sum(best.slack)) < ESCAPE_SLACK:
+                break  # a plan that needs no slack: the conflict is solved
+        self._prev = best_prev
+        timings = {**best.timings, "total": 1e3 * (_clock() - t_start)}
+        return Plan(
+            best.ok,
+            best.u,
+            best.states,
+            best.iterations,
+            plan.qp_iterations + extra_iter,
+            best.status if best is plan else f"{best.status} (turning seed)",
+            best.fallback,
+            best.slack,
+            timings,
+        )
+
+    def _solve_once(
+        self,
+        x0,
+        centroid,
+        mass: float,
+        obstacles=(),
+        circles=None,
+        neighbors=None,
+        human_means=None,
+        human_covs=None,
+        guess=None,
+    ) -> Plan | None:
         """Plan T steps from the sensed state.
 
         x0:           (nx,) sensed state
@@ -515,6 +711,10 @@ class HmpccMpc:
         neighbors:    (K, 2) [m] sensed neighbour positions
         human_means:  (H, T, 2) [m] predicted means for j = 1..T
         human_covs:   (H, T, 2, 2) [m^2] predicted covariances for j = 1..T
+
+        guess:        (T, nu) inputs to linearize around first (a cold start), instead of the
+                      shifted previous plan; with a guess a failed solve returns None (no
+                      fallback)
 
         Non-finite data gives a fallback plan (never an exception, never NaN); wrong shapes
         raise ValueError.
@@ -553,62 +753,73 @@ class HmpccMpc:
         q[self._ix[:, 0:2]] = -2.0 * scale * (centroid - x0[:2])
         q[self._idl] = self._slack_w * self._zeta
         p_diag = self._p_diag(scale) if scale != 1.0 else self._p_data
-        u_bar, y0, zeta0 = self._guess(x0)
+        if guess is None:
+            u_bar, y0, zeta0 = self._guess(x0)
+        else:
+            u_bar, y0, zeta0 = np.asarray(guess, float), None, np.zeros(t)
         x_bar = self.dynamics.rollout(x0, u_bar, self.dt)
         # with a linear model and no obstacle or human rows nothing is relinearized: one QP
         sqp_max = self.config.sqp_iterations if ctx["relinearize"] else 1
         timings["setup"] += 1e3 * (_clock() - ts)
 
-        best = None
+        best = last = None
         status = "unsolved"
         qp_iter = 0
         it = 0
         for it in range(1, sqp_max + 1):
+            left = self._budget - qp_iter  # the ADMM iterations this solve has left
+            if it > 1 and left < MIN_QP_ITERATIONS:
+                break
             tl = _clock()
             a_data, lo, hi, chance = self._assemble(x0, x_bar, u_bar, ctx)
             tu = _clock()
-            kwargs = {"l": lo, "u": hi}
+            px = ax = None
             if it == 1:
-                kwargs["q"] = q
                 if p_diag is not self._p_sent and not np.array_equal(p_diag, self._p_sent):
-                    kwargs["Px"] = p_diag
+                    px = p_diag
                 self._p_sent = p_diag
             if not np.array_equal(a_data, self._a_sent):
-                kwargs["Ax"] = a_data
-                self._a_sent = a_data
-            self._osqp.update(**kwargs)
+                ax = self._a_sent = a_data
+            self._qp_update(q if it == 1 else None, lo, hi, ax, px)
             if it == 1:
-                z0 = np.concatenate([(x_bar[1:] - x0).ravel(), u_bar.ravel(), zeta0])
-                self._osqp.warm_start(x=z0, y=y0)
+                z0 = np.concatenate([(x_bar[1:] - x0).ravel(), u_bar.ravel(), zeta0, [ANCHOR]])
+                self._qp_warm_start(z0, y0)
+            elif ax is not None and last is not None:
+                # OSQP re-equilibrates A on every matrix update, but keeps its iterates in the
+                # old scaling: restart from the last solution, rescaled.
+                self._qp_warm_start(last.x, last.y)
+            self._qp_max_iter(left)
             tv = _clock()
-            res = self._osqp.solve(raise_error=False)
+            res = last = self._qp_solve()
+            qp_iter += res.iter
+            ok, u_new, x_new, zeta = self._take(res, it, a_data, lo, hi, x0)
+            if not ok and it == 1 and res.status_val in _AT_LIMIT:
+                # The first QP stopped at the limit with an iterate off the hard rows (a hard
+                # conflict): before falling back, ADMM goes on from where it stopped.
+                self._qp_max_iter(self._budget)
+                res = last = self._qp_solve()
+                qp_iter += res.iter
+                ok, u_new, x_new, zeta = self._take(res, it, a_data, lo, hi, x0)
             tw = _clock()
             timings["linearize"] += 1e3 * (tu - tl)
             timings["update"] += 1e3 * (tv - tu)
             timings["solve"] += 1e3 * (tw - tv)
-            qp_iter += int(res.info.iter)
-            z = np.array(res.x)
-            code = res.info.status_val
-            ok = np.all(np.isfinite(z)) and code in _USABLE
-            if ok:
-                u_new = self._clean_inputs(x0, z[self._iu])
-                x_new = self.dynamics.rollout(x0, u_new, self.dt)
-                zeta = np.maximum(z[self._idl], 0.0)
-                if code != _SOLVED:  # an unconverged iterate is used if it meets the hard rows
-                    ok, zeta = self._iterate_ok(a_data, lo, hi, x0, x_new, u_new, zeta)
+            code = res.status_val
             if not ok:
-                status = res.info.status if best is None else f"solved; then {res.info.status}"
-                log.debug("SQP iteration %d: %s", it, res.info.status)
+                status = res.status if best is None else f"solved; then {res.status}"
+                log.debug("SQP iteration %d: %s", it, res.status)
                 break
-            status = res.info.status if code == _SOLVED else f"{res.info.status} (accepted)"
+            status = res.status if code == _SOLVED else f"{res.status} (accepted)"
             slack = self._slack_used(x_new, ctx["p0"], chance)
-            best = (u_new, x_new, zeta, slack, np.array(res.y))
+            best = (u_new, x_new, zeta, slack, res.y)
             move = np.max(np.abs(x_new[1:, :2] - x_bar[1:, :2]))
             u_bar, x_bar = u_new, x_new
             if move < self.config.sqp_tolerance or code != _SOLVED:
                 break
 
         if best is None:
+            if guess is not None:
+                return None
             return self._fallback(
                 x0, pieces, circles, neighbors, status, it, qp_iter, timings, t_start
             )
@@ -616,6 +827,23 @@ class HmpccMpc:
         self._prev = {"u": u_plan, "states": x_plan, "zeta": zeta, "y": y}
         timings["total"] = 1e3 * (_clock() - t_start)
         return Plan(True, u_plan, x_plan, it, qp_iter, status, False, slack, timings)
+
+    def _take(self, res: _QpResult, it: int, a_data, lo, hi, x0):
+        """Whether SQP iteration ``it``'s QP result is usable; its inputs (T, nu), their
+        rollout (T+1, nx) and zeta (T,) (None when not usable)."""
+        code = res.status_val
+        if code not in _USABLE or not np.isfinite(res.x).all():
+            return False, None, None, None
+        if it > 1 and code != _SOLVED:  # a refinement cut short: keep the solved iterate
+            return False, None, None, None
+        u = self._clean_inputs(x0, res.x[self._iu])
+        states = self.dynamics.rollout(x0, u, self.dt)
+        zeta = np.maximum(res.x[self._idl], 0.0)
+        if code != _SOLVED:  # an unconverged iterate is used if it meets the hard rows
+            ok, zeta = self._iterate_ok(a_data, lo, hi, x0, states, u, zeta)
+            if not ok:
+                return False, None, None, None
+        return True, u, states, zeta
 
     def _slack_used(self, states, p0, chance) -> np.ndarray:
         """delta^j (T,) [d_M^2]: the largest shortfall of a plan on step j's chance rows (as
@@ -656,7 +884,7 @@ class HmpccMpc:
         ``HARD_ROW_TOL``: the chance rows are soft, so the slack is raised to what they need.
         Returns (usable, zeta (T,)).
         """
-        z = np.concatenate([(states[1:] - x0).ravel(), u.ravel(), np.zeros(self.T)])
+        z = np.concatenate([(states[1:] - x0).ravel(), u.ravel(), np.zeros(self.T), [ANCHOR]])
         a = sp.csc_matrix((a_data, self._a_ind, self._a_ptr), shape=(self._m, self._n))
         r = a @ z
         viol = np.maximum(lo - r, r - hi)
@@ -700,8 +928,9 @@ class HmpccMpc:
 
         # obstacles: the nearest pieces and circles first
         n_p = len(pieces)
-        edges = _edges(pieces) if n_p else None
-        d_pieces = _support(p0[:1], p0[1:], edges)[3][0] if n_p else np.zeros(0)
+        edges = self._edges_of(pieces) if n_p else None
+        at_p0 = _support(p0[:1], p0[1:], edges) if n_p else None  # (1, P) each
+        d_pieces = at_p0[3][0] if n_p else np.zeros(0)
         d_circ = np.hypot(p0[0] - circles[:, 0], p0[1] - circles[:, 1]) - circles[:, 2]
         dist = np.concatenate([d_pieces, d_circ])
         order = np.argsort(dist, kind="stable")
@@ -766,7 +995,11 @@ class HmpccMpc:
             # stopping merely lies behind, the plan rounding a corner, stays exact). A relaxed
             # row is the stopped point's own supporting half-plane, asking for no less distance
             # than stopping keeps.
-            snx, sny, soff = self._obstacle_halfplanes(xs[1:, 0], xs[1:, 1], ctx)
+            if np.all(xs[1:, :2] == p0):  # stopping stays at p_0: its half-planes, T times
+                snx, sny, soff = self._obstacle_halfplanes(p0[:1], p0[1:], ctx, at_p0, sel_p)
+                snx, sny, soff = (np.broadcast_to(v, (t, v.shape[1])) for v in (snx, sny, soff))
+            else:
+                snx, sny, soff = self._obstacle_halfplanes(xs[1:, 0], xs[1:, 1], ctx)
             gap = snx * xs[1:, 0:1] + sny * xs[1:, 1:2] - soff  # (T, O') signed distance [m]
             relax = gap < cfg.safety_distance + cfg.obstacle_margin
             ctx["obs_stop"] = (relax, snx, sny, soff) if np.any(relax) else None
@@ -780,10 +1013,11 @@ class HmpccMpc:
             lo[self._rows["dyn"]] = hi[self._rows["dyn"]] = e_k
             ctx["stop"] = xs[1:] - x0  # (T, nx) centred stopped trajectory
             self._hard_rows(x0, ctx["stop"], lo, hi, ctx)
-            ctx["free"] = self._free_linear(e_k) if "humans" in ctx else None
+            needed = "humans" in ctx or ctx.get("obs_stop") is not None
+            ctx["free"] = self._free_response(self._a_lin, e_k) if needed else None
         else:  # the stopped input of a model without velocity state is constant
             u_s = self.dynamics.stopped_input(x0, self.u_min, self.u_max, self.dt)
-            ctx["u_stop"] = np.tile(u_s, t)  # (T nu,)
+            ctx["u_stop"] = None if not u_s.any() else np.tile(u_s, t)  # (T nu,), None: 0
         ctx["base"] = (a, lo, hi)
         return ctx
 
@@ -822,15 +1056,24 @@ class HmpccMpc:
 
         # dynamics, centred: x~^(k+1) - A_k x~^k - B_k u^k = c_k + (A_k - I) x^0
         if self._linear:
-            g_map, free, stop = self._g_lin, ctx["free"], ctx["stop"]
+            free, stop = ctx["free"], ctx["stop"]
+
+            def g_of():
+                return self._g_lin
+
         else:
             a_k, b_k, c_k = self.dynamics.linearize(x_bar[:-1], u_bar, self.dt)
             a[self._pos_dyn_a] = -a_k[1:]
             a[self._pos_dyn_b] = -b_k
             e_k = c_k + a_k @ x0 - x0
             lo[rows["dyn"]] = hi[rows["dyn"]] = e_k
-            g_map, free = self._condense(a_k, b_k, e_k)
-            stop = free + g_map.reshape(t, self.nx, -1) @ ctx["u_stop"]
+            free = self._free_response(a_k, e_k)
+
+            def g_of():  # the input-to-state map, only where needed (it costs ~20 us)
+                return self._condense(a_k, b_k, e_k)[0]
+
+            u_stop = ctx["u_stop"]
+            stop = free if u_stop is None else free + g_of().reshape(t, self.nx, -1) @ u_stop
             self._hard_rows(x0, stop, lo, hi, ctx)
 
         n_obs = ctx["n_obs"]
@@ -846,8 +1089,13 @@ class HmpccMpc:
             a[self._pos_obs] = vals
             need = off + (cfg.safety_distance + cfg.obstacle_margin) - nx_ * p0[0] - ny_ * p0[1]
             if ctx["obs_stop"] is not None:
+                # A relaxed row asks for OBSTACLE_BACKOFF more than stopping keeps, where the
+                # inputs can reach it: asking for exactly what stopping keeps would let the
+                # solver's tolerance ratchet a robot pressed against a wall in, ~1 mm a step.
                 have = nx_ * stop[:, 0:1] + ny_ * stop[:, 1:2]
-                need = np.where(relax, np.minimum(need, have), need)
+                best = self._best_reach(nx_, ny_, free, g_of())
+                ask = np.maximum(have, np.minimum(have + OBSTACLE_BACKOFF, best - OBSTACLE_BACKOFF))
+                need = np.where(relax, np.minimum(need, ask), need)
             lo[rows["obs"][:, :n_obs]] = need
 
         chance = None
@@ -856,15 +1104,8 @@ class HmpccMpc:
             # The iterate itself is a trajectory of the linearized model within the bounds:
             # a row it meets with REACH_MARGIN to spare is reachable, nothing to check.
             here = ghx * (x_bar[1:, 0:1] - p0[0]) + ghy * (x_bar[1:, 1:2] - p0[1])
-            if np.any(active & (here < rhs + REACH_MARGIN)):
-                # the best value of each row the inputs can reach (box bounds, linear model)
-                cu = (
-                    ghx[:, :, None, None] * g_map[:, None, 0]
-                    + ghy[:, :, None, None] * g_map[:, None, 1]
-                )
-                best = ghx * free[:, None, 0] + ghy * free[:, None, 1]
-                best += np.sum(np.maximum(cu * self.u_min, cu * self.u_max), axis=(2, 3))
-                reach = np.minimum(rhs, best - REACH_MARGIN)
+            if (active & (here < rhs + REACH_MARGIN)).any():
+                reach = np.minimum(rhs, self._best_reach(ghx, ghy, free, g_of()) - REACH_MARGIN)
             else:
                 reach = rhs
             vals = np.zeros((t, self._n_hum, 3))
@@ -876,25 +1117,44 @@ class HmpccMpc:
             chance = (ghx, ghy, inv_gn, rhs, active)
         return a, lo, hi, chance
 
-    def _free_linear(self, e_k) -> np.ndarray:
-        """(T, nx) free response of the constant linear model (see ``condensed``)."""
+    def _best_reach(self, gx, gy, free, g_map) -> np.ndarray:
+        """(T, K) the largest g' p~^j of rows (T, K) (gx, gy) that inputs within their box can
+        reach in the linear model p~^j = free_j + G_j u (free (T, nx), g_map (T, nx, T, nu))."""
+        cu = gx[:, :, None, None] * g_map[:, None, 0] + gy[:, :, None, None] * g_map[:, None, 1]
+        best = gx * free[:, None, 0] + gy * free[:, None, 1]
+        best += np.sum(np.maximum(cu * self.u_min, cu * self.u_max), axis=(2, 3))
+        return best
+
+    def _free_response(self, a_k, e_k) -> np.ndarray:
+        """(T, nx) free response of x^(j+1) = A_j x^j + e_j from 0 (see ``condensed``)."""
         free = np.empty((self.T, self.nx))
         x = np.zeros(self.nx)
         for j in range(self.T):
-            x = self._a_lin[j] @ x + e_k[j]
+            x = a_k[j] @ x + e_k[j]
             free[j] = x
         return free
 
-    def _obstacle_halfplanes(self, px, py, ctx: dict):
+    def _edges_of(self, pieces: tuple[np.ndarray, ...]) -> tuple:
+        """``_edges(pieces)``, cached on the pieces' values (they change only now and then)."""
+        key = tuple(v.tobytes() for v in pieces)
+        if key != self._edges_key:
+            self._edges_key, self._edges_val = key, _edges(pieces)
+        return self._edges_val
+
+    def _obstacle_halfplanes(self, px, py, ctx: dict, support=None, sel=None):
         """Supporting half-planes n' p >= off of the selected pieces and circles.
 
         px, py: (T,) [m] the linearization points. Returns n_x, n_y (T, O') (unit normals,
         pointing away from the obstacle) and off (T, O') [m]. For a point inside a piece (or on
-        it) the outward normal of the piece's nearest edge.
+        it) the outward normal of the piece's nearest edge. ``support``: ``_support`` of all the
+        pieces at these points already, of which the columns ``sel`` are the selected ones.
         """
         circ = ctx["circles"]
         if "pieces" in ctx:
-            n_x, n_y, off, _ = _support(px, py, ctx["pieces"])
+            if support is None:
+                n_x, n_y, off, _ = _support(px, py, ctx["pieces"])
+            else:
+                n_x, n_y, off = (v[:, sel] for v in support[:3])
             if not len(circ):
                 return n_x, n_y, off
         if len(circ):

@@ -1,5 +1,7 @@
 """HMPCC MPC on OSQP: the paper's proposition, the chance constraint, obstacles, fallbacks."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 from scipy.stats import ncx2
@@ -203,14 +205,12 @@ def test_fallback_never_returns_nan():
     assert np.all(np.isfinite(plan.u)) and np.all(np.abs(plan.u) <= 1.5 + 1e-12)
     # every solve's status is checked: a QP reported infeasible gives a fallback too
     uni = make("unicycle")
-    solve = uni._osqp.solve
+    solve = uni._qp_solve
 
-    def infeasible(raise_error=False):
-        res = solve(raise_error=raise_error)
-        res.info.status, res.info.status_val = "primal infeasible", 3
-        return res
+    def infeasible():
+        return dataclasses.replace(solve(), status="primal infeasible", status_val=3)
 
-    uni._osqp.solve = infeasible
+    uni._qp_solve = infeasible
     plan = uni.solve([5.0, 5.0, 0.0], [8.0, 6.0], 1.0)
     assert plan.fallback and "primal infeasible" in plan.status
     assert np.all(plan.u == 0.0)  # no previous plan: the unicycle stops
@@ -231,14 +231,14 @@ def test_sparsity_pattern_is_fixed():
     mpc = make("unicycle", max_obstacles=3, max_humans=2, max_neighbors=2)
     nnz0 = mpc.nnz
     sent = []
-    original = mpc._osqp.update
+    original = mpc._qp_update
 
-    def spy(**kwargs):
-        if "Ax" in kwargs:
-            sent.append(len(kwargs["Ax"]))
-        original(**kwargs)
+    def spy(q, lo, hi, ax, px):
+        if ax is not None:
+            sent.append(len(ax))
+        original(q, lo, hi, ax, px)
 
-    mpc._osqp.update = spy
+    mpc._qp_update = spy
     rng = np.random.default_rng(4)
     x = np.array([5.0, 5.0, 0.3])
     for k in range(25):

@@ -101,9 +101,9 @@ class ControllerConfig:
     human_cov0: float = 0.1  # [m^2] isotropic Sigma^0
     human_cov_growth: float = 0.1  # [m^2] isotropic Q added per step
     obstacle_margin: float = 0.01  # [m] added to D_s in the QP, to absorb the solver tolerance
-    max_obstacles: int = 12  # reserved obstacle rows per step (nearest pieces first)
-    max_humans: int = 8  # reserved human rows per step (nearest first)
-    max_neighbors: int = 8  # reserved neighbour rows per step (nearest first)
+    max_obstacles: int = 6  # reserved obstacle rows per step (nearest pieces first)
+    max_humans: int = 9  # reserved human rows per step (nearest first)
+    max_neighbors: int = 5  # reserved neighbour rows per step (nearest first)
     # baseline
     gain: float = 0.8  # k
     repulsion_range: float = 2.0  # D_rep [m]
