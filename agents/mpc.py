@@ -118,6 +118,7 @@ REACH_MARGIN = 0.02  # [m] an unreachable chance row is relaxed to this short of
 OBSTACLE_BACKOFF = 2e-3  # [m] a relaxed obstacle row asks this beyond stopping (> tolerance)
 ESCAPE_SLACK = 1e-3  # a unicycle plan needing more slack than this tries the turning seeds
 ESCAPE_SPEED = 0.5  # [m/s] speed of the turning seeds (clipped into the bounds)
+ESCAPE_BUDGET = 1000  # ADMM iterations of the solve from one turning seed (no second round)
 PRUNE_PAD = 0.05  # [m] margin on the reach beyond which rows are left out
 DIRECTION_EPS = 1e-9  # [m] below this length a direction is undefined
 MIN_QP_ITERATIONS = 50  # a refinement QP is not started with fewer ADMM iterations left
@@ -380,6 +381,8 @@ class HmpccMpc:
         self._a_sent = self._a_setup  # the Ax OSQP holds (updates that change nothing skipped)
         self._p_sent = self._p_data
         self._prev: dict | None = None  # the last plan: shifted warm start and fallback
+        self._ctx_key: tuple | None = None  # the data of the last solve's prepared rows
+        self._ctx: dict | None = None
         self._edges_key: tuple | None = None  # the pieces whose edge table is cached
         self._edges_val: tuple | None = None
 
@@ -481,6 +484,8 @@ class HmpccMpc:
         e_anc = entries(np.array([r_anc]), np.array([n - 1]))
         self._m = m = nrows[0]
         self._rows = blocks
+        hard = [blocks[k].ravel() for k in ("bnd", "obs", "nbr", "vel") if k in blocks]
+        self._hard_rows_idx = np.concatenate(hard)  # rows an accepted iterate must meet
 
         r_all, c_all = np.concatenate(ent_r), np.concatenate(ent_c)
         nnz = count[0]
@@ -741,13 +746,20 @@ class HmpccMpc:
                 f"got {means.shape} and {covs.shape}"
             )
         data = (x0, centroid, circles, neighbors, means, covs, *pieces)
-        if not all(np.all(np.isfinite(d)) for d in data) or not np.isfinite(mass):
+        if not all(np.isfinite(d).all() for d in data) or not np.isfinite(mass):
             return self._fallback(
                 x0, pieces, circles, neighbors, "non-finite input", 0, 0, timings, t_start
             )
 
         ts = _clock()
-        ctx = self._prepare(x0, pieces, circles, neighbors, means, covs)
+        # the same data again (the turning seeds): everything fixed for a solve is reused
+        key = tuple(v.tobytes() for v in (x0, circles, neighbors, means, covs, *pieces))
+        key += tuple(len(v) for v in pieces)
+        if key == self._ctx_key:
+            ctx = self._ctx
+        else:
+            ctx = self._prepare(x0, pieces, circles, neighbors, means, covs)
+            self._ctx_key, self._ctx = key, ctx
         scale = 1.0 if self.config.coverage_scale == "mass" else max(float(mass), 0.0)
         q = np.zeros(self._n)
         q[self._ix[:, 0:2]] = -2.0 * scale * (centroid - x0[:2])
@@ -765,9 +777,10 @@ class HmpccMpc:
         best = last = None
         status = "unsolved"
         qp_iter = 0
+        budget = self._budget if guess is None else min(self._budget, ESCAPE_BUDGET)
         it = 0
         for it in range(1, sqp_max + 1):
-            left = self._budget - qp_iter  # the ADMM iterations this solve has left
+            left = budget - qp_iter  # the ADMM iterations this solve has left
             if it > 1 and left < MIN_QP_ITERATIONS:
                 break
             tl = _clock()
@@ -793,7 +806,7 @@ class HmpccMpc:
             res = last = self._qp_solve()
             qp_iter += res.iter
             ok, u_new, x_new, zeta = self._take(res, it, a_data, lo, hi, x0)
-            if not ok and it == 1 and res.status_val in _AT_LIMIT:
+            if not ok and it == 1 and guess is None and res.status_val in _AT_LIMIT:
                 # The first QP stopped at the limit with an iterate off the hard rows (a hard
                 # conflict): before falling back, ADMM goes on from where it stopped.
                 self._qp_max_iter(self._budget)
@@ -812,7 +825,7 @@ class HmpccMpc:
             status = res.status if code == _SOLVED else f"{res.status} (accepted)"
             slack = self._slack_used(x_new, ctx["p0"], chance)
             best = (u_new, x_new, zeta, slack, res.y)
-            move = np.max(np.abs(x_new[1:, :2] - x_bar[1:, :2]))
+            move = np.abs(x_new[1:, :2] - x_bar[1:, :2]).max()
             u_bar, x_bar = u_new, x_new
             if move < self.config.sqp_tolerance or code != _SOLVED:
                 break
@@ -853,12 +866,12 @@ class HmpccMpc:
         ghx, ghy, inv_gn, rhs, active = chance
         have = ghx * (states[1:, 0:1] - p0[0]) + ghy * (states[1:, 1:2] - p0[1])
         short = np.where(active, np.maximum(rhs - have, 0.0) / inv_gn, 0.0)
-        return np.max(short, axis=1)
+        return short.max(axis=1)
 
     def _clean_inputs(self, x0: np.ndarray, u: np.ndarray) -> np.ndarray:
         """Inputs (T, nu) clipped into the bounds and, for the double integrator, into the
         velocity limits along the rollout (the QP meets them only to its tolerance)."""
-        u = np.clip(u, self.u_min, self.u_max)
+        u = np.minimum(np.maximum(u, self.u_min), self.u_max)
         if not self._has_vel:
             return u
         vmax, dt = self.v_max, self.dt
@@ -889,8 +902,7 @@ class HmpccMpc:
         r = a @ z
         viol = np.maximum(lo - r, r - hi)
         rows = self._rows
-        hard = np.concatenate([rows[k].ravel() for k in ("bnd", "obs", "nbr", "vel") if k in rows])
-        if np.max(viol[hard], initial=0.0) > HARD_ROW_TOL:
+        if np.max(viol[self._hard_rows_idx], initial=0.0) > HARD_ROW_TOL:
             return False, zeta
         if self._n_hum:
             coef = a_data[self._pos_hum_d]  # (T, H) zeta's coefficient in each chance row
@@ -924,7 +936,6 @@ class HmpccMpc:
         # then holds along any plan, and its linearized row would only add conservatism.
         reach = t * self.dt * self._speed_bound(x0)  # [m]
         far = reach + cfg.safety_distance + cfg.obstacle_margin + PRUNE_PAD
-        xs, _ = self.dynamics.stopped_rollout(x0, t, self.dt, self.u_min, self.u_max)  # true
 
         # obstacles: the nearest pieces and circles first
         n_p = len(pieces)
@@ -965,7 +976,7 @@ class HmpccMpc:
             lam = 0.5 * (s00 + s11) + np.sqrt(0.25 * (s00 - s11) ** 2 + s01**2)  # largest
             r_kappa = np.sqrt(np.maximum(kappa, 0.0) * lam)  # [m] the ellipse's far extent
             reach_j = reach * np.arange(1, t + 1) / t
-            relevant = np.any(dm - reach_j < r_kappa + PRUNE_PAD, axis=1)
+            relevant = (dm - reach_j < r_kappa + PRUNE_PAD).any(axis=1)
             keep = np.argsort(dm[:, 0], kind="stable")
             keep = keep[relevant[keep]][: self._n_hum]
             if len(keep):
@@ -989,20 +1000,22 @@ class HmpccMpc:
                 )
 
         ctx["relinearize"] = not self._linear or ctx["n_obs"] > 0 or "humans" in ctx
+        if ctx["n_obs"] or self._linear:  # the true stopped trajectory (T+1, nx)
+            xs, _ = self.dynamics.stopped_rollout(x0, t, self.dt, self.u_min, self.u_max)
         if ctx["n_obs"]:
             # Rows to relax: those where the true stopped trajectory is closer than
             # D_s + margin (only a truly violated distance counts; a linearized half-plane that
             # stopping merely lies behind, the plan rounding a corner, stays exact). A relaxed
             # row is the stopped point's own supporting half-plane, asking for no less distance
             # than stopping keeps.
-            if np.all(xs[1:, :2] == p0):  # stopping stays at p_0: its half-planes, T times
+            if (xs[1:, :2] == p0).all():  # stopping stays at p_0: its half-planes, T times
                 snx, sny, soff = self._obstacle_halfplanes(p0[:1], p0[1:], ctx, at_p0, sel_p)
                 snx, sny, soff = (np.broadcast_to(v, (t, v.shape[1])) for v in (snx, sny, soff))
             else:
                 snx, sny, soff = self._obstacle_halfplanes(xs[1:, 0], xs[1:, 1], ctx)
             gap = snx * xs[1:, 0:1] + sny * xs[1:, 1:2] - soff  # (T, O') signed distance [m]
             relax = gap < cfg.safety_distance + cfg.obstacle_margin
-            ctx["obs_stop"] = (relax, snx, sny, soff) if np.any(relax) else None
+            ctx["obs_stop"] = (relax, snx, sny, soff) if relax.any() else None
         ctx["hb"] = self._bnd_b - self._bnd_n @ p0  # centred boundary offsets (K,)
         a = self._a_template.copy()
         if "nbr" in ctx:

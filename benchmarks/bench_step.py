@@ -1,12 +1,13 @@
 """Speed of the whole controller step on `crowd`, against the irreducible work of the same step.
 
-    .venv/bin/python benchmarks/bench_step.py [--seeds 3] [--duration 15]
+    .venv/bin/python benchmarks/bench_step.py [--seeds 3] [--duration 15] [--no-escape]
 
 Runs the crowd scenario in one process (world and metrics included), times every HMPCC step
 per robot and its phases, then, on the same views of the same run, the floor: one limited cell
 with shapely (disk ∩ free space) and its mass and centroid, plus `sqp_iterations` warm OSQP
-solves of the robot's own QP (same size and pattern, already at its optimum).  Prints p50/p99 and
-our step as a multiple of the floor.  Numbers only, no assertions (machines here are noisy).
+solves of the robot's own QP (same size and pattern, already at its optimum).  Prints p50/p99
+and our step as a multiple of the floor, in wall time and in this process's CPU time (which
+other work on a shared machine does not inflate).  Numbers only, no assertions.
 """
 
 from __future__ import annotations
@@ -46,80 +47,132 @@ def run(seed: int, duration: float):
     spec = sim.spec()
     ctrls = {r: make_controller(r, spec) for r in sorted(sim.robots)}
     metrics = CoverageMetrics(sim.env, sim.density, s.robots.sensing_range)
-    step_ms, phases, views = [], {}, []
-    t_run = time.perf_counter()
+    step_ms, cpu_ms, phases, views, qp_iters, fallbacks = [], [], {}, [], [], 0
+    t_run, c_run = time.perf_counter(), time.process_time()
     for _ in range(s.steps):
         cmds = {}
         for r in sorted(sim.robots):
             view = sim.sense(r)
+            c0 = time.process_time()
             cmd = ctrls[r].step(view)
+            cpu_ms.append(1e3 * (time.process_time() - c0))
             cmds[r] = cmd
             step_ms.append(cmd.stats.solve_ms)
+            qp_iters.append(cmd.stats.qp_iterations)
+            fallbacks += cmd.stats.fallback
             for k, v in cmd.stats.timings.items():
                 phases.setdefault(k, []).append(v)
             views.append(view)
         sim.advance({r: c.u for r, c in cmds.items()})
         metrics(np.array([sim.robots[r][:2] for r in sorted(sim.robots)]))
-    run_ms = 1e3 * (time.perf_counter() - t_run) / (s.steps * s.robots.count)
-    return s, sim, ctrls, step_ms, phases, views, run_ms
+    n = s.steps * s.robots.count
+    run_ms = (1e3 * (time.perf_counter() - t_run) / n, 1e3 * (time.process_time() - c_run) / n)
+    stats = {"wall": step_ms, "cpu": cpu_ms, "qp": qp_iters, "fallbacks": fallbacks}
+    return s, sim, ctrls, stats, phases, views, run_ms
 
 
 def floor(s, sim, ctrls, views):
-    """Per view: one shapely cell + its moments, and warm re-solves of the robot's QP."""
+    """Per view: one shapely cell + its moments, and warm re-solves of the robot's QP.
+
+    Returns wall and CPU times [ms] of the cells (per view) and of the re-solves (per repeat).
+    """
     r = 0.5 * s.robots.sensing_range
-    cell_ms, qp_ms = [], []
+    cell_ms, qp_ms = ([], []), ([], [])
     for view in views:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         disk = shapely.Polygon(disk_xy(view.state[:2], r, 32))
         cell = shapely.intersection(disk, sim.env.free)
         moments(cell, sim.density)
-        cell_ms.append(1e3 * (time.perf_counter() - t0))
+        cell_ms[0].append(1e3 * (time.perf_counter() - t0))
+        cell_ms[1].append(1e3 * (time.process_time() - c0))
     for ctrl in ctrls.values():
-        solver = ctrl.mpc._osqp  # the robot's own problem, at its last optimum
+        mpc = ctrl.mpc  # the robot's own problem, at its last optimum
+        mpc._qp_max_iter(mpc._budget)
         for _ in range(200):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             for _ in range(s.controller.sqp_iterations):
-                solver.solve(raise_error=False)
-            qp_ms.append(1e3 * (time.perf_counter() - t0))
-    return np.array(cell_ms), np.array(qp_ms)
+                mpc._qp_solve()  # the compiled solver, as the controller calls it
+            qp_ms[0].append(1e3 * (time.perf_counter() - t0))
+            qp_ms[1].append(1e3 * (time.process_time() - c0))
+    return tuple(map(np.array, cell_ms)), tuple(map(np.array, qp_ms))
 
 
 def main(seeds: int, duration: float) -> None:
-    all_steps, all_phases, cell_f, qp_f, run_ms = [], {}, [], [], []
+    steps, all_phases, run_ms = {"wall": [], "cpu": [], "qp": [], "fallbacks": 0}, {}, []
+    cell_f, qp_f = ([], []), ([], [])
     for seed in range(seeds):
-        s, sim, ctrls, steps, phases, views, per_robot_step = run(seed, duration)
-        all_steps += steps
+        s, sim, ctrls, stats, phases, views, per_robot_step = run(seed, duration)
+        for k in ("wall", "cpu", "qp"):
+            steps[k] += stats[k]
+        steps["fallbacks"] += stats["fallbacks"]
         for k, v in phases.items():
             all_phases.setdefault(k, []).extend(v)
         c, q = floor(s, sim, ctrls, views)
-        cell_f.append(c)
-        qp_f.append(q)
+        for i in (0, 1):
+            cell_f[i].append(c[i])
+            qp_f[i].append(q[i])
         run_ms.append(per_robot_step)
-    cell_f, qp_f = np.concatenate(cell_f), np.concatenate(qp_f)
-    steps = np.array(all_steps)
-    floor_p50 = pct(cell_f, 50) + pct(qp_f, 50)
-    print(f"crowd: {s.robots.count} unicycles, {s.humans.count} humans, {seeds} seeds x "
-          f"{s.steps} steps = {len(steps)} robot-steps")
-    print(f"controller step [ms]  p50 {pct(steps, 50):6.2f}  p99 {pct(steps, 99):6.2f}  "
-          f"max {steps.max():6.2f}   (target p50 <= 2, p99 <= 6)")
-    print(f"whole in-process run  {np.mean(run_ms):6.2f} ms per robot-step (world and metrics "
-          f"included; target < 5)")
-    print("phases [ms]           p50     p99")
+    n = len(steps["wall"])
+    print(
+        f"crowd: {s.robots.count} unicycles, {s.humans.count} humans, {seeds} seeds x "
+        f"{s.steps} steps = {n} robot-steps"
+    )
+    ratios = []
+    for i, clock in enumerate(("wall", "cpu")):
+        v = np.array(steps[clock])
+        floor_p50 = pct(np.concatenate(cell_f[i]), 50) + pct(np.concatenate(qp_f[i]), 50)
+        ratios.append((clock, pct(v, 50) / floor_p50))
+        print(
+            f"controller step [ms] {clock:4s}  p50 {pct(v, 50):6.2f}  p99 {pct(v, 99):6.2f}  "
+            f"max {v.max():6.2f}   (target p50 <= 2, p99 <= 6)"
+        )
+    print(
+        f"whole in-process run  {np.mean([r[0] for r in run_ms]):6.2f} ms wall, "
+        f"{np.mean([r[1] for r in run_ms]):6.2f} ms CPU per robot-step (world and metrics "
+        f"included; target < 5)"
+    )
+    qp = np.array(steps["qp"])
+    print(
+        f"ADMM iterations per step: p50 {pct(qp, 50):.0f}, p99 {pct(qp, 99):.0f}, "
+        f"max {qp.max()}; fallbacks {steps['fallbacks']}"
+    )
+    print("phases [ms, wall]     p50     p99")
     for k in sorted(all_phases):
         v = all_phases[k]
         print(f"  {k:18s} {pct(v, 50):7.3f} {pct(v, 99):7.3f}")
-    print(f"floor [ms]: shapely cell + moments p50 {pct(cell_f, 50):.3f}, "
-          f"{s.controller.sqp_iterations} warm OSQP solves p50 {pct(qp_f, 50):.3f}, "
-          f"sum {floor_p50:.3f}")
-    print(f"our step / floor (p50): {pct(steps, 50) / floor_p50:.2f}x   (aim <= 3x)")
-    print(f"authors' code: ~{AUTHORS_MS:.0f} ms per robot tick -> ours is "
-          f"{AUTHORS_MS / pct(steps, 50):.0f}x faster at p50")
+    for i, clock in enumerate(("wall", "cpu")):
+        c, q = np.concatenate(cell_f[i]), np.concatenate(qp_f[i])
+        print(
+            f"floor [ms, {clock}]: shapely cell + moments p50 {pct(c, 50):.3f}, "
+            f"{s.controller.sqp_iterations} warm OSQP solves p50 {pct(q, 50):.3f}, "
+            f"sum {pct(c, 50) + pct(q, 50):.3f}"
+        )
+    print(
+        "our step / floor (p50): "
+        + ", ".join(f"{r:.2f}x {k}" for k, r in ratios)
+        + "   (aim <= 3x)"
+    )
+    p50 = pct(np.array(steps["wall"]), 50)
+    print(
+        f"authors' code: ~{AUTHORS_MS:.0f} ms per robot tick -> ours is "
+        f"{AUTHORS_MS / p50:.0f}x faster at p50"
+    )
 
 
 if __name__ == "__main__":
-    p = argparse.ArgumentParser(description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     p.add_argument("--seeds", type=int, default=3)
     p.add_argument("--duration", type=float, default=15.0)
+    p.add_argument(
+        "--no-escape",
+        action="store_true",
+        help="without the unicycle's turning-seed re-solves (to time the rest alone)",
+    )
     a = p.parse_args()
+    if a.no_escape:
+        import agents.mpc
+
+        agents.mpc.ESCAPE_SLACK = float("inf")
     main(a.seeds, a.duration)

@@ -316,3 +316,128 @@ def test_coverage_scale_none_weighs_by_the_mass():
         speeds.append(np.linalg.norm(by_mass.solve(p, c, mass).u[0]))
     assert speeds[0] < speeds[1] < speeds[2]  # more mass, a stronger pull
     assert by_mass.nnz == unit.nnz
+
+
+@pytest.mark.parametrize(
+    ("name", "heading"),
+    [("unicycle", 0.0), ("unicycle", 0.4), ("single_integrator", 0.0), ("double_integrator", 0.0)],
+)
+def test_pressed_against_a_box_by_its_centroid(name, heading):
+    """Inside D_s, the centroid behind the box: the robot never closes in, backs out to D_s,
+    and (the anchor row) the QPs converge quickly although the best plan is nearly to stay."""
+    mpc = make(name)
+    b = box(4.0, 4.0, 6.0, 6.0)
+    x = mpc.dynamics.initial_state([3.55, 5.0, heading])
+    dist = [dist_to_box(x[None, :2], b)[0]]  # 0.45 m < D_s = 0.5 m
+    admm = []
+    for _ in range(40):
+        plan = mpc.solve(x, [5.0, 5.3], 1.0, obstacles=(b,))
+        assert plan.ok and not plan.fallback
+        x = mpc.dynamics.step(x, plan.u[0], DT)
+        dist.append(dist_to_box(x[None, :2], b)[0])
+        admm.append(plan.qp_iterations)
+    assert np.min(np.diff(dist)) > -1e-3  # no ratchet: at most the solver's tolerance, once
+    assert dist[-1] > 0.5 - 1e-3  # each relaxed row asks 2 mm more than stopping keeps
+    if name == "unicycle":  # without the anchor row: ~540 per solve (rho runs away)
+        assert np.mean(admm) < 150
+
+
+def test_admm_budget_covers_the_whole_solve():
+    """max_iter bounds a solve's ADMM iterations over all its SQP iterations: each QP may use
+    what the earlier ones left (only a first QP that must go on to avoid a fallback gets a
+    second max_iter, and then nothing is refined)."""
+    budget = 100
+    mpc = make("single_integrator", osqp_settings={"max_iter": budget})
+    calls = []  # per QP solve: (the limit OSQP held, the iterations it used)
+    limit, solve = mpc._qp_max_iter, mpc._qp_solve
+
+    def spy_limit(k):
+        limit(k)
+        calls.append([mpc._raw.get_settings().max_iter, None])  # as OSQP holds it
+
+    def spy_solve():
+        res = solve()
+        calls[-1][1] = res.iter
+        return res
+
+    mpc._qp_max_iter, mpc._qp_solve = spy_limit, spy_solve
+    pred = HumanPredictor(horizon=10, dt=DT)
+    human = np.array([6.2, 5.05])
+    x = np.array([5.0, 5.0])
+    wall = box(4.0, 2.0, 4.4, 8.0)  # behind the robot: the human pins it against the wall
+    refined = at_limit = 0
+    for step in range(12):
+        pred.observe(step, [0], human[None])
+        means, covs = pred.predict([0])
+        calls.clear()
+        plan = mpc.solve(x, [7.0, 5.0], 1.0, (wall,), human_means=means, human_covs=covs)
+        used = np.cumsum([0] + [n for _, n in calls])
+        assert plan.qp_iterations == used[-1] <= 2 * budget
+        if plan.iterations >= 2:  # refinements only get what the first QPs left
+            assert [k for k, _ in calls] == list(budget - used[:-1])
+            assert plan.qp_iterations <= budget
+            refined += 1
+        at_limit += "accepted" in plan.status
+        assert np.all(np.isfinite(plan.u)) and np.all(np.abs(plan.u) <= 1.5)
+        x = mpc.dynamics.step(x, plan.u[0], DT)
+        human = human + [-0.8 * DT, 0.0]
+    assert refined >= 3 and at_limit >= 3  # both cases happened
+
+
+def test_compiled_solver_calls_match_the_public_api():
+    """The direct calls into OSQP's solver object give bit-identical plans to osqp.OSQP's API."""
+    plans = []
+    for raw in (True, False):
+        mpc = make("unicycle", osqp_settings={"max_iter": 200})
+        if not raw:
+            mpc._raw = None  # the public-API path
+        means, covs = isotropic_predictions(np.tile([4.0, 4.2], (1, 10, 1)))
+        x = np.array([2.0, 2.0, 0.3])
+        out = []
+        for _ in range(8):
+            plan = mpc.solve(
+                x,
+                [6.0, 6.0],
+                1.0,
+                (box(4.5, 2.0, 5.0, 3.0),),
+                [[2.0, 3.5, 0.3]],
+                [[3.0, 1.2]],
+                means,
+                covs,
+            )
+            out.append((plan.u.copy(), plan.qp_iterations, plan.status))
+            x = mpc.dynamics.step(x, plan.u[0], DT)
+        plans.append(out)
+    for (ua, ia, sa), (ub, ib, sb) in zip(*plans, strict=True):
+        np.testing.assert_array_equal(ua, ub)
+        assert (ia, sa) == (ib, sb)
+
+
+def test_supporting_half_planes_of_convex_pieces():
+    """_support against shapely: the distance, and a half-plane that holds the whole piece on
+    one side and the point at that distance on the other (inside: the nearest edge's)."""
+    import shapely
+
+    from agents.mpc import _edges, _support
+
+    rng = np.random.default_rng(7)
+    pieces = []
+    for _ in range(3):
+        hull = shapely.convex_hull(shapely.MultiPoint(rng.uniform(-1.0, 1.0, (7, 2))))
+        ring = shapely.get_coordinates(shapely.orient_polygons(hull).exterior)[:-1]
+        pieces.append(ring + rng.uniform(-3.0, 3.0, 2))
+    pts = rng.uniform(-5.0, 5.0, (400, 2))
+    pts[:3] = pieces[0][:3]  # on vertices
+    n_x, n_y, off, dist = _support(pts[:, 0], pts[:, 1], _edges(tuple(pieces)))
+    for k, piece in enumerate(pieces):
+        poly = shapely.Polygon(piece)
+        ref = shapely.distance(poly, shapely.points(pts))
+        np.testing.assert_allclose(dist[:, k], ref, atol=1e-9)
+        np.testing.assert_allclose(np.hypot(n_x[:, k], n_y[:, k]), 1.0, atol=1e-12)
+        side = n_x[:, k, None] * piece[None, :, 0] + n_y[:, k, None] * piece[None, :, 1]
+        assert np.all(side <= off[:, k, None] + 1e-9)  # the piece: n' v <= off
+        at_p = n_x[:, k] * pts[:, 0] + n_y[:, k] * pts[:, 1] - off[:, k]
+        outside = ref > 1e-9
+        np.testing.assert_allclose(at_p[outside], ref[outside], atol=1e-9)  # exact outside
+        inside = shapely.contains_xy(poly, pts[:, 0], pts[:, 1])
+        assert np.all(at_p[inside] <= 1e-9)  # inside: the nearest edge's outward normal

@@ -22,6 +22,7 @@ default 32 segments per quadrant).
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -193,15 +194,23 @@ def convex_pieces(polygon: shapely.Polygon) -> tuple[np.ndarray, ...]:
 # --------------------------------------------------------------------------- disks and regions
 
 
+@functools.lru_cache(maxsize=8)
+def _unit_disk(n: int) -> np.ndarray:
+    """(n, 2) vertices of the regular n-gon with the unit disk's area (read-only, cached)."""
+    theta = np.arange(n) * (2.0 * np.pi / n)
+    rho = np.sqrt(2.0 * np.pi / (n * np.sin(2.0 * np.pi / n)))  # equal-area radius
+    out = rho * np.stack([np.cos(theta), np.sin(theta)], axis=1)
+    out.setflags(write=False)
+    return out
+
+
 def disk_xy(center: np.ndarray, radius: float, quad_segs: int = QUAD_SEGS) -> np.ndarray:
     """Vertices (4 quad_segs, 2) [m], CCW, of a regular polygon with the disk's exact area."""
     n = 4 * int(quad_segs)
     if n < 4 or not radius > 0.0:
         raise ValueError(f"disk: need quad_segs >= 1 and radius > 0, got {quad_segs}, {radius}")
-    theta = np.arange(n) * (2.0 * np.pi / n)
-    rho = radius * np.sqrt(2.0 * np.pi / (n * np.sin(2.0 * np.pi / n)))  # equal-area radius
     c = np.asarray(center, dtype=float).reshape(2)
-    return c + rho * np.stack([np.cos(theta), np.sin(theta)], axis=1)
+    return c + radius * _unit_disk(n)
 
 
 def _circle_polygons(circles: np.ndarray, quad_segs: int) -> list[shapely.Polygon]:

@@ -133,12 +133,12 @@ def _polygons(geom) -> list:
 
 def _convex_ring(ring: np.ndarray) -> bool:
     """True when a closed ring (V + 1, 2) turns the same way at every vertex (collinear allowed)."""
-    e = np.diff(ring, axis=0)  # (V, 2)
-    f = np.roll(e, -1, axis=0)
+    e = ring[1:] - ring[:-1]  # (V, 2)
+    f = np.empty_like(e)  # the next edge (np.roll, without its Python overhead)
+    f[:-1], f[-1] = e[1:], e[0]
     cross = e[:, 0] * f[:, 1] - e[:, 1] * f[:, 0]
-    scale = np.sqrt(np.einsum("ij,ij->i", e, e) * np.einsum("ij,ij->i", f, f))
-    tol = 1e-12 * scale
-    return bool(np.all(cross >= -tol) or np.all(cross <= tol))
+    tol = 1e-12 * np.sqrt((e * e).sum(axis=1) * (f * f).sum(axis=1))
+    return bool((cross >= -tol).all() or (cross <= tol).all())
 
 
 def _fan(ring: np.ndarray) -> np.ndarray:
@@ -293,14 +293,15 @@ def _refine(tri6, owner, edges2, ratio):
     n = len(tri6)
     rows = np.arange(n)
     # the error scales as h⁶: k halvings divide it by 64^k
-    k = np.clip(np.ceil(np.log2(np.maximum(ratio, 1.0)) / 6.0), 1, _HALVINGS[-1]).astype(int)
+    k = np.ceil(np.log2(np.maximum(ratio, 1.0)) / 6.0)
+    k = np.minimum(np.maximum(k, 1), _HALVINGS[-1]).astype(int)
     shortest = np.argmin(edges2, axis=1)
     # the vertex opposite the shortest edge becomes vertex 0 (orientation is kept)
     tri6 = tri6[rows[:, None], _ROTATE6[shortest]]
     thin = edges2[rows, shortest] * 4.0**k <= edges2.max(axis=1)  # short edge already small
     code = 2 * k + thin
     out_t, out_o = [], []
-    for c in np.unique(code):
+    for c in np.flatnonzero(np.bincount(code)):  # the codes present (np.unique, cheaper)
         sel = code == c
         template = _TEMPLATES[int(c)]  # (6, S * 6): parent rows -> sub-triangle rows
         out_t.append((tri6[sel] @ template).reshape(-1, 6))
