@@ -300,3 +300,21 @@ def test_tools_say_clearly_when_no_run_answers(tool):
     assert r.returncode != 0
     assert "error" in r.stderr and ("no world" in r.stderr or "is a run live" in r.stderr)
     assert "Traceback" not in r.stderr
+
+
+def test_an_unbounded_live_run_ends_cleanly_on_ctrl_c(tmp_path):
+    run_id, port, out = "unbounded", free_port(), tmp_path / "run"
+    s = small_crowd(duration=1.0, robots=2, humans=1)
+    dump_scenario(s, tmp_path / "s.toml")
+    p = launch_bg(*run_args(run_id, port, out, tmp_path / "s.toml", "--realtime", "--duration",
+                            "0"))
+    try:
+        assert wait_for_step(port, run_id, 20, 90)  # beyond the file's 10 steps: unbounded
+        p.proc.send_signal(signal.SIGINT)
+        _, stderr = p.communicate(timeout=60)
+    finally:
+        kill_all(robot_pids(run_id) + world_pids(run_id))
+    assert p.returncode == 0, stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["interrupted"] and summary["steps"] >= 20
+    assert wait_until(lambda: not robot_pids(run_id), 10)

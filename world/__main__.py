@@ -16,8 +16,6 @@ import sys  # noqa: E402
 
 def main(source: str, out: str | None, run_id: str, realtime: bool, record_plans: bool,
          unbounded: bool, start_timeout: float, step_timeout: float, quiet: bool, zargs) -> int:
-    from dataclasses import replace
-
     from world.node import WorldNode, install_signal_handlers
     from world.progress import Progress
     from world.scenario import ScenarioError, load_scenario, resolve
@@ -28,8 +26,6 @@ def main(source: str, out: str | None, run_id: str, realtime: bool, record_plans
     except ScenarioError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    if unbounded:
-        scenario = replace(scenario, duration=float("inf"))
     bar = Progress(scenario.steps if not unbounded else 0, enabled=not quiet)
 
     def progress(step, steps, row):
@@ -39,7 +35,7 @@ def main(source: str, out: str | None, run_id: str, realtime: bool, record_plans
         with open_session(config_from_args(zargs, "peer")) as session:
             node = WorldNode(session, scenario, out, run_id, realtime=realtime,
                              record_plans=record_plans, start_timeout=start_timeout,
-                             step_timeout=step_timeout, progress=progress)
+                             step_timeout=step_timeout, progress=progress, unbounded=unbounded)
             install_signal_handlers(node)
             summary = node.run()
     except (ConnectionError, ValueError) as e:

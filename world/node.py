@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-import math
 import queue
 import signal
 import threading
@@ -45,7 +44,7 @@ class WorldNode:
     def __init__(self, session: zenoh.Session, scenario: Scenario, out: str | Path | None,
                  run_id: str, *, realtime: bool = False, record_plans: bool = False,
                  start_timeout: float = 120.0, step_timeout: float = 60.0,
-                 progress=None):
+                 progress=None, unbounded: bool = False):
         self.session = session
         self.scenario = scenario
         self.keys = proto.keys(run_id)
@@ -53,6 +52,7 @@ class WorldNode:
         self.start_timeout = start_timeout
         self.step_timeout = step_timeout
         self.progress = progress
+        self.unbounded = unbounded  # run until stopped (Ctrl-C, `stop`), whatever the duration
         self.sim = Simulation(scenario)
         self.spec = dataclasses.replace(self.sim.spec(), realtime=realtime)
         self.spec_bytes = proto.encode(self.spec)
@@ -253,7 +253,7 @@ class WorldNode:
 
     def _loop(self) -> dict:
         wall0 = time.perf_counter()
-        steps = self.scenario.steps if math.isfinite(self.scenario.duration) else None
+        steps = None if self.unbounded else self.scenario.steps
         row = self.rec.record_state()
         self._publish_state(row)
         latest: dict[int, Command] = {}
