@@ -75,7 +75,7 @@ class HmpccController(_Controller):
         if plan.fallback:
             self.log.warning("step %d: fallback (%s)", view.step, plan.status)
         timings = {"cell": 1e3 * (t1 - t0), "predict": 1e3 * (t2 - t1),
-                   "mpc": 1e3 * (t3 - t2), **getattr(cell, "timings", {}), **plan.timings}
+                   "mpc": 1e3 * (t3 - t2), **cell.timings, **plan.timings}
         stats = SolverStats(status=plan.status, iterations=plan.iterations,
                             qp_iterations=plan.qp_iterations, solve_ms=1e3 * (t3 - t0),
                             slack=float(np.sum(plan.slack)), fallback=plan.fallback,

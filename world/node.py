@@ -35,7 +35,6 @@ JOIN_TOKEN_TIMEOUT = 15.0  # [s] a reserved id is released if its liveliness tok
 class _Pending:
     state: np.ndarray
     deadline: float  # time.monotonic()
-    host: str
 
 
 class WorldNode:
@@ -63,8 +62,6 @@ class WorldNode:
         self.started = False
         self.free_slots = list(range(scenario.robots.count))
         self.pending: dict[int, _Pending] = {}
-        self.alive: set[int] = set()  # robots whose liveliness token is up
-        self.hosts: dict[int, str] = {}
         self.last_solve_ms: dict[int, float] = {}
         self.left: list[dict] = []
         self.stop_requested = threading.Event()
@@ -135,7 +132,7 @@ class WorldNode:
             else:
                 state = self.sim.free_pose(req.at)  # ValueError when blocked
                 rid = self.sim.new_robot_id()
-            self.pending[rid] = _Pending(state, now + JOIN_TOKEN_TIMEOUT, req.host)
+            self.pending[rid] = _Pending(state, now + JOIN_TOKEN_TIMEOUT)
             return rid, state
 
     # -- main loop ----------------------------------------------------------------------------
@@ -148,14 +145,11 @@ class WorldNode:
                 if commands is not None:
                     commands[value.robot] = value
         elif kind == "alive":
-            self.alive.add(value)
             with self.lock:  # join callbacks read sim.robots (free poses) under this lock
                 p = self.pending.pop(value, None)
                 if p is not None and value not in self.sim.robots:
                     self.sim.add_robot(value, p.state)
-                    self.hosts[value] = p.host
         elif kind == "dead":
-            self.alive.discard(value)
             with self.lock:
                 p = self.pending.pop(value, None)
                 removed = self.sim.remove_robot(value)

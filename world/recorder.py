@@ -36,7 +36,6 @@ class RunRecorder:
         self.per_robot: dict[int, dict] = {}
         self.missed = 0
         self.last_metrics: dict = {}
-        self.history: list[dict] = []
         self.out = Path(out) if out is not None else None
         self._files = []
         self._plans = self._predictions = None
@@ -70,7 +69,6 @@ class RunRecorder:
         row = {"step": sim.step, "t": sim.t, "H": cov.H, "E": cov.E, "Hr": cov.Hr,
                "robots": len(ids), **{f"min_{k}": v for k, v in dmin.items()}}
         self.last_metrics = row
-        self.history.append({"step": sim.step, "t": sim.t, "H": cov.H, "E": cov.E})
         if self.out is not None:
             has_heading = sim.scenario.robots.dynamics == "unicycle"
             for rid, x in zip(ids, states, strict=True):
