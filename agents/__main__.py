@@ -15,7 +15,7 @@ import sys  # noqa: E402
 
 def main(run_id: str, at, realtime: bool, join_timeout: float, announce: bool, zargs) -> int:
     from agents.node import run_robot
-    from world.zenoh_io import config_from_args, open_session
+    from hmpcc.transport.zenoh_io import config_from_args, open_session
 
     def say_joined(rid: int) -> None:
         if announce:  # one line for `launch.py add`, then stdout is closed
@@ -33,7 +33,7 @@ def main(run_id: str, at, realtime: bool, join_timeout: float, announce: bool, z
 
 
 if __name__ == "__main__":
-    from world.zenoh_io import add_zenoh_args
+    from hmpcc.transport.zenoh_io import add_zenoh_args
 
     p = argparse.ArgumentParser(prog="python -m agents", description=__doc__)
     p.add_argument("--run-id", default="default")

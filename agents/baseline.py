@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from world.geometry import nearest_on_convex
-from world.scenario import ControllerConfig
+from hmpcc.contract.scenario import ControllerConfig
+from hmpcc.model.geometry import nearest_on_convex
 
 # [m] distance of the controlled point ahead of a unicycle's axle (feedback linearization)
 UNICYCLE_LOOKAHEAD = 0.2

@@ -18,10 +18,10 @@ from dataclasses import dataclass
 import numpy as np
 import shapely
 
-from world.density import Density
-from world.geometry import QUAD_SEGS, free_space, limited_voronoi_cell
-from world.messages import RobotSpec, SensedView
-from world.quadrature import moments
+from hmpcc.contract.messages import RobotSpec, SensedView
+from hmpcc.model.density import Density
+from hmpcc.model.geometry import QUAD_SEGS, free_space, limited_voronoi_cell
+from hmpcc.model.quadrature import moments
 
 _TINY_MASS = 1e-300  # below this the density centroid is meaningless (underflow)
 

@@ -15,10 +15,10 @@ from agents.baseline import BaselineLaw
 from agents.cell import CellModel
 from agents.mpc import HmpccMpc
 from agents.prediction import HumanPredictor
-from world.dynamics import make_dynamics
-from world.geometry import Environment
-from world.messages import Command, RobotSpec, SensedView, SolverStats
-from world.scenario import ControllerConfig, EnvironmentConfig
+from hmpcc.contract.messages import Command, RobotSpec, SensedView, SolverStats
+from hmpcc.contract.scenario import ControllerConfig, EnvironmentConfig
+from hmpcc.model.dynamics import make_dynamics
+from hmpcc.model.geometry import Environment
 
 
 def controller_config(spec: RobotSpec) -> ControllerConfig:

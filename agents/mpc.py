@@ -103,8 +103,8 @@ import numpy as np
 import osqp
 import scipy.sparse as sp
 
-from world.dynamics import condensed
-from world.scenario import ControllerConfig
+from hmpcc.contract.scenario import ControllerConfig
+from hmpcc.model.dynamics import condensed
 
 log = logging.getLogger("hmpcc.mpc")
 _clock = time.perf_counter  # [s] the timer of Plan.timings (a benchmark may use CPU time)
@@ -302,7 +302,7 @@ def _support(px: np.ndarray, py: np.ndarray, edges: tuple):
 class HmpccMpc:
     """The HMPCC controller of one robot: a fixed-pattern OSQP problem and its SQP loop.
 
-    dynamics:       a ``world.dynamics`` model (nx, nu, linearize, rollout, stopped_rollout, ...)
+    dynamics:       a `hmpcc.model.dynamics` model (nx, nu, linearize, rollout, ...)
     config:         ``ControllerConfig`` (horizon, alpha, safety_distance, weights, reserves, ...)
     dt:             [s] step length
     u_min, u_max:   (nu,) input bounds (u_min <= u_max, else ValueError)

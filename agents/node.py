@@ -1,4 +1,4 @@
-"""A robot process over Zenoh: the only Zenoh code of agents/ (besides `world.zenoh_io`).
+"""A robot process over Zenoh: the only Zenoh code of agents/ (besides `hmpcc.transport.zenoh_io`).
 
 join (query) → map in the reply → liveliness token → for every `sense` sample: controller.step →
 `cmd`.  It subscribes to its own keys only (`robot/<id>/sense`, `robot/<id>/control`) and watches
@@ -18,8 +18,8 @@ import numpy as np
 import zenoh
 
 from agents.controller import make_controller
-from world import protocol as proto
-from world.zenoh_io import get_one, wait_alive
+from hmpcc.contract import protocol as proto
+from hmpcc.transport.zenoh_io import get_one, wait_alive
 
 log = logging.getLogger("hmpcc.robot")
 

@@ -69,7 +69,7 @@ class HumanPredictor:
 
     @classmethod
     def from_config(cls, controller, dt: float) -> HumanPredictor:
-        """Build from a ``world.scenario.ControllerConfig`` and the step length dt [s]."""
+        """Build from a ``hmpcc.contract.scenario.ControllerConfig`` and the step length dt [s]."""
         return cls(
             horizon=controller.horizon,
             dt=dt,

@@ -22,16 +22,16 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from anywher
 import numpy as np  # noqa: E402
 
 from agents.cell import CellModel  # noqa: E402
-from world.density import Density  # noqa: E402
-from world.geometry import (  # noqa: E402
+from hmpcc.contract.messages import RobotSpec, SensedView  # noqa: E402
+from hmpcc.contract.scenario import EnvironmentConfig  # noqa: E402
+from hmpcc.model.density import Density  # noqa: E402
+from hmpcc.model.geometry import (  # noqa: E402
     QUAD_SEGS,
     Environment,
     limited_voronoi_cells,
     voronoi_partition,
 )
-from world.messages import RobotSpec, SensedView  # noqa: E402
-from world.quadrature import batch_moments  # noqa: E402
-from world.scenario import EnvironmentConfig  # noqa: E402
+from hmpcc.model.quadrature import batch_moments  # noqa: E402
 
 R = 5.0  # [m] sensing range
 WALL = ((4.0, 0.0), (4.3, 0.0), (4.3, 6.0), (4.0, 6.0))  # [m] a wall as in the scenario example

@@ -77,8 +77,8 @@ class Monitor:
     """A client that timestamps every sense and cmd of a run (time.perf_counter [s])."""
 
     def __init__(self, endpoint: str, run_id: str):
-        from world import protocol as proto
-        from world.zenoh_io import open_session, session_config
+        from hmpcc.contract import protocol as proto
+        from hmpcc.transport.zenoh_io import open_session, session_config
 
         self.proto = proto
         self.lock = threading.Lock()
@@ -120,7 +120,7 @@ class Monitor:
 
 
 def _scenario(name: str, robots: int | None, humans: int | None, duration: float, seed: int):
-    from world.scenario import load_scenario, resolve, with_overrides
+    from hmpcc.contract.scenario import load_scenario, resolve, with_overrides
 
     return resolve(
         with_overrides(
@@ -130,7 +130,7 @@ def _scenario(name: str, robots: int | None, humans: int | None, duration: float
 
 
 def bench_round_trip(tmp: Path, robots_list, duration: float) -> None:
-    from world.scenario import dump_scenario
+    from hmpcc.contract.scenario import dump_scenario
 
     print("\n(a) sense -> cmd round trip over Zenoh beyond the controller (lockstep, loopback)")
     for robots in robots_list:
@@ -196,8 +196,8 @@ def bench_round_trip(tmp: Path, robots_list, duration: float) -> None:
 
 
 def bench_lockstep_vs_inprocess(tmp: Path, duration: float) -> None:
+    from hmpcc.contract.scenario import dump_scenario
     from hmpcc_launch.inprocess import run_inprocess
-    from world.scenario import dump_scenario
 
     print("\n(b) lockstep run vs in-process run of the same scenario (wall time per step)")
     s = _scenario("crowd", None, None, duration, seed=0)

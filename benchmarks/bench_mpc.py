@@ -27,8 +27,8 @@ import numpy as np  # noqa: E402
 
 import agents.mpc as mpc_module  # noqa: E402
 from agents.mpc import HmpccMpc, convex_halfplanes  # noqa: E402
-from world.dynamics import DYNAMICS_NAMES, make_dynamics  # noqa: E402
-from world.scenario import ControllerConfig  # noqa: E402
+from hmpcc.contract.scenario import ControllerConfig  # noqa: E402
+from hmpcc.model.dynamics import DYNAMICS_NAMES, make_dynamics  # noqa: E402
 
 DT = 0.1  # [s]
 T = 10

@@ -26,10 +26,10 @@ import numpy as np  # noqa: E402
 import shapely  # noqa: E402
 
 from agents.controller import make_controller  # noqa: E402
-from world.geometry import disk_xy  # noqa: E402
+from hmpcc.contract.scenario import load_scenario, with_overrides  # noqa: E402
+from hmpcc.model.geometry import disk_xy  # noqa: E402
+from hmpcc.model.quadrature import moments  # noqa: E402
 from world.metrics import CoverageMetrics  # noqa: E402
-from world.quadrature import moments  # noqa: E402
-from world.scenario import load_scenario, with_overrides  # noqa: E402
 from world.sim import Simulation  # noqa: E402
 
 AUTHORS_MS = 550.0  # one HMPCC robot tick of the authors' CasADi/IPOPT code, measured here

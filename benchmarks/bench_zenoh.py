@@ -4,7 +4,7 @@ Prints numbers, asserts nothing::
 
     .venv/bin/python benchmarks/bench_zenoh.py [--n 2000] [--default-lease]
 
-1. codec: encode/decode time of a typical `sense` and `cmd` (world.protocol)
+1. codec: encode/decode time of a typical `sense` and `cmd` (hmpcc.contract.protocol)
 2. ping-pong between two client processes through the listening peer (64-byte payloads)
 3. one lockstep exchange: the world (peer) publishes an encoded SensedView, a robot process
    (client) decodes it, answers an encoded Command, the world decodes it
@@ -30,7 +30,7 @@ ROOT = Path(__file__).resolve().parents[1]
 def _sample_view_and_command():
     import numpy as np
 
-    from world.messages import Command, SensedView, SolverStats
+    from hmpcc.contract.messages import Command, SensedView, SolverStats
 
     rng = np.random.default_rng(0)
     view = SensedView(
@@ -80,9 +80,9 @@ def _pct(samples_s: list[float]) -> str:
 
 def robot_child(endpoint: str, role: str, lease_ms: int | None) -> None:
     """echo: answer every ping; robot: answer every sense with a Command; token: hold a token."""
-    from world import protocol as p
-    from world.messages import Command
-    from world.zenoh_io import open_session, session_config
+    from hmpcc.contract import protocol as p
+    from hmpcc.contract.messages import Command
+    from hmpcc.transport.zenoh_io import open_session, session_config
 
     k = p.keys("bench")
     _, cmd = _sample_view_and_command()
@@ -129,7 +129,7 @@ def _spawn(endpoint: str, role: str, lease_ms: int | None = 1000) -> subprocess.
 
 
 def bench_codec(n: int) -> None:
-    from world import protocol as p
+    from hmpcc.contract import protocol as p
 
     view, cmd = _sample_view_and_command()
     for name, msg, dec in (("sense", view, p.decode_sense), ("cmd", cmd, p.decode_command)):
@@ -150,9 +150,9 @@ def bench_codec(n: int) -> None:
 def bench_round_trips(n: int) -> None:
     import zenoh
 
-    from world import protocol as p
-    from world.messages import SensedView
-    from world.zenoh_io import get_one, open_session, session_config, wait_alive
+    from hmpcc.contract import protocol as p
+    from hmpcc.contract.messages import SensedView
+    from hmpcc.transport.zenoh_io import get_one, open_session, session_config, wait_alive
 
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
     k = p.keys("bench")
@@ -218,8 +218,8 @@ def bench_round_trips(n: int) -> None:
 def bench_liveliness_loss(lease_ms: int | None) -> None:
     import zenoh
 
-    from world import protocol as p
-    from world.zenoh_io import open_session, session_config
+    from hmpcc.contract import protocol as p
+    from hmpcc.transport.zenoh_io import open_session, session_config
 
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
     k = p.keys("bench")

@@ -13,7 +13,7 @@ import time
 from math import inf
 from pathlib import Path
 
-from world.scenario import ScenarioError, load_scenario, resolve, with_overrides
+from hmpcc.contract.scenario import ScenarioError, load_scenario, resolve, with_overrides
 
 DEFAULT_SCENARIO = "default"
 

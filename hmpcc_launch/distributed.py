@@ -10,8 +10,8 @@ import sys
 import time
 from pathlib import Path
 
-from world.scenario import Scenario, dump_scenario
-from world.zenoh_io import DEFAULT_ENDPOINT, add_zenoh_args
+from hmpcc.contract.scenario import Scenario, dump_scenario
+from hmpcc.transport.zenoh_io import DEFAULT_ENDPOINT, add_zenoh_args
 
 ROOT = Path(__file__).resolve().parents[1]
 # Zenoh closes a link to an unreachable peer with a 10 s SO_LINGER on its receive pool (2 threads

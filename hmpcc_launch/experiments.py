@@ -34,8 +34,8 @@ from pathlib import Path
 
 import numpy as np
 
-from world.progress import Progress
-from world.scenario import Scenario, dump_scenario, load_scenario, with_overrides
+from hmpcc.contract.scenario import Scenario, dump_scenario, load_scenario, with_overrides
+from hmpcc.progress import Progress
 
 log = logging.getLogger("hmpcc.experiment")
 

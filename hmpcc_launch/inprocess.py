@@ -6,9 +6,9 @@ import time
 from pathlib import Path
 
 from agents.controller import make_controller
-from world.progress import Progress
+from hmpcc.contract.scenario import Scenario
+from hmpcc.progress import Progress
 from world.recorder import RunRecorder
-from world.scenario import Scenario
 from world.sim import Simulation
 
 

@@ -21,9 +21,9 @@ from pathlib import Path
 import numpy as np
 import shapely
 
-from world.density import Density
-from world.geometry import Environment
-from world.scenario import Scenario, ScenarioError, load_scenario
+from hmpcc.contract.scenario import Scenario, ScenarioError, load_scenario
+from hmpcc.model.density import Density
+from hmpcc.model.geometry import Environment
 
 DPI = 100
 FIGSIZE = {  # [in] width, height

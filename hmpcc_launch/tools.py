@@ -19,8 +19,8 @@ from collections import defaultdict
 
 import zenoh
 
-from world import protocol as proto
-from world.zenoh_io import (
+from hmpcc.contract import protocol as proto
+from hmpcc.transport.zenoh_io import (
     DEFAULT_ENDPOINT,
     add_zenoh_args,
     alive_keys,

@@ -139,8 +139,8 @@ def wait_for_step(port: int, run_id: str, step: int, timeout: float) -> bool:
     """Watch the run's world/metrics (a real client session) until it reaches `step`."""
     import threading
 
-    from world import protocol as proto
-    from world.zenoh_io import open_session, session_config
+    from hmpcc.contract import protocol as proto
+    from hmpcc.transport.zenoh_io import open_session, session_config
 
     reached = threading.Event()
 

@@ -9,10 +9,10 @@ from scipy import integrate
 from scipy.special import roots_legendre
 
 from agents.cell import Cell, CellModel
-from world.density import Density
-from world.geometry import Environment
-from world.messages import RobotSpec, SensedView
-from world.scenario import Circle, EnvironmentConfig
+from hmpcc.contract.messages import RobotSpec, SensedView
+from hmpcc.contract.scenario import Circle, EnvironmentConfig
+from hmpcc.model.density import Density
+from hmpcc.model.geometry import Environment
 
 SQUARE = np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0], [0.0, 10.0]])
 R = 5.0  # [m] sensing range: cells of radius 2.5 m

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from agents.cell import CellModel
+from hmpcc.contract.scenario import load_scenario, resolve, with_overrides
 from hmpcc_launch.inprocess import run_inprocess
-from world.scenario import load_scenario, resolve, with_overrides
 from world.sim import Simulation
 
 from .conftest import ROOT

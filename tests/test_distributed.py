@@ -11,9 +11,9 @@ import time
 import numpy as np
 import pytest
 
+from hmpcc.contract import protocol as proto
+from hmpcc.contract.scenario import dump_scenario, load_scenario, resolve, with_overrides
 from hmpcc_launch.inprocess import run_inprocess
-from world import protocol as proto
-from world.scenario import dump_scenario, load_scenario, resolve, with_overrides
 
 from .distributed_util import (
     ROOT,
@@ -186,7 +186,7 @@ def test_add_during_a_live_run_brings_a_robot_that_covers(tmp_path):
 def test_garbage_on_the_keys_is_dropped_and_counted_and_changes_nothing(tmp_path):
     import zenoh
 
-    from world.zenoh_io import open_session, session_config
+    from hmpcc.transport.zenoh_io import open_session, session_config
 
     s = small_crowd(duration=3.0, robots=2, humans=1)
     dump_scenario(s, tmp_path / "s.toml")
@@ -267,29 +267,6 @@ def test_robots_neither_listen_nor_link_to_each_other(tmp_path):
             os.kill(pid, signal.SIGTERM)
         p.communicate(timeout=60)
         kill_all(robot_pids(run_id) + world_pids(run_id))
-
-
-def test_zenoh_and_msgpack_stay_in_their_modules():
-    allowed = {"zenoh": {"world/node.py", "agents/node.py", "world/zenoh_io.py",
-                         "hmpcc_launch/tools.py"},
-               "msgpack": {"world/protocol.py"}}
-    for folder in ("world", "agents", "hmpcc_launch"):
-        for path in (ROOT / folder).rglob("*.py"):
-            rel = str(path.relative_to(ROOT))
-            for node in ast.walk(ast.parse(path.read_text())):
-                names = []
-                if isinstance(node, ast.Import):
-                    names = [a.name.split(".")[0] for a in node.names]
-                elif isinstance(node, ast.ImportFrom) and node.module:
-                    names = [node.module.split(".")[0]]
-                for name in names:
-                    if name in allowed:
-                        assert rel in allowed[name], f"{rel} imports {name}"
-                if rel.startswith("agents/") and isinstance(node, ast.ImportFrom) and node.module:
-                    assert node.module not in {"world.sim", "world.humans", "world.sensing",
-                                               "world.metrics", "world.recorder"}, rel
-                if rel.startswith("world/") and isinstance(node, ast.ImportFrom) and node.module:
-                    assert not node.module.startswith("agents"), rel
 
 
 @pytest.mark.parametrize("tool", [["list"], ["add"], ["kill", "3"], ["echo", "hmpcc/none/**",

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from world.dynamics import DYNAMICS_NAMES, condensed, make_dynamics
+from hmpcc.model.dynamics import DYNAMICS_NAMES, condensed, make_dynamics
 
 DT = 0.1  # [s]
 

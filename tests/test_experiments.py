@@ -17,9 +17,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from hmpcc.contract.scenario import load_scenario
 from hmpcc_launch import experiments as ex
 from hmpcc_launch import plots
-from world.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 LAUNCH = str(ROOT / "launch.py")

@@ -9,8 +9,9 @@ from scipy import integrate
 from scipy.special import roots_legendre
 from scipy.stats import multivariate_normal
 
-from world.density import Density
-from world.geometry import (
+from hmpcc.contract.scenario import Circle, Component, DensityConfig, EnvironmentConfig
+from hmpcc.model.density import Density
+from hmpcc.model.geometry import (
     Environment,
     convex_pieces,
     disk_xy,
@@ -21,8 +22,7 @@ from world.geometry import (
     nearest_on_convex,
     voronoi_partition,
 )
-from world.quadrature import batch_moments, centroid_and_mass, moments, triangulate
-from world.scenario import Circle, Component, DensityConfig, EnvironmentConfig
+from hmpcc.model.quadrature import batch_moments, centroid_and_mass, moments, triangulate
 
 WALL = ((4.0, 0.0), (4.3, 0.0), (4.3, 6.0), (4.0, 6.0))
 L_SHAPE = ((6.0, 6.0), (9.0, 6.0), (9.0, 7.0), (7.0, 7.0), (7.0, 9.0), (6.0, 9.0))

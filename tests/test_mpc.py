@@ -8,8 +8,8 @@ from scipy.stats import ncx2
 
 from agents.mpc import HmpccMpc, Plan, chance_kappa, convex_halfplanes
 from agents.prediction import HumanPredictor
-from world.dynamics import make_dynamics
-from world.scenario import ControllerConfig
+from hmpcc.contract.scenario import ControllerConfig
+from hmpcc.model.dynamics import make_dynamics
 
 DT = 0.1  # [s]
 SQUARE = convex_halfplanes([[0, 0], [10, 0], [10, 10], [0, 10]])

@@ -32,8 +32,8 @@ from pathlib import Path
 
 import pytest
 
+from hmpcc.contract.scenario import dump_scenario, load_scenario, resolve, with_overrides
 from hmpcc_launch.inprocess import run_inprocess
-from world.scenario import dump_scenario, load_scenario, resolve, with_overrides
 
 from .distributed_util import LAUNCH, ROOT, TCP_ESTABLISHED, TCP_LISTEN, kill_all, tcp_sockets
 

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from agents.prediction import HumanPredictor
-from world.scenario import ControllerConfig
+from hmpcc.contract.scenario import ControllerConfig
 
 DT = 0.1  # [s]
 

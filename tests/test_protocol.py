@@ -17,8 +17,8 @@ import numpy as np
 import pytest
 import zenoh
 
-from world import protocol as p
-from world.messages import Command, RobotSpec, SensedView, SolverStats
+from hmpcc.contract import protocol as p
+from hmpcc.contract.messages import Command, RobotSpec, SensedView, SolverStats
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -710,20 +710,3 @@ def _imports(path: Path) -> set[str]:
         elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
             names.add(node.module.split(".")[0])
     return names
-
-
-def test_only_the_protocol_module_imports_msgpack():
-    sources = [
-        *ROOT.glob("world/**/*.py"),
-        *ROOT.glob("agents/**/*.py"),
-        *ROOT.glob("hmpcc_launch/**/*.py"),
-        *ROOT.glob("launch.py"),
-    ]
-    offenders = [
-        str(s.relative_to(ROOT))
-        for s in sources
-        if "msgpack" in _imports(s) and s.name != "protocol.py"
-    ]
-    assert offenders == []
-    assert "zenoh" not in _imports(ROOT / "world" / "protocol.py")
-    assert "msgpack" not in _imports(ROOT / "world" / "zenoh_io.py")

@@ -12,7 +12,7 @@ import pytest
 import shapely
 import tomli_w
 
-from world.scenario import (
+from hmpcc.contract.scenario import (
     SPECS,
     Scenario,
     ScenarioError,
@@ -181,7 +181,7 @@ def test_to_dict_writes_every_field_with_no_none():
         assert set(table) == {f.name for f in dataclasses.fields(cls)}, cls
 
     check(Scenario, d)
-    from world.scenario import (
+    from hmpcc.contract.scenario import (
         ControllerConfig,
         DensityConfig,
         EnvironmentConfig,

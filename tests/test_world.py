@@ -4,11 +4,11 @@ import numpy as np
 import pytest
 import shapely
 
-from world.density import Density
-from world.geometry import Environment
+from hmpcc.contract.scenario import Circle, EnvironmentConfig, HumansConfig, load_scenario, resolve
+from hmpcc.model.density import Density
+from hmpcc.model.geometry import Environment
 from world.humans import HumanCrowd
 from world.metrics import CoverageMetrics, SafetyMonitor
-from world.scenario import Circle, EnvironmentConfig, HumansConfig, load_scenario, resolve
 from world.sensing import sense
 from world.sim import Simulation
 

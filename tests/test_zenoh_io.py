@@ -21,9 +21,9 @@ import numpy as np
 import pytest
 import zenoh
 
-from world import protocol as p
-from world.messages import Command, SolverStats
-from world.zenoh_io import (
+from hmpcc.contract import protocol as p
+from hmpcc.contract.messages import Command, SolverStats
+from hmpcc.transport.zenoh_io import (
     DEFAULT_ENDPOINT,
     LEASE_MS,
     add_zenoh_args,
@@ -258,7 +258,7 @@ def test_a_killed_process_loses_its_token(net):
     script = textwrap.dedent(f"""
         import sys, time
         sys.path.insert(0, {str(ROOT)!r})
-        from world.zenoh_io import open_session, session_config
+        from hmpcc.transport.zenoh_io import open_session, session_config
         s = open_session(session_config("client", connect=[{endpoint!r}]))
         token = s.liveliness().declare_token({k.alive_robot(5)!r})
         print("ready", flush=True)
@@ -372,7 +372,8 @@ def test_helpers_leave_nothing_that_hangs_exit(net):
         script = textwrap.dedent(f"""
             import sys
             sys.path.insert(0, {str(ROOT)!r})
-            from world.zenoh_io import alive_keys, get_one, open_session, session_config, wait_alive
+            from hmpcc.transport.zenoh_io import (alive_keys, get_one, open_session,
+                                                  session_config, wait_alive)
             s = open_session(session_config("client", connect=[{endpoint!r}]))
             print(wait_alive(s, {k.alive_world!r}, 10.0), alive_keys(s, {k.alive_world!r}),
                   get_one(s, {k.map!r}, timeout=0.2))

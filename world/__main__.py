@@ -16,10 +16,10 @@ import sys  # noqa: E402
 
 def main(source: str, out: str | None, run_id: str, realtime: bool, record_plans: bool,
          unbounded: bool, start_timeout: float, step_timeout: float, quiet: bool, zargs) -> int:
+    from hmpcc.contract.scenario import ScenarioError, load_scenario, resolve
+    from hmpcc.progress import Progress
+    from hmpcc.transport.zenoh_io import config_from_args, open_session
     from world.node import WorldNode, install_signal_handlers
-    from world.progress import Progress
-    from world.scenario import ScenarioError, load_scenario, resolve
-    from world.zenoh_io import config_from_args, open_session
 
     try:
         scenario = resolve(load_scenario(source))
@@ -50,7 +50,7 @@ def main(source: str, out: str | None, run_id: str, realtime: bool, record_plans
 
 
 if __name__ == "__main__":
-    from world.zenoh_io import add_zenoh_args
+    from hmpcc.transport.zenoh_io import add_zenoh_args
 
     p = argparse.ArgumentParser(prog="python -m world", description=__doc__)
     p.add_argument("scenario", help="built-in name or path to a (resolved) scenario TOML")

@@ -12,8 +12,8 @@ import numpy as np
 import shapely
 import shapely.ops
 
-from world.geometry import Environment
-from world.scenario import HumansConfig
+from hmpcc.contract.scenario import HumansConfig
+from hmpcc.model.geometry import Environment
 
 
 class HumanCrowd:

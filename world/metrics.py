@@ -11,9 +11,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from world.density import Density
-from world.geometry import Environment, limited_voronoi_cells, voronoi_partition
-from world.quadrature import batch_moments, moments
+from hmpcc.model.density import Density
+from hmpcc.model.geometry import Environment, limited_voronoi_cells, voronoi_partition
+from hmpcc.model.quadrature import batch_moments, moments
 
 # [m] a D_s intrusion is judged with the solver's tolerance (DESIGN §7, §9)
 SAFETY_TOLERANCE = 1e-3

@@ -1,4 +1,4 @@
-"""The world process over Zenoh: the only Zenoh code of the world besides `world.zenoh_io`.
+"""The world process over Zenoh: the only module of `world` that opens a Zenoh session.
 
 It drives the same `Simulation` and `RunRecorder` as the in-process loop; this module only turns
 Zenoh samples into calls and back.  Threads: Zenoh callbacks only decode and hand events to the
@@ -20,10 +20,10 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from world import protocol as proto
-from world.messages import Command
+from hmpcc.contract import protocol as proto
+from hmpcc.contract.messages import Command
+from hmpcc.contract.scenario import Scenario
 from world.recorder import RunRecorder
-from world.scenario import Scenario
 from world.sim import Simulation
 
 log = logging.getLogger("hmpcc.world")

@@ -13,9 +13,9 @@ from pathlib import Path
 
 import numpy as np
 
-from world.messages import Command
+from hmpcc.contract.messages import Command
+from hmpcc.contract.scenario import dump_scenario
 from world.metrics import CoverageMetrics, SafetyMonitor
-from world.scenario import dump_scenario
 from world.sim import Simulation
 
 

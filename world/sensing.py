@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from world.geometry import Environment
-from world.messages import SensedView
+from hmpcc.contract.messages import SensedView
+from hmpcc.model.geometry import Environment
 
 
 def sense(

@@ -11,12 +11,12 @@ import logging
 import numpy as np
 import shapely
 
-from world.density import Density
-from world.dynamics import make_dynamics
-from world.geometry import Environment
+from hmpcc.contract.messages import RobotSpec, SensedView
+from hmpcc.contract.scenario import STREAM_HUMANS, STREAM_NOISE, Scenario, rng_for, scenario_to_dict
+from hmpcc.model.density import Density
+from hmpcc.model.dynamics import make_dynamics
+from hmpcc.model.geometry import Environment
 from world.humans import HumanCrowd
-from world.messages import RobotSpec, SensedView
-from world.scenario import STREAM_HUMANS, STREAM_NOISE, Scenario, rng_for, scenario_to_dict
 from world.sensing import sense
 
 log = logging.getLogger("hmpcc.world")

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from world.scenario import DensityConfig
+from hmpcc.contract.scenario import DensityConfig
 
 
 @dataclass(frozen=True, slots=True, eq=False)

@@ -1,7 +1,7 @@
 """The data a robot and the world exchange, as plain typed values (no transport here).
 
-`world.protocol` turns these into msgpack maps and back; the pure code (sensing, controller)
-only ever sees these dataclasses.  Arrays are float64, one row per agent.
+`hmpcc.contract.protocol` turns these into msgpack maps and back; the pure code (sensing,
+controller) only ever sees these dataclasses.  Arrays are float64, one row per agent.
 """
 
 from __future__ import annotations

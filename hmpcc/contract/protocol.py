@@ -38,7 +38,7 @@ from typing import Any
 import msgpack
 import numpy as np
 
-from world.messages import Command, RobotSpec, SensedView, SolverStats
+from hmpcc.contract.messages import Command, RobotSpec, SensedView, SolverStats
 
 SCHEMA_VERSION = 2
 

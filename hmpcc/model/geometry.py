@@ -8,7 +8,7 @@ circles.  Disks (circles, and the range disk of a limited Voronoi cell) are regu
 carry no polygonization bias (their vertices lie ≈ 0.5 mm outside a 2.5 m circle at the
 default 32 segments per quadrant).
 
->>> from world.scenario import EnvironmentConfig
+>>> from hmpcc.contract.scenario import EnvironmentConfig
 >>> env = Environment.from_config(EnvironmentConfig(obstacles=(((4, 0), (6, 0), (6, 6), (4, 6)),)))
 >>> round(env.free.area, 9)
 88.0
@@ -29,7 +29,7 @@ import numpy as np
 import shapely
 from scipy.spatial import Delaunay, QhullError
 
-from world.scenario import EnvironmentConfig
+from hmpcc.contract.scenario import EnvironmentConfig
 
 QUAD_SEGS = 32  # segments per quarter circle of every disk polygon (DESIGN §4: ≥ 32)
 _EPS = 1e-12  # [m] lengths below this are degenerate

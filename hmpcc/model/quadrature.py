@@ -19,7 +19,7 @@ Everything is vectorized over all triangles of all regions at once; the loop is 
 passes (2 to 4 on typical cells).
 
 >>> import shapely
->>> from world.density import Density
+>>> from hmpcc.model.density import Density
 >>> phi = Density.from_arrays([1.0], [[0.0, 0.0]], [[[1.0, 0.0], [0.0, 1.0]]])
 >>> mass, first, second = moments(shapely.box(-10, -10, 10, 10), phi)
 >>> round(mass, 6), round(second, 6)  # ∫ φ = 1 and ∫ ‖q‖² φ = trace(S) = 2
@@ -33,7 +33,7 @@ import logging
 import numpy as np
 import shapely
 
-from world.density import Density
+from hmpcc.model.density import Density
 
 log = logging.getLogger(__name__)
 

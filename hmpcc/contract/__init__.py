@@ -1,0 +1,1 @@
+"""The contract between processes: the typed scenario, messages, key space and wire format."""

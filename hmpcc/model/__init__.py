@@ -1,0 +1,1 @@
+"""The shared model: density, geometry, quadrature and dynamics (pure, no I/O)."""
