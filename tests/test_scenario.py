@@ -13,10 +13,17 @@ import shapely
 import tomli_w
 
 from hmpcc.contract.scenario import (
-    SPECS,
+    Circle,
+    Component,
+    ControllerConfig,
+    DensityConfig,
+    EnvironmentConfig,
+    HumansConfig,
+    RobotsConfig,
     Scenario,
     ScenarioError,
     builtin_names,
+    controller_from_table,
     dump_scenario,
     load_scenario,
     resolve,
@@ -181,14 +188,6 @@ def test_to_dict_writes_every_field_with_no_none():
         assert set(table) == {f.name for f in dataclasses.fields(cls)}, cls
 
     check(Scenario, d)
-    from hmpcc.contract.scenario import (
-        ControllerConfig,
-        DensityConfig,
-        EnvironmentConfig,
-        HumansConfig,
-        RobotsConfig,
-    )
-
     for key, cls in [
         ("environment", EnvironmentConfig),
         ("density", DensityConfig),
@@ -202,9 +201,26 @@ def test_to_dict_writes_every_field_with_no_none():
     assert len(d["humans"]["initial"]) == 6
 
 
+CONFIGS = (Circle, Component, EnvironmentConfig, DensityConfig, RobotsConfig, HumansConfig,
+           ControllerConfig, Scenario)
+
+
 def test_every_dataclass_field_has_a_parser():
-    for cls, spec in SPECS.items():
-        assert set(spec) == {f.name for f in dataclasses.fields(cls)}, cls.__name__
+    for cls in CONFIGS:
+        for f in dataclasses.fields(cls):
+            assert callable(f.metadata.get("parse")), f"{cls.__name__}.{f.name}"
+
+
+def test_controller_table_is_validated_naming_the_key():
+    assert controller_from_table({}) == ControllerConfig()
+    c = controller_from_table({"kind": "baseline", "horizon": 12, "alpha": 0.2}, "spec")
+    assert (c.kind, c.horizon, c.alpha) == ("baseline", 12, 0.2) and type(c.alpha) is float
+    full = scenario_to_dict(load_scenario("crowd"))["controller"]
+    assert controller_from_table(full) == resolve(load_scenario("crowd")).controller
+    for key, value in [("alpha", 1.0), ("horizon", 0), ("predictor", "oracle"), ("history", 1),
+                       ("repulsion_range", 0.4), ("colour", "red")]:
+        with pytest.raises(ScenarioError, match=rf"^robot spec: controller\.{key}: "):
+            controller_from_table({**full, key: value}, "robot spec")
 
 
 def test_ints_are_accepted_for_floats_and_input_is_not_modified():

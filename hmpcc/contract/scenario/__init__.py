@@ -1,0 +1,72 @@
+"""Typed, frozen scenario configuration (docs/design.md §8): the contract of the scenario TOML.
+
+Every parameter has exactly one default and one check, declared together on its field
+(`config`, with the parsers of `fields`).  `validate` parses a whole scenario and checks what
+involves several fields, `resolve` draws the random parts, `io` reads and writes TOML.
+"""
+
+from hmpcc.contract.scenario.config import (
+    CONTROLLER_KINDS,
+    COVERAGE_SCALES,
+    PREDICTORS,
+    ROBOT_AVOIDANCE,
+    STREAM_DENSITY,
+    STREAM_HUMANS,
+    STREAM_INITIAL,
+    STREAM_NOISE,
+    Circle,
+    Component,
+    ControllerConfig,
+    DensityConfig,
+    EnvironmentConfig,
+    HumansConfig,
+    RobotsConfig,
+    Scenario,
+    ScenarioError,
+    controller_from_table,
+    default_input_bounds,
+    rng_for,
+)
+from hmpcc.contract.scenario.fields import Point, Polygon
+from hmpcc.contract.scenario.io import (
+    builtin_names,
+    dump_scenario,
+    load_scenario,
+    scenario_to_dict,
+    with_overrides,
+)
+from hmpcc.contract.scenario.resolve import HUMAN_START_MARGIN, resolve
+from hmpcc.contract.scenario.validate import scenario_from_dict
+
+__all__ = [
+    "CONTROLLER_KINDS",
+    "COVERAGE_SCALES",
+    "HUMAN_START_MARGIN",
+    "PREDICTORS",
+    "ROBOT_AVOIDANCE",
+    "STREAM_DENSITY",
+    "STREAM_HUMANS",
+    "STREAM_INITIAL",
+    "STREAM_NOISE",
+    "Circle",
+    "Component",
+    "ControllerConfig",
+    "DensityConfig",
+    "EnvironmentConfig",
+    "HumansConfig",
+    "Point",
+    "Polygon",
+    "RobotsConfig",
+    "Scenario",
+    "ScenarioError",
+    "builtin_names",
+    "controller_from_table",
+    "default_input_bounds",
+    "dump_scenario",
+    "load_scenario",
+    "resolve",
+    "rng_for",
+    "scenario_from_dict",
+    "scenario_to_dict",
+    "with_overrides",
+]

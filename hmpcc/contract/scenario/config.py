@@ -1,0 +1,190 @@
+"""The typed, frozen scenario (docs/design.md §8): every field with its one default and check.
+
+The random parts (density components, starts) may be left out; `resolve` draws them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from hmpcc.contract.scenario.fields import (
+    Invalid,
+    Point,
+    Polygon,
+    choice,
+    cov,
+    inputs,
+    integer,
+    list_of,
+    number,
+    optional,
+    point,
+    polygon,
+    rows,
+    setting,
+    table,
+    text,
+)
+from hmpcc.model.dynamics import DYNAMICS_NAMES, make_dynamics
+
+# One random stream per purpose, so that writing one part out explicitly changes no other.
+STREAM_DENSITY = 0
+STREAM_INITIAL = 1
+STREAM_HUMANS = 2
+STREAM_NOISE = 3
+
+CONTROLLER_KINDS = ("hmpcc", "baseline")
+COVERAGE_SCALES = ("mass", "none")
+ROBOT_AVOIDANCE = ("bvc", "none")
+PREDICTORS = ("constant_velocity", "static")
+
+
+def rng_for(seed: int, stream: int) -> np.random.Generator:
+    """The generator of one purpose (``STREAM_*``) for a scenario seed."""
+    return np.random.default_rng([int(seed), int(stream)])
+
+
+class ScenarioError(ValueError):
+    """A scenario that cannot run; the message names the key and the file."""
+
+
+@dataclass(frozen=True, slots=True)
+class Circle:
+    center: Point = setting(parse=point)
+    radius: float = setting(parse=number(gt=0))  # [m]
+
+
+@dataclass(frozen=True, slots=True)
+class Component:
+    weight: float = setting(parse=number(gt=0))
+    mean: Point = setting(parse=point)  # [m]
+    cov: tuple[Point, Point] = setting(parse=cov)  # [m^2], symmetric positive definite
+
+
+@dataclass(frozen=True, slots=True)
+class EnvironmentConfig:
+    boundary: Polygon = setting(((0.0, 0.0), (10.0, 0.0), (10.0, 10.0), (0.0, 10.0)), polygon)
+    obstacles: tuple[Polygon, ...] = setting((), list_of(polygon, "a list of polygons"))  # [m]
+    circles: tuple[Circle, ...] = setting((), list_of(table(Circle)))
+
+
+@dataclass(frozen=True, slots=True)
+class DensityConfig:
+    components: tuple[Component, ...] = setting((), list_of(table(Component)))
+    # used when `components` is empty: drawn from the seed
+    random_components: int = setting(2, integer(0))
+    random_cov: float = setting(1.75, number(gt=0))  # [m^2] isotropic cov. of each drawn one
+
+
+@dataclass(frozen=True, slots=True)
+class RobotsConfig:
+    count: int = setting(6, integer(0))
+    dynamics: str = setting("single_integrator", choice(DYNAMICS_NAMES))
+    sensing_range: float = setting(5.0, number(gt=0))  # R [m]; cells have radius R/2
+    radius: float = setting(0.1, number(gt=0))  # [m]
+    # rows [x, y] or [x, y, theta]
+    initial: tuple[tuple[float, ...], ...] | None = setting(
+        None, optional(rows((2, 3), "[x, y] or [x, y, theta]"))
+    )
+    u_min: tuple[float, ...] | None = setting(None, optional(inputs))  # None: the dynamics'
+    u_max: tuple[float, ...] | None = setting(None, optional(inputs))  # default bounds
+    v_max: float = setting(1.5, number(gt=0))  # [m/s] double-integrator speed limit (per axis)
+    # [m]; None: 3 * controller.safety_distance
+    start_clearance: float | None = setting(None, optional(number(ge=0)))
+
+
+@dataclass(frozen=True, slots=True)
+class HumansConfig:
+    count: int = setting(0, integer(0))
+    radius: float = setting(0.25, number(gt=0))  # [m]
+    speed: float = setting(1.0, number(ge=0))  # [m/s]
+    turn_sigma: float = setting(1.0, number(ge=0))  # [rad/s] std of the heading rate
+    # rows [x, y, heading]
+    initial: tuple[tuple[float, float, float], ...] | None = setting(
+        None, optional(rows((3,), "[x, y, heading]"))
+    )
+
+
+@dataclass(frozen=True, slots=True)
+class ControllerConfig:
+    kind: str = setting("hmpcc", choice(CONTROLLER_KINDS))
+    horizon: int = setting(10, integer(1))  # T
+    alpha: float = setting(0.1, number(gt=0, lt=1))  # risk level of the human chance constraint
+    safety_distance: float = setting(0.5, number(gt=0))  # D_s [m]
+    # HMPCC
+    slack_weight: float = setting(100.0, number(gt=0))  # Omega
+    input_weight: float = setting(0.1, number(ge=0))  # R = input_weight * I
+    # mass: cost sum_j |p^j - C|^2 ; none: M |p^j - C|^2
+    coverage_scale: str = setting("mass", choice(COVERAGE_SCALES))
+    sqp_iterations: int = setting(3, integer(1))
+    sqp_tolerance: float = setting(1e-3, number(ge=0))  # [m] stop SQP when the plan moves less
+    robot_avoidance: str = setting("bvc", choice(ROBOT_AVOIDANCE))
+    predictor: str = setting("constant_velocity", choice(PREDICTORS))
+    history: int = setting(5, integer(2))  # M, sensed positions used by the predictor
+    human_cov0: float = setting(0.1, number(gt=0))  # [m^2] isotropic Sigma^0
+    human_cov_growth: float = setting(0.1, number(ge=0))  # [m^2] isotropic Q added per step
+    # [m] added to D_s in the QP, to absorb the solver tolerance
+    obstacle_margin: float = setting(0.01, number(ge=0))
+    max_obstacles: int = setting(6, integer(0))  # reserved obstacle rows per step (nearest first)
+    max_humans: int = setting(9, integer(0))  # reserved human rows per step (nearest first)
+    max_neighbors: int = setting(5, integer(0))  # reserved neighbour rows per step (nearest first)
+    # baseline
+    gain: float = setting(0.8, number(gt=0))  # k
+    repulsion_range: float = setting(2.0, number(gt=0))  # D_rep [m], > safety_distance
+    repulsion_gamma: float = setting(2.0, number(gt=0))
+    velocity_gain: float = setting(2.0, number(gt=0))  # k_v [1/s], double integrator
+    # real time
+    late_ticks: int = setting(3, integer(0))
+
+
+@dataclass(frozen=True, slots=True)
+class Scenario:
+    name: str = setting("default", text)
+    seed: int = setting(0, integer(0))
+    dt: float = setting(0.1, number(gt=0))  # [s]
+    duration: float = setting(15.0, number(gt=0))  # [s]
+    environment: EnvironmentConfig = setting(factory=EnvironmentConfig)
+    density: DensityConfig = setting(factory=DensityConfig)
+    robots: RobotsConfig = setting(factory=RobotsConfig)
+    humans: HumansConfig = setting(factory=HumansConfig)
+    controller: ControllerConfig = setting(factory=ControllerConfig)
+
+    @property
+    def steps(self) -> int:
+        """Number of simulation steps: duration / dt, rounded."""
+        return int(round(self.duration / self.dt))
+
+
+def check_controller(key: str, c: ControllerConfig) -> None:
+    """The controller's checks that involve two of its fields (`key`: its table's dotted key)."""
+    if c.repulsion_range <= c.safety_distance:
+        raise Invalid(
+            f"{key}.repulsion_range",
+            f"must exceed {key}.safety_distance = {c.safety_distance:g}, "
+            f"got {c.repulsion_range:g}",
+        )
+
+
+_CONTROLLER_TABLE = table(ControllerConfig)
+
+
+def controller_from_table(table: dict, where: str = "<dict>") -> ControllerConfig:
+    """A validated `ControllerConfig` from a ``[controller]`` table (a dict), as a scenario has it.
+
+    Absent keys take their defaults.  Raises `ScenarioError` naming `where` and the key, e.g.
+    ``robot spec: controller.alpha: must be a number in (0, 1), got 1.0``.
+    """
+    try:
+        c = _CONTROLLER_TABLE("controller", table)
+        check_controller("controller", c)
+    except Invalid as e:
+        raise ScenarioError(f"{where}: {e.key}: {e.msg}") from None
+    return c
+
+
+def default_input_bounds(dynamics: str) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """(u_min, u_max) of a dynamics model when the scenario gives none (the model's defaults)."""
+    lo, hi = make_dynamics(dynamics).default_bounds()
+    return tuple(float(x) for x in lo), tuple(float(x) for x in hi)
