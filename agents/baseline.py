@@ -1,4 +1,4 @@
-"""The paper's baseline (DESIGN §6): limited-range Lloyd plus potential repulsion.
+"""The paper's baseline (docs/design.md §6): limited-range Lloyd plus potential repulsion.
 
 u = sat(k (C − p) + Σ g(d) v_rep n) with n the unit vector away from the nearest point of each
 obstacle piece, circle or human within D_rep, and the authors' gain shape
@@ -13,6 +13,7 @@ import numpy as np
 
 from hmpcc.contract.scenario import ControllerConfig
 from hmpcc.model.geometry import nearest_on_convex
+from hmpcc.model.tolerances import DIRECTION_EPS
 
 # [m] distance of the controlled point ahead of a unicycle's axle (feedback linearization)
 UNICYCLE_LOOKAHEAD = 0.2
@@ -21,7 +22,7 @@ UNICYCLE_LOOKAHEAD = 0.2
 def repulsion_gain(d: np.ndarray, safety: float, reach: float, gamma: float) -> np.ndarray:
     """Authors' gain shape: 1 inside D_s, cosine fall-off to 0 at D_rep, 0 beyond."""
     d = np.asarray(d, float)
-    s = np.clip((d - safety) / max(reach - safety, 1e-9), 0.0, 1.0)
+    s = np.clip((d - safety) / max(reach - safety, DIRECTION_EPS), 0.0, 1.0)
     g = (0.5 + 0.5 * np.cos(np.pi * s)) ** gamma
     return np.where(d >= reach, 0.0, g)
 
@@ -52,7 +53,7 @@ class BaselineLaw:
         if len(circles):
             c = np.asarray(circles, float).reshape(-1, 3)
             off = p - c[:, :2]
-            dist = np.maximum(np.hypot(*off.T), 1e-9)
+            dist = np.maximum(np.hypot(*off.T), DIRECTION_EPS)
             near.append(c[:, :2] + off * (c[:, 2] / dist)[:, None])
         if len(humans):
             near.append(np.asarray(humans, float).reshape(-1, 2))
@@ -61,7 +62,7 @@ class BaselineLaw:
             off = p - pts
             d = np.hypot(*off.T)
             g = repulsion_gain(d, cfg.safety_distance, cfg.repulsion_range, cfg.repulsion_gamma)
-            keep = (g > 0) & (d > 1e-9)
+            keep = (g > 0) & (d > DIRECTION_EPS)
             if np.any(keep):
                 v = v + self.v_rep * np.sum(g[keep, None] * off[keep] / d[keep, None], axis=0)
         return v

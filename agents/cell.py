@@ -22,8 +22,7 @@ from hmpcc.contract.messages import RobotSpec, SensedView
 from hmpcc.model.density import Density
 from hmpcc.model.geometry import QUAD_SEGS, free_space, limited_voronoi_cell
 from hmpcc.model.quadrature import moments
-
-_TINY_MASS = 1e-300  # below this the density centroid is meaningless (underflow)
+from hmpcc.model.tolerances import TINY
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -108,7 +107,8 @@ class CellModel:
         t1 = time.perf_counter()
         mass, first, second = moments(polygon, self.density, self.tol)
         area = float(polygon.area)
-        if mass > _TINY_MASS and np.all(np.isfinite(first / mass)):
+        # below TINY a mass has underflowed: its centroid would be meaningless
+        if mass > TINY and np.all(np.isfinite(first / mass)):
             centroid = first / mass
         elif area > 0.0:
             centroid = shapely.get_coordinates(shapely.centroid(polygon))[0]

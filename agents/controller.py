@@ -16,13 +16,14 @@ from agents.cell import CellModel
 from agents.mpc import HmpccMpc
 from agents.prediction import HumanPredictor
 from hmpcc.contract.messages import Command, RobotSpec, SensedView, SolverStats
-from hmpcc.contract.scenario import ControllerConfig, EnvironmentConfig
+from hmpcc.contract.scenario import ControllerConfig, controller_from_table
 from hmpcc.model.dynamics import make_dynamics
-from hmpcc.model.geometry import Environment
+from hmpcc.model.geometry import convex_halfplanes
 
 
 def controller_config(spec: RobotSpec) -> ControllerConfig:
-    return ControllerConfig(**spec.controller)
+    """The map's controller table, validated (ScenarioError naming the key)."""
+    return controller_from_table(spec.controller, "robot spec")
 
 
 def _nearest_first(points: np.ndarray, p: np.ndarray, limit: int) -> np.ndarray:
@@ -49,13 +50,9 @@ class HmpccController(_Controller):
     def __init__(self, robot: int, spec: RobotSpec):
         super().__init__(robot, spec)
         cfg = self.cfg
-        boundary = Environment.from_config(
-            EnvironmentConfig(boundary=tuple(map(tuple, spec.boundary.tolist()))))
-        A, b = boundary.hull_halfplanes
         self.mpc = HmpccMpc(self.dynamics, cfg, spec.dt, spec.u_min, spec.u_max, spec.v_max,
-                            spec.radius, (A, b))
-        self.predictor = HumanPredictor(cfg.horizon, spec.dt, cfg.history, cfg.human_cov0,
-                                        cfg.human_cov_growth, kind=cfg.predictor)
+                            spec.radius, convex_halfplanes(spec.boundary))
+        self.predictor = HumanPredictor.from_config(cfg, spec.dt)
 
     def step(self, view: SensedView) -> Command:
         t0 = time.perf_counter()
@@ -86,7 +83,7 @@ class HmpccController(_Controller):
 
 
 class BaselineController(_Controller):
-    """Limited-range Lloyd + potential repulsion (DESIGN §6)."""
+    """Limited-range Lloyd + potential repulsion (docs/design.md §6)."""
 
     def __init__(self, robot: int, spec: RobotSpec):
         super().__init__(robot, spec)

@@ -1,4 +1,4 @@
-"""Robot-side prediction of the humans it senses (DESIGN §5, the paper's section V-C).
+"""Robot-side prediction of the humans it senses (docs/design.md §5, the paper's section V-C).
 
 A constant-velocity predictor with isotropic, linearly growing uncertainty: from the last M
 sensed positions of a human, the speed is ``nu = |xi^t - xi^(t-M+1)| / ((M-1) dt)``
@@ -25,7 +25,9 @@ from __future__ import annotations
 
 import numpy as np
 
-PREDICTOR_KINDS = ("constant_velocity", "static")
+from hmpcc.contract.scenario import ControllerConfig
+
+_DEFAULTS = ControllerConfig()  # the one source of the predictor's default parameters
 
 
 class HumanPredictor:
@@ -37,27 +39,20 @@ class HumanPredictor:
     cov0:        [m^2] isotropic variance of Sigma^0
     cov_growth:  [m^2] isotropic variance added per predicted step (Q)
     kind:        "constant_velocity" (the paper's) | "static" (the ablation)
+
+    The values are those of a validated ``ControllerConfig`` (see `from_config`); they are not
+    checked again here.
     """
 
     def __init__(
         self,
         horizon: int,
         dt: float,
-        history: int = 5,
-        cov0: float = 0.1,
-        cov_growth: float = 0.1,
-        kind: str = "constant_velocity",
+        history: int = _DEFAULTS.history,
+        cov0: float = _DEFAULTS.human_cov0,
+        cov_growth: float = _DEFAULTS.human_cov_growth,
+        kind: str = _DEFAULTS.predictor,
     ):
-        if int(horizon) < 1:
-            raise ValueError(f"horizon must be >= 1, got {horizon}")
-        if not dt > 0.0:
-            raise ValueError(f"dt must be > 0, got {dt}")
-        if int(history) < 2:
-            raise ValueError(f"history must be >= 2, got {history}")
-        if not (cov0 > 0.0 and cov_growth >= 0.0):
-            raise ValueError(f"need cov0 > 0 and cov_growth >= 0, got {cov0}, {cov_growth}")
-        if kind not in PREDICTOR_KINDS:
-            raise ValueError(f"unknown predictor {kind!r}; expected one of {PREDICTOR_KINDS}")
         self.horizon = int(horizon)
         self.dt = float(dt)
         self.history = int(history)

@@ -13,9 +13,11 @@ from hmpcc.contract.scenario import Circle, Component, DensityConfig, Environmen
 from hmpcc.model.density import Density
 from hmpcc.model.geometry import (
     Environment,
+    convex_halfplanes,
     convex_pieces,
     disk_xy,
     free_space,
+    halfplanes,
     is_convex,
     limited_voronoi_cell,
     limited_voronoi_cells,
@@ -331,14 +333,15 @@ def test_environment_halfplanes_distances_and_boundary():
     env = Environment.from_config(cfg)
     assert env.boundary_convex and env.outside_pieces == ()
     assert len(env.obstacle_pieces) == 2 and len(env.all_pieces) == 2
-    A, b = env.boundary_halfplanes
+    A, b = convex_halfplanes(cfg.boundary)
     np.testing.assert_allclose(np.linalg.norm(A, axis=1), 1.0, rtol=0, atol=1e-15)
     rng = np.random.default_rng(6)
     q = rng.uniform(-2, 12, (500, 2))
     inside = env.inside_boundary(q)
     assert np.array_equal(np.all(q @ A.T <= b, axis=1), inside)
     assert np.array_equal(inside, shapely.contains_xy(shapely.box(0, 0, 10, 10), q[:, 0], q[:, 1]))
-    np.testing.assert_allclose(env.hull_halfplanes[0], A, atol=1e-15)
+    for got, want in zip(halfplanes(env.boundary_xy), (A, b), strict=True):  # convex: its own
+        np.testing.assert_array_equal(got, want)
     blocked = shapely.union_all([shapely.Polygon(L_SHAPE), shapely.Point(2, 2).buffer(0.5, 256)])
     ref = shapely.distance(blocked, shapely.points(q))
     np.testing.assert_allclose(env.obstacle_distance(q), ref, rtol=0, atol=1e-4)
@@ -359,8 +362,11 @@ def test_nonconvex_boundary_outside_pieces_cover_hull_minus_boundary():
     pocket = shapely.box(3, 3, 7, 10)
     union = shapely.union_all([shapely.Polygon(p) for p in env.outside_pieces])
     assert shapely.symmetric_difference(union, pocket).area <= 1e-9
-    A, b = env.hull_halfplanes
+    A, b = convex_halfplanes(u_shape)
     np.testing.assert_allclose(np.sort(b), [0, 0, 10, 10], atol=1e-12)
+    q = np.random.default_rng(2).uniform(-2, 12, (500, 2))
+    hull = shapely.convex_hull(shapely.Polygon(u_shape))
+    assert np.array_equal(np.all(q @ A.T <= b, axis=1), shapely.contains_xy(hull, *q.T))
     # a point in the pocket is outside the boundary but inside the hull: an outside piece holds it
     assert not env.inside_boundary(np.array([[5.0, 8.0]]))[0]
     assert env.pieces_within(np.array([5.0, 8.0]), 0.0).tolist() == [len(env.obstacle_pieces)]

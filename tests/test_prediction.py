@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from agents.prediction import HumanPredictor
-from hmpcc.contract.scenario import ControllerConfig
+from hmpcc.contract.scenario import ControllerConfig, ScenarioError, controller_from_table
 
 DT = 0.1  # [s]
 
@@ -69,10 +69,11 @@ def test_static_kind_holds_every_human():
 
 
 def test_bad_arguments():
-    with pytest.raises(ValueError):
-        HumanPredictor(horizon=10, dt=DT, kind="social_force")
-    with pytest.raises(ValueError):
-        HumanPredictor(horizon=10, dt=DT, history=1)
+    # the predictor's parameters are checked once, where the controller table is read
+    with pytest.raises(ScenarioError, match=r"controller\.predictor"):
+        controller_from_table({"predictor": "social_force"})
+    with pytest.raises(ScenarioError, match=r"controller\.history"):
+        controller_from_table({"history": 1})
     pred = HumanPredictor(horizon=10, dt=DT)
     with pytest.raises(ValueError):
         pred.observe(0, [1, 1], [[0.0, 0.0], [1.0, 1.0]])

@@ -14,6 +14,7 @@ import shapely.ops
 
 from hmpcc.contract.scenario import HumansConfig
 from hmpcc.model.geometry import Environment
+from hmpcc.model.tolerances import LENGTH_EPS
 
 
 class HumanCrowd:
@@ -58,7 +59,7 @@ class HumanCrowd:
         normal = wall - target  # inward normal at the contact
         norm = np.hypot(*normal)
         candidates = []
-        if norm > 1e-12:
+        if norm > LENGTH_EPS:
             n = normal / norm
             candidates.append(vel - 2.0 * np.dot(vel, n) * n)
         candidates += [vel * [-1.0, 1.0], vel * [1.0, -1.0], -vel]

@@ -1,4 +1,4 @@
-"""The density of interest φ: a Gaussian mixture over the plane (DESIGN §7).
+"""The density of interest φ: a Gaussian mixture over the plane (docs/design.md §7).
 
 φ(q) = Σ_c w_c N(q; m_c, S_c) with the weights normalised to sum 1 and *no* renormalisation over
 the environment: mass that falls outside the free space is simply lost.  The robots and the world
@@ -19,6 +19,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hmpcc.contract.scenario import DensityConfig
+
+# Covariances built by arithmetic (rotations, sums) are symmetric only up to rounding.
+_SYMMETRY_RTOL = 1e-9
+_SYMMETRY_ATOL = 1e-12  # [m^2]
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -54,7 +58,7 @@ class Density:
             raise ValueError("density: weights, means and covs must be finite")
         if np.any(w < 0.0) or w.sum() <= 0.0:
             raise ValueError("density: weights must be non-negative with a positive sum")
-        if not np.allclose(c, np.swapaxes(c, 1, 2), rtol=1e-9, atol=1e-12):
+        if not np.allclose(c, np.swapaxes(c, 1, 2), rtol=_SYMMETRY_RTOL, atol=_SYMMETRY_ATOL):
             raise ValueError("density: covariances must be symmetric")
         c = 0.5 * (c + np.swapaxes(c, 1, 2))
         eig = np.linalg.eigvalsh(c)  # (K, 2) ascending

@@ -1,6 +1,6 @@
 """Robot motion models shared by the world (which integrates them) and the robots (which plan).
 
-All three are forward-Euler discretizations of x' = f(x) + g(x) u (DESIGN §4):
+All three are forward-Euler discretizations of x' = f(x) + g(x) u (docs/design.md §4):
 
 - ``single_integrator``: x = [px, py], u = [vx, vy] [m/s]; p+ = p + u dt
 - ``double_integrator``: x = [px, py, vx, vy], u = [ax, ay] [m/s^2];
@@ -24,9 +24,9 @@ from typing import ClassVar
 
 import numpy as np
 
-DEFAULT_INPUT_BOUND = 1.5  # [input units] symmetric default bound of every input component
-
-DYNAMICS_NAMES = ("single_integrator", "double_integrator", "unicycle")
+# [input units] symmetric default bound of every input component: the authors' +-1.5 (velocity
+# [m/s], acceleration [m/s^2], or v [m/s] and omega [rad/s])
+DEFAULT_INPUT_BOUND = 1.5
 
 
 def _bounds(nu: int, u_min, u_max) -> tuple[np.ndarray, np.ndarray]:
@@ -99,7 +99,7 @@ class SingleIntegrator:
         return np.asarray(x, dtype=float)[..., :2]
 
     def default_bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        """(u_min, u_max), each (2,) [m/s]: +-1.5 on each axis."""
+        """(u_min, u_max), each (2,) [m/s]: +-DEFAULT_INPUT_BOUND on each axis."""
         return _bounds(self.nu, None, None)
 
     def stopped_input(self, x, u_min=None, u_max=None, dt: float | None = None) -> np.ndarray:
@@ -175,7 +175,7 @@ class DoubleIntegrator:
         return np.asarray(x, dtype=float)[..., :2]
 
     def default_bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        """(u_min, u_max), each (2,) [m/s^2]: +-1.5 on each axis."""
+        """(u_min, u_max), each (2,) [m/s^2]: +-DEFAULT_INPUT_BOUND on each axis."""
         return _bounds(self.nu, None, None)
 
     def stopped_input(self, x, u_min=None, u_max=None, dt: float | None = None) -> np.ndarray:
@@ -291,7 +291,7 @@ class Unicycle:
         return np.asarray(x, dtype=float)[..., :2]
 
     def default_bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        """(u_min, u_max), each (2,): v in [-1.5, 1.5] [m/s], omega in [-1.5, 1.5] [rad/s]."""
+        """(u_min, u_max), each (2,): +-DEFAULT_INPUT_BOUND on v [m/s] and omega [rad/s]."""
         return _bounds(self.nu, None, None)
 
     def stopped_input(self, x, u_min=None, u_max=None, dt: float | None = None) -> np.ndarray:
@@ -312,13 +312,13 @@ class Unicycle:
 
 Dynamics = SingleIntegrator | DoubleIntegrator | Unicycle
 
+_MODELS = {model.name: model for model in (SingleIntegrator, DoubleIntegrator, Unicycle)}
+DYNAMICS_NAMES = tuple(_MODELS)  # the names a scenario may give (robots.dynamics)
+
 
 def make_dynamics(name: str) -> Dynamics:
     """The model called ``name`` (one of ``DYNAMICS_NAMES``); ValueError for any other."""
-    if name == "single_integrator":
-        return SingleIntegrator()
-    if name == "double_integrator":
-        return DoubleIntegrator()
-    if name == "unicycle":
-        return Unicycle()
-    raise ValueError(f"unknown dynamics {name!r}; expected one of {', '.join(DYNAMICS_NAMES)}")
+    model = _MODELS.get(name)
+    if model is None:
+        raise ValueError(f"unknown dynamics {name!r}; expected one of {', '.join(DYNAMICS_NAMES)}")
+    return model()

@@ -1,4 +1,4 @@
-"""Integrals of the density over polygons: mass, first and second moments (DESIGN §4, §7).
+"""Integrals of the density over polygons: mass, first and second moments (docs/design.md §4, §7).
 
 For a polygonal region V (non-convex, multi-part and holed are fine) and the mixture φ,
 
@@ -34,6 +34,8 @@ import numpy as np
 import shapely
 
 from hmpcc.model.density import Density
+from hmpcc.model.polygons import is_convex_ring, polygon_parts
+from hmpcc.model.tolerances import TINY
 
 log = logging.getLogger(__name__)
 
@@ -119,28 +121,6 @@ _TEMPLATES = {
 _ROTATE6 = np.array([[4, 5, 0, 1, 2, 3], [0, 1, 2, 3, 4, 5], [2, 3, 4, 5, 0, 1]])
 
 
-def _polygons(geom) -> list:
-    """The polygons of a geometry (parts of a multi-polygon or collection; lines and points go)."""
-    if geom is None:
-        return []
-    tid = shapely.get_type_id(geom)
-    if tid == 3:  # Polygon
-        return [] if geom.is_empty else [geom]
-    if tid in (6, 7):  # MultiPolygon, GeometryCollection
-        return [q for part in shapely.get_parts(geom) for q in _polygons(part)]
-    return []
-
-
-def _convex_ring(ring: np.ndarray) -> bool:
-    """True when a closed ring (V + 1, 2) turns the same way at every vertex (collinear allowed)."""
-    e = ring[1:] - ring[:-1]  # (V, 2)
-    f = np.empty_like(e)  # the next edge (np.roll, without its Python overhead)
-    f[:-1], f[-1] = e[1:], e[0]
-    cross = e[:, 0] * f[:, 1] - e[:, 1] * f[:, 0]
-    tol = 1e-12 * np.sqrt((e * e).sum(axis=1) * (f * f).sum(axis=1))
-    return bool((cross >= -tol).all() or (cross <= tol).all())
-
-
 def _fan(ring: np.ndarray) -> np.ndarray:
     """Triangles (V, 3, 2) of a convex closed ring (V + 1, 2), fanned from its vertex mean."""
     c = ring[:-1].mean(axis=0)
@@ -165,9 +145,9 @@ def triangulate(geoms) -> tuple[np.ndarray, np.ndarray]:
         geoms = [geoms]
     fans, fan_owner, hard, hard_owner = [], [], [], []
     for i, geom in enumerate(geoms):
-        for poly in _polygons(geom):
+        for poly in polygon_parts(geom):
             ring = shapely.get_coordinates(poly.exterior)
-            if shapely.get_num_interior_rings(poly) == 0 and _convex_ring(ring):
+            if shapely.get_num_interior_rings(poly) == 0 and is_convex_ring(ring):
                 fans.append(_fan(ring))
                 fan_owner.append(np.full(len(ring) - 1, i))
             else:
@@ -241,7 +221,7 @@ def _integrate(tris, owner, g, density, tol):
         area = 0.5 * np.abs(ex[:, 0] * ey[:, 2] - ey[:, 0] * ex[:, 2])  # (T,) [m²]
         if tol_density is None:  # per unit area and unit mass of each region
             region_area = area.sum() if g == 1 else np.bincount(owner, area, minlength=g)
-            tol_density = tol / np.maximum(region_area, 1e-300)
+            tol_density = tol / np.maximum(region_area, TINY)
         x, y = tri6[:, 0::2] @ _BARY_T, tri6[:, 1::2] @ _BARY_T  # (T, 7) rule points
         f, d6 = _mixture_terms(density, x, y)
         fw = f * (area[:, None] * _WEIGHTS)  # (T, 7) quadrature terms
@@ -261,7 +241,7 @@ def _integrate(tris, owner, g, density, tol):
                 "(estimated relative error %.1e)",
                 npass + 1,
                 len(tri6),
-                float(np.max(est / np.maximum(allowed, 1e-300))) * tol,
+                float(np.max(est / np.maximum(allowed, TINY))) * tol,
             )
             done[:], all_done = True, True
         if not all_done:
@@ -279,7 +259,7 @@ def _integrate(tris, owner, g, density, tol):
         if all_done:
             break
         keep = ~done
-        ratio = est[keep] / np.maximum(allowed if g == 1 else allowed[keep], 1e-300)
+        ratio = est[keep] / np.maximum(allowed if g == 1 else allowed[keep], TINY)
         tri6, owner = _refine(tri6[keep], owner[keep], edges2[keep], ratio)
     return acc[:, 0], acc[:, 1:3], acc[:, 3]
 
@@ -328,7 +308,7 @@ def centroid_and_mass(geom, density: Density, tol: float = 1e-3) -> tuple[np.nda
     mass, first, _ = moments(geom, density, tol)
     if mass > 0.0 and np.all(np.isfinite(first / mass)):
         return first / mass, mass
-    polys = _polygons(geom)
+    polys = polygon_parts(geom)
     if not polys:
         return np.full(2, np.nan), 0.0
     return shapely.get_coordinates(shapely.centroid(shapely.MultiPolygon(polys)))[0], mass

@@ -19,11 +19,10 @@ from dataclasses import MISSING, field, fields
 import numpy as np
 import shapely
 
+from hmpcc.model.tolerances import RELATIVE_EPS
+
 Point = tuple[float, float]
 Polygon = tuple[Point, ...]
-
-SYMMETRY_RTOL = 1e-12  # covariances must be symmetric to this relative tolerance
-
 
 class Invalid(Exception):
     """A bad value at a dotted key; turned into a ScenarioError that also names the file."""
@@ -163,7 +162,7 @@ def cov(key, v) -> tuple[Point, Point]:
     if not _is_list(v) or len(v) != 2:
         raise Invalid(key, f"must be a 2 x 2 matrix [[a, b], [b, c]], got {_show(v)}")
     (a, b), (c, d) = (point(f"{key}[{i}]", row) for i, row in enumerate(v))
-    if abs(b - c) > SYMMETRY_RTOL * (abs(b) + abs(c)):
+    if abs(b - c) > RELATIVE_EPS * (abs(b) + abs(c)):
         raise Invalid(key, f"must be symmetric, got {_show(v)}")
     if not (a > 0.0 and a * d - b * c > 0.0):
         raise Invalid(key, f"must be positive definite, got {_show(v)}")
