@@ -1,15 +1,12 @@
 """`python -m agents`: one robot process that joins a live run."""
 
-import os
+from hmpcc.startup import apply_startup_env
 
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")
-# more zenoh receive threads: a partition's lingering link closes must not stall routing (see
-# hmpcc_launch/distributed.py)
-os.environ.setdefault("ZENOH_RUNTIME", "(rx: (worker_threads: 8))")
+apply_startup_env()  # before numpy loads
 
 import argparse  # noqa: E402
 import logging  # noqa: E402
+import os  # noqa: E402
 import sys  # noqa: E402
 
 

@@ -1,4 +1,4 @@
-"""The robot's limited-range Voronoi cell and its density integrals (DESIGN §4 "Cell").
+"""The robot's limited-range Voronoi cell and its density integrals (docs/design.md §4 "Cell").
 
 A robot knows the boundary and the density from the map (`RobotSpec`) and learns the rest from
 its `SensedView`: its cell is
@@ -20,7 +20,7 @@ import shapely
 
 from hmpcc.contract.messages import RobotSpec, SensedView
 from hmpcc.model.density import Density
-from hmpcc.model.geometry import QUAD_SEGS, free_space, limited_voronoi_cell
+from hmpcc.model.geometry import QUAD_SEGS, free_space, limited_voronoi_cell, valid_polygon
 from hmpcc.model.quadrature import moments
 from hmpcc.model.tolerances import TINY
 
@@ -68,12 +68,7 @@ class CellModel:
     """
 
     def __init__(self, spec: RobotSpec, quad_segs: int = QUAD_SEGS, tol: float = 1e-3):
-        boundary = np.asarray(spec.boundary, dtype=float)
-        if boundary.ndim != 2 or boundary.shape[1] != 2 or len(boundary) < 3:
-            raise ValueError(f"spec.boundary: need (V >= 3, 2) vertices, got {boundary.shape}")
-        self.boundary = shapely.orient_polygons(shapely.Polygon(boundary))
-        if not self.boundary.is_valid or self.boundary.area <= 0.0:
-            raise ValueError("spec.boundary: not a simple polygon with positive area")
+        self.boundary = shapely.orient_polygons(valid_polygon(spec.boundary, "spec.boundary"))
         if not spec.sensing_range > 0.0:
             raise ValueError(f"spec.sensing_range must be positive, got {spec.sensing_range}")
         self.density = Density.from_arrays(

@@ -83,11 +83,6 @@ class HumanPredictor:
         """(m, 2) [m] the stored positions of one human, oldest first."""
         return self._tracks[int(human_id)].copy()
 
-    def reset(self) -> None:
-        """Forget every human."""
-        self._tracks.clear()
-        self._last_step = None
-
     def observe(self, step: int, ids, positions) -> None:
         """Record the humans sensed at ``step``: ids (H,) int, positions (H, 2) [m].
 

@@ -1,4 +1,4 @@
-"""The robot's limited cell from what it senses (agents/cell.py, DESIGN §4 "Cell")."""
+"""The robot's limited cell from what it senses (agents/cell.py, docs/design.md §4 "Cell")."""
 
 from __future__ import annotations
 

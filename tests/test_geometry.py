@@ -1,4 +1,4 @@
-"""Density, geometry, integrals and Voronoi cells (DESIGN §4 "Cell", §7)."""
+"""Density, geometry, integrals and Voronoi cells (docs/design.md §4 "Cell", §7)."""
 
 from __future__ import annotations
 

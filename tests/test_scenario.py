@@ -1,4 +1,4 @@
-"""Scenario loading, validation, resolution and writing (DESIGN §8, §9)."""
+"""Scenario loading, validation, resolution and writing (docs/design.md §8, §9)."""
 
 from __future__ import annotations
 

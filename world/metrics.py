@@ -1,4 +1,4 @@
-"""Coverage metrics and failures, computed by the world from ground truth (DESIGN §7).
+"""Coverage metrics and failures, computed by the world from ground truth (docs/design.md §7).
 
 H   = -Σ_i ∫_{V_i} ‖q − p_i‖² φ          over the unlimited Voronoi partition of Q_free
 H^r = -Σ_i ∫_{V_i} min(‖q − p_i‖², r²) φ  (the limited-range function, r = R/2)
@@ -15,7 +15,7 @@ from hmpcc.model.density import Density
 from hmpcc.model.geometry import Environment, limited_voronoi_cells, voronoi_partition
 from hmpcc.model.quadrature import batch_moments, moments
 
-# [m] a D_s intrusion is judged with the solver's tolerance (DESIGN §7, §9)
+# [m] a D_s intrusion is judged with the solver's tolerance (docs/design.md §7, §9)
 SAFETY_TOLERANCE = 1e-3
 
 

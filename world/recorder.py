@@ -1,4 +1,4 @@
-"""Run outputs (DESIGN §8): scenario.toml, states.csv, metrics.csv, summary.json, plans.
+"""Run outputs (docs/design.md §8): scenario.toml, states.csv, metrics.csv, summary.json, plans.
 
 Floats are written with repr so files read back bit-identical, and the same run always writes
 the same bytes (states.csv is the reproducibility contract between in-process and distributed).

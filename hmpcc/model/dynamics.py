@@ -94,10 +94,6 @@ class SingleIntegrator:
         b = np.broadcast_to(dt * np.eye(2), (*shape, 2, 2)).copy()
         return a, b, np.zeros((*shape, 2))
 
-    def position(self, x) -> np.ndarray:
-        """Positions (..., 2) [m] of state(s) (..., nx)."""
-        return np.asarray(x, dtype=float)[..., :2]
-
     def default_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """(u_min, u_max), each (2,) [m/s]: +-DEFAULT_INPUT_BOUND on each axis."""
         return _bounds(self.nu, None, None)
@@ -169,10 +165,6 @@ class DoubleIntegrator:
         a = np.broadcast_to(a0, (*shape, 4, 4)).copy()
         b = np.broadcast_to(b0, (*shape, 4, 2)).copy()
         return a, b, np.zeros((*shape, 4))
-
-    def position(self, x) -> np.ndarray:
-        """Positions (..., 2) [m] of state(s) (..., 4)."""
-        return np.asarray(x, dtype=float)[..., :2]
 
     def default_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """(u_min, u_max), each (2,) [m/s^2]: +-DEFAULT_INPUT_BOUND on each axis."""
@@ -285,10 +277,6 @@ class Unicycle:
         free[:, 0:2] = np.cumsum(e_k[:, 0:2] + alpha * th_before[:, None], axis=0)
         free[:, 2] = th
         return g, free
-
-    def position(self, x) -> np.ndarray:
-        """Positions (..., 2) [m] of state(s) (..., 3)."""
-        return np.asarray(x, dtype=float)[..., :2]
 
     def default_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """(u_min, u_max), each (2,): +-DEFAULT_INPUT_BOUND on v [m/s] and omega [rad/s]."""

@@ -20,7 +20,7 @@
 
 import numpy as np  # noqa: F401  (the examples above)
 
-from hmpcc.model.convex_set import ConvexSet, nearest_on_convex
+from hmpcc.model.convex_set import nearest_on_convex
 from hmpcc.model.environment import Environment
 from hmpcc.model.polygons import (
     convex_halfplanes,
@@ -30,18 +30,11 @@ from hmpcc.model.polygons import (
     valid_polygon,
 )
 from hmpcc.model.regions import QUAD_SEGS, disk_xy, free_space
-from hmpcc.model.voronoi import (
-    clip_halfplane,
-    limited_voronoi_cell,
-    limited_voronoi_cells,
-    voronoi_partition,
-)
+from hmpcc.model.voronoi import limited_voronoi_cell, limited_voronoi_cells, voronoi_partition
 
 __all__ = [
     "QUAD_SEGS",
-    "ConvexSet",
     "Environment",
-    "clip_halfplane",
     "convex_halfplanes",
     "convex_pieces",
     "disk_xy",
