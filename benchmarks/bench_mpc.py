@@ -1,4 +1,4 @@
-"""Benchmark: one robot's HMPCC solve (SQP on OSQP, T = 10) for each dynamics (DESIGN §4).
+"""Benchmark: one robot's HMPCC solve (SQP on OSQP, T = 10) for each dynamics (docs/design.md §4).
 
 Each case runs ``--solves`` warm-started consecutive solves in closed loop (the robot applies
 u^0): the centroid circles slowly, and in the "full" case 3 humans walk across (constant
@@ -25,7 +25,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from anywher
 
 import numpy as np  # noqa: E402
 
-import agents.mpc as mpc_module  # noqa: E402
 from agents.mpc import HmpccMpc, convex_halfplanes  # noqa: E402
 from hmpcc.contract.scenario import ControllerConfig  # noqa: E402
 from hmpcc.model.dynamics import DYNAMICS_NAMES, make_dynamics  # noqa: E402
@@ -51,11 +50,12 @@ def _humans(k: int, rng: np.random.Generator, state: dict) -> tuple[np.ndarray, 
     return means, covs
 
 
-def run(name: str, full: bool, solves: int, seed: int) -> dict:
+def run(name: str, full: bool, solves: int, seed: int, clock) -> dict:
     rng = np.random.default_rng(seed)
     dyn = make_dynamics(name)
     lo, hi = dyn.default_bounds()
-    mpc = HmpccMpc(dyn, ControllerConfig(), DT, lo, hi, 1.5, 0.1, convex_halfplanes(SQUARE))
+    boundary = convex_halfplanes(SQUARE)
+    mpc = HmpccMpc(dyn, ControllerConfig(), DT, lo, hi, 1.5, 0.1, boundary, clock=clock)
     x = dyn.initial_state([2.0, 2.0, 0.0])
     humans = {
         "xy": np.array([[8.0, 2.0], [2.0, 8.0], [5.0, 9.0]]),
@@ -70,9 +70,9 @@ def run(name: str, full: bool, solves: int, seed: int) -> dict:
             args = ((BOX,), CIRCLES, neighbors, means, covs)
         else:
             args = ()
-        t0 = mpc_module._clock()
+        t0 = clock()
         plan = mpc.solve(x, c, 1.0, *args)
-        total.append(1e3 * (mpc_module._clock() - t0))
+        total.append(1e3 * (clock() - t0))
         for key in ("setup", "linearize", "update", "solve"):
             parts.setdefault(key, []).append(plan.timings[key])
         sqp.append(plan.iterations)
@@ -96,8 +96,8 @@ def run(name: str, full: bool, solves: int, seed: int) -> dict:
 
 def main(solves: int, seed: int, cpu: bool) -> None:
     logging.basicConfig(level=logging.ERROR)
-    if cpu:  # CPU time of this process: what a loaded machine does not inflate
-        mpc_module._clock = time.process_time
+    # CPU time of this process: what a loaded machine does not inflate
+    clock = time.process_time if cpu else time.perf_counter
     clock = "CPU time (process_time)" if cpu else "wall time"
     print(f"HmpccMpc.solve, T = {T}, {solves} warm-started consecutive solves per case, {clock}")
     head = (
@@ -108,7 +108,7 @@ def main(solves: int, seed: int, cpu: bool) -> None:
     print(head)
     for name in DYNAMICS_NAMES:
         for full in (False, True):
-            r = run(name, full, solves, seed)
+            r = run(name, full, solves, seed, clock)
             p = r["parts"]
             case = "3h+2obs+2nbr" if full else "free"
             print(

@@ -87,11 +87,11 @@ def floor(s, sim, ctrls, views):
         cell_ms[1].append(1e3 * (time.process_time() - c0))
     for ctrl in ctrls.values():
         mpc = ctrl.mpc  # the robot's own problem, at its last optimum
-        mpc._qp_max_iter(mpc._budget)
+        mpc.solver.set_max_iter(mpc.budget)
         for _ in range(200):
             t0, c0 = time.perf_counter(), time.process_time()
             for _ in range(s.controller.sqp_iterations):
-                mpc._qp_solve()  # the compiled solver, as the controller calls it
+                mpc.solver.solve()  # the compiled solver, as the controller calls it
             qp_ms[0].append(1e3 * (time.perf_counter() - t0))
             qp_ms[1].append(1e3 * (time.process_time() - c0))
     return tuple(map(np.array, cell_ms)), tuple(map(np.array, qp_ms))
@@ -172,7 +172,7 @@ if __name__ == "__main__":
     )
     a = p.parse_args()
     if a.no_escape:
-        import agents.mpc
+        import agents.mpc.escape
 
-        agents.mpc.ESCAPE_SLACK = float("inf")
+        agents.mpc.escape.ESCAPE_SLACK = float("inf")
     main(a.seeds, a.duration)

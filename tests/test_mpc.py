@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 from scipy.stats import ncx2
 
-from agents.mpc import HmpccMpc, Plan, chance_kappa, convex_halfplanes
+from agents.mpc import HmpccMpc, OsqpAdapter, Plan, chance_kappa, convex_halfplanes
+from agents.mpc.obstacles import edge_table, support
 from agents.prediction import HumanPredictor
 from hmpcc.contract.scenario import ControllerConfig
 from hmpcc.model.dynamics import make_dynamics
@@ -17,12 +18,49 @@ FAR = convex_halfplanes([[-100, -100], [100, -100], [100, 100], [-100, 100]])
 RADIUS = 0.1  # [m]
 
 
-def make(name="single_integrator", boundary=SQUARE, bounds=None, osqp_settings=None, **cfg):
+def make(
+    name="single_integrator", boundary=SQUARE, bounds=None, osqp_settings=None, solver=None, **cfg
+):
     dyn = make_dynamics(name)
     lo, hi = dyn.default_bounds() if bounds is None else bounds
     return HmpccMpc(
-        dyn, ControllerConfig(**cfg), DT, lo, hi, 1.5, RADIUS, boundary, osqp_settings=osqp_settings
+        dyn,
+        ControllerConfig(**cfg),
+        DT,
+        lo,
+        hi,
+        1.5,
+        RADIUS,
+        boundary,
+        osqp_settings=osqp_settings,
+        solver=solver,
     )
+
+
+class SpyAdapter(OsqpAdapter):
+    """The real OSQP adapter, recording what the MPC sends: the length of every A update, and
+    per QP solve [the limit OSQP held (read back from OSQP), the iterations it used]."""
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.a_updates, self.solves = [], []
+
+    def update(self, q, lo, hi, ax, px):
+        if ax is not None:
+            self.a_updates.append(len(ax))
+        super().update(q, lo, hi, ax, px)
+
+    def solve(self):
+        res = super().solve()
+        self.solves.append([self.held_max_iter(), res.iter])
+        return res
+
+
+class InfeasibleAdapter(OsqpAdapter):
+    """Every solve reported primal infeasible (OSQP's status 3)."""
+
+    def solve(self):
+        return dataclasses.replace(super().solve(), status="primal infeasible", status_val=3)
 
 
 def box(x0, y0, x1, y1):
@@ -204,13 +242,7 @@ def test_fallback_never_returns_nan():
     np.testing.assert_allclose(plan.u[:-1], good.u[1:])  # the previous plan, shifted
     assert np.all(np.isfinite(plan.u)) and np.all(np.abs(plan.u) <= 1.5 + 1e-12)
     # every solve's status is checked: a QP reported infeasible gives a fallback too
-    uni = make("unicycle")
-    solve = uni._qp_solve
-
-    def infeasible():
-        return dataclasses.replace(solve(), status="primal infeasible", status_val=3)
-
-    uni._qp_solve = infeasible
+    uni = make("unicycle", solver=InfeasibleAdapter)  # a factory, or an instance
     plan = uni.solve([5.0, 5.0, 0.0], [8.0, 6.0], 1.0)
     assert plan.fallback and "primal infeasible" in plan.status
     assert np.all(plan.u == 0.0)  # no previous plan: the unicycle stops
@@ -228,17 +260,9 @@ def test_fallback_never_returns_nan():
 
 
 def test_sparsity_pattern_is_fixed():
-    mpc = make("unicycle", max_obstacles=3, max_humans=2, max_neighbors=2)
+    spy = SpyAdapter()
+    mpc = make("unicycle", max_obstacles=3, max_humans=2, max_neighbors=2, solver=spy)
     nnz0 = mpc.nnz
-    sent = []
-    original = mpc._qp_update
-
-    def spy(q, lo, hi, ax, px):
-        if ax is not None:
-            sent.append(len(ax))
-        original(q, lo, hi, ax, px)
-
-    mpc._qp_update = spy
     rng = np.random.default_rng(4)
     x = np.array([5.0, 5.0, 0.3])
     for k in range(25):
@@ -258,7 +282,7 @@ def test_sparsity_pattern_is_fixed():
         assert np.all(np.isfinite(plan.u))
         assert mpc.nnz == nnz0
         x = mpc.dynamics.step(x, plan.u[0], DT)
-    assert sent and set(sent) == {nnz0[0]}
+    assert spy.a_updates and set(spy.a_updates) == {nnz0[0]}
 
 
 @pytest.mark.parametrize("name", ["unicycle", "double_integrator"])
@@ -347,20 +371,10 @@ def test_admm_budget_covers_the_whole_solve():
     what the earlier ones left (only a first QP that must go on to avoid a fallback gets a
     second max_iter, and then nothing is refined)."""
     budget = 100
-    mpc = make("single_integrator", osqp_settings={"max_iter": budget})
-    calls = []  # per QP solve: (the limit OSQP held, the iterations it used)
-    limit, solve = mpc._qp_max_iter, mpc._qp_solve
-
-    def spy_limit(k):
-        limit(k)
-        calls.append([mpc._raw.get_settings().max_iter, None])  # as OSQP holds it
-
-    def spy_solve():
-        res = solve()
-        calls[-1][1] = res.iter
-        return res
-
-    mpc._qp_max_iter, mpc._qp_solve = spy_limit, spy_solve
+    spy = SpyAdapter()
+    mpc = make("single_integrator", osqp_settings={"max_iter": budget}, solver=spy)
+    assert spy.compiled  # held_max_iter reads the compiled solver's own settings
+    calls = spy.solves  # per QP solve: [the limit OSQP held, the iterations it used]
     pred = HumanPredictor(horizon=10, dt=DT)
     human = np.array([6.2, 5.05])
     x = np.array([5.0, 5.0])
@@ -388,9 +402,9 @@ def test_compiled_solver_calls_match_the_public_api():
     """The direct calls into OSQP's solver object give bit-identical plans to osqp.OSQP's API."""
     plans = []
     for raw in (True, False):
-        mpc = make("unicycle", osqp_settings={"max_iter": 200})
-        if not raw:
-            mpc._raw = None  # the public-API path
+        adapter = OsqpAdapter(public_api=not raw)
+        mpc = make("unicycle", osqp_settings={"max_iter": 200}, solver=adapter)
+        assert adapter.compiled is raw
         means, covs = isotropic_predictions(np.tile([4.0, 4.2], (1, 10, 1)))
         x = np.array([2.0, 2.0, 0.3])
         out = []
@@ -414,11 +428,9 @@ def test_compiled_solver_calls_match_the_public_api():
 
 
 def test_supporting_half_planes_of_convex_pieces():
-    """_support against shapely: the distance, and a half-plane that holds the whole piece on
+    """support against shapely: the distance, and a half-plane that holds the whole piece on
     one side and the point at that distance on the other (inside: the nearest edge's)."""
     import shapely
-
-    from agents.mpc import _edges, _support
 
     rng = np.random.default_rng(7)
     pieces = []
@@ -428,7 +440,7 @@ def test_supporting_half_planes_of_convex_pieces():
         pieces.append(ring + rng.uniform(-3.0, 3.0, 2))
     pts = rng.uniform(-5.0, 5.0, (400, 2))
     pts[:3] = pieces[0][:3]  # on vertices
-    n_x, n_y, off, dist = _support(pts[:, 0], pts[:, 1], _edges(tuple(pieces)))
+    n_x, n_y, off, dist = support(pts[:, 0], pts[:, 1], edge_table(tuple(pieces)))
     for k, piece in enumerate(pieces):
         poly = shapely.Polygon(piece)
         ref = shapely.distance(poly, shapely.points(pts))
