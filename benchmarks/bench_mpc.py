@@ -50,12 +50,12 @@ def _humans(k: int, rng: np.random.Generator, state: dict) -> tuple[np.ndarray, 
     return means, covs
 
 
-def run(name: str, full: bool, solves: int, seed: int, clock) -> dict:
+def run(name: str, full: bool, solves: int, seed: int, timer) -> dict:
     rng = np.random.default_rng(seed)
     dyn = make_dynamics(name)
     lo, hi = dyn.default_bounds()
     boundary = convex_halfplanes(SQUARE)
-    mpc = HmpccMpc(dyn, ControllerConfig(), DT, lo, hi, 1.5, 0.1, boundary, clock=clock)
+    mpc = HmpccMpc(dyn, ControllerConfig(), DT, lo, hi, 1.5, 0.1, boundary, clock=timer)
     x = dyn.initial_state([2.0, 2.0, 0.0])
     humans = {
         "xy": np.array([[8.0, 2.0], [2.0, 8.0], [5.0, 9.0]]),
@@ -70,9 +70,9 @@ def run(name: str, full: bool, solves: int, seed: int, clock) -> dict:
             args = ((BOX,), CIRCLES, neighbors, means, covs)
         else:
             args = ()
-        t0 = clock()
+        t0 = timer()
         plan = mpc.solve(x, c, 1.0, *args)
-        total.append(1e3 * (clock() - t0))
+        total.append(1e3 * (timer() - t0))
         for key in ("setup", "linearize", "update", "solve"):
             parts.setdefault(key, []).append(plan.timings[key])
         sqp.append(plan.iterations)
@@ -97,7 +97,7 @@ def run(name: str, full: bool, solves: int, seed: int, clock) -> dict:
 def main(solves: int, seed: int, cpu: bool) -> None:
     logging.basicConfig(level=logging.ERROR)
     # CPU time of this process: what a loaded machine does not inflate
-    clock = time.process_time if cpu else time.perf_counter
+    timer = time.process_time if cpu else time.perf_counter
     clock = "CPU time (process_time)" if cpu else "wall time"
     print(f"HmpccMpc.solve, T = {T}, {solves} warm-started consecutive solves per case, {clock}")
     head = (
@@ -108,7 +108,7 @@ def main(solves: int, seed: int, cpu: bool) -> None:
     print(head)
     for name in DYNAMICS_NAMES:
         for full in (False, True):
-            r = run(name, full, solves, seed, clock)
+            r = run(name, full, solves, seed, timer)
             p = r["parts"]
             case = "3h+2obs+2nbr" if full else "free"
             print(

@@ -19,12 +19,20 @@ from dataclasses import dataclass
 import numpy as np
 
 from agents.mpc.constants import OBSTACLE_BACKOFF, REACH_MARGIN
-from hmpcc.model.dynamics import condensed
 
 
 def free_response(a_k, e_k) -> np.ndarray:
-    """(T, nx) free response of x^(j+1) = A_j x^j + e_j from 0: ``condensed`` without inputs."""
-    return condensed(a_k, np.empty((*e_k.shape, 0)), e_k)[1]
+    """(T, nx) free response of x^(j+1) = A_j x^j + e_j from x^0 = 0.
+
+    The same operations as the free part of ``hmpcc.model.dynamics.condensed``, without its
+    input-to-state map (calling ``condensed`` with no inputs costs ~2.5x this loop, once per
+    SQP iteration): the one implementation to move there (as ``condensed``'s free part).
+    """
+    free = np.empty(e_k.shape)
+    free[0] = e_k[0]
+    for j in range(1, len(e_k)):
+        free[j] = a_k[j] @ free[j - 1] + e_k[j]
+    return free
 
 
 def best_reach(gx, gy, free, g_map, u_min, u_max) -> np.ndarray:
