@@ -45,6 +45,17 @@ class _Objective:
     p_diag: np.ndarray
 
 
+@dataclass(frozen=True, slots=True)
+class _Start:
+    """The first linearization: inputs u (T, nu), their rollout x (T+1, nx), and the first
+    QP's warm start of the duals y (m,) (or None: OSQP's) and zeta (T,)."""
+
+    u: np.ndarray
+    x: np.ndarray
+    y: np.ndarray | None
+    zeta: np.ndarray
+
+
 @dataclass(slots=True)
 class _SqpRun:
     """The state of one solve's SQP loop."""
@@ -192,14 +203,13 @@ class HmpccMpc:
         ts = self._clock()
         ctx = self._context(prob)
         obj = self._objective(prob)
-        x0 = prob.x0
         if seed is None:
-            u_bar, y0, zeta0 = self._start(x0, prev)
+            u_bar, y0, zeta0 = self._start(prob.x0, prev)
         else:
             u_bar, y0, zeta0 = np.asarray(seed, float), None, np.zeros(self.T)
-        x_bar = self.dynamics.rollout(x0, u_bar, self.dt)
+        start = _Start(u_bar, self.dynamics.rollout(prob.x0, u_bar, self.dt), y0, zeta0)
         run.timings["setup"] += 1e3 * (self._clock() - ts)
-        self._sqp(run, ctx, obj, x0, x_bar, u_bar, (y0, zeta0), seed is None, budget)
+        self._sqp(run, ctx, obj, prob.x0, start, main=seed is None, budget=budget)
         if run.best is None:
             if seed is not None:
                 return None, None
@@ -267,16 +277,17 @@ class HmpccMpc:
         return plan, keep
 
     # ------------------------------------------------------------------ the SQP loop
-    def _sqp(self, run: _SqpRun, ctx, obj, x0, x_bar, u_bar, dual0, main: bool, budget) -> None:
-        """The SQP iterations from the linearization x_bar, u_bar; results in ``run``.
+    def _sqp(self, run: _SqpRun, ctx, obj, x0, start: _Start, *, main: bool, budget) -> None:
+        """The SQP iterations from the linearization ``start``; results in ``run``.
 
-        dual0: (y0 (m,) or None, zeta0 (T,)) the first QP's warm start. main: the first solve
-        of a step (not a seed), whose first QP may go on past the limit.
+        main: the first solve of a step (not a seed), whose first QP may go on past the limit.
+        budget: ADMM iterations of the whole solve (None: max_iter).
         """
         # with a linear model and no obstacle or human rows nothing is relinearized: one QP
         sqp_max = self.config.sqp_iterations if ctx.relinearize else 1
         budget = self.budget if budget is None else budget
         clock = self._clock
+        u_bar, x_bar = start.u, start.x
         for it in range(1, sqp_max + 1):
             run.it = it
             left = budget - run.qp_iter  # the ADMM iterations this solve has left
@@ -285,7 +296,7 @@ class HmpccMpc:
             tl = clock()
             qp = assemble(self.model, self.config, self.layout, self.values, ctx, x0, x_bar, u_bar)
             tu = clock()
-            self._send(it, qp, obj, x0, x_bar, u_bar, dual0, run.last)
+            self._send(it, qp, obj, x0, start, run.last)
             self.solver.set_max_iter(left)
             tv = clock()
             res, step = self._solve_qp(run, it, qp, x0, go_on=main and it == 1)
@@ -304,7 +315,7 @@ class HmpccMpc:
             if move < self.config.sqp_tolerance or not res.solved:
                 break
 
-    def _send(self, it: int, qp: Assembly, obj: _Objective, x0, x_bar, u_bar, dual0, last):
+    def _send(self, it: int, qp: Assembly, obj: _Objective, x0, start: _Start, last):
         """Update OSQP's q (first QP only), bounds and changed matrix values; warm start."""
         px = ax = None
         if it == 1:
@@ -315,9 +326,8 @@ class HmpccMpc:
             ax = self._a_sent = qp.a
         self.solver.update(obj.q if it == 1 else None, qp.lo, qp.hi, ax, px)
         if it == 1:
-            y0, zeta0 = dual0
-            z0 = np.concatenate([(x_bar[1:] - x0).ravel(), u_bar.ravel(), zeta0, [ANCHOR]])
-            self.solver.warm_start(z0, y0)
+            z0 = np.concatenate([(start.x[1:] - x0).ravel(), start.u.ravel(), start.zeta, [ANCHOR]])
+            self.solver.warm_start(z0, start.y)
         elif ax is not None and last is not None:
             # OSQP re-equilibrates A on every matrix update, but keeps its iterates in the
             # old scaling: restart from the last solution, rescaled.
