@@ -5,6 +5,9 @@ The turning seeds' constants are in `agents.mpc.escape` (a benchmark switches th
 
 from __future__ import annotations
 
+from hmpcc.model.tolerances import DIRECTION_EPS  # noqa: F401  [m] the model's, re-exported
+from hmpcc.model.tolerances import TINY as DIVISION_FLOOR  # noqa: F401  lengths np.where drops
+
 HARD_ROW_TOL = 5e-3  # [m] an unconverged iterate must meet the hard rows to this (< margin)
 FEASIBILITY_TOL = 1e-3  # [m] hard-constraint tolerance of the fallback check (solver tolerance)
 KAPPA_MIN = 1e-3  # chance rows with kappa below this are vacuous (the ellipse is a point)
@@ -16,6 +19,5 @@ PRUNE_PAD = 0.05  # [m] margin on the reach beyond which rows are left out
 MIN_QP_ITERATIONS = 50  # a refinement QP is not started with fewer ADMM iterations left
 ANCHOR = 0.1  # value of the fixed variable w of the anchor row w = ANCHOR (see layout)
 
-DIRECTION_EPS = 1e-9  # [m] below this length a direction is undefined
+
 GRADIENT_FLOOR = 1e-12  # [1/m] floor of |grad d_M^2| before dividing by it
-DIVISION_FLOOR = 1e-300  # floor of a length that np.where discards anyway (no 0-division)

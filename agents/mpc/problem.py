@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
 
 from agents.mpc.constants import DIRECTION_EPS
-from hmpcc.contract.scenario import ControllerConfig
+from hmpcc.contract.scenario import ControllerConfig, controller_from_table
 
 
 @dataclass(frozen=True, slots=True)
@@ -99,21 +100,9 @@ def robot_model(dynamics, config: ControllerConfig, dt, u_min, u_max, v_max, rad
 
 
 def validate_config(cfg: ControllerConfig) -> None:
-    """ValueError unless the controller settings the MPC uses are consistent."""
-    if not 0.0 < cfg.alpha < 1.0:
-        raise ValueError(f"controller.alpha must be in (0, 1), got {cfg.alpha}")
-    if not cfg.safety_distance > 0.0:
-        raise ValueError(f"controller.safety_distance must be > 0, got {cfg.safety_distance}")
-    if cfg.coverage_scale not in ("mass", "none"):
-        raise ValueError(f"controller.coverage_scale must be mass | none: {cfg.coverage_scale}")
-    if cfg.robot_avoidance not in ("bvc", "none"):
-        raise ValueError(f"controller.robot_avoidance must be bvc | none: {cfg.robot_avoidance}")
-    if cfg.sqp_iterations < 1:
-        raise ValueError(f"controller.sqp_iterations must be >= 1, got {cfg.sqp_iterations}")
-    if min(cfg.max_obstacles, cfg.max_humans, cfg.max_neighbors) < 0:
-        raise ValueError("controller.max_obstacles, max_humans, max_neighbors must be >= 0")
-    if cfg.input_weight < 0.0 or not cfg.slack_weight > 0.0:
-        raise ValueError("controller.input_weight must be >= 0 and slack_weight > 0")
+    """ScenarioError (a ValueError) unless the settings are valid: the scenario's own rules,
+    the one place they are written (a config built in code never passed through them)."""
+    controller_from_table(dataclasses.asdict(cfg), "controller")
 
 
 def coverage_scale(cfg: ControllerConfig, mass: float) -> float:
