@@ -9,7 +9,7 @@ The runs go through a small scheduler (`run_tasks`): ``--jobs`` at a time, each 
 once, and a run that fails twice is recorded as failed, never counted.  Then `collect` reads the
 run folders back, `aggregate` makes one row per (set, configuration, controller), and
 `write_results` writes ``results.csv`` and ``results.md``; the figures come from
-`hmpcc_launch.plots`.
+`hmpcc_launch.plots` (`plots.paper`).
 
 Seeds 0..N-1: a seed fixes the density and the starts (drawn streams of the scenario), and the
 controllers of one configuration share them — a paired comparison.
@@ -946,11 +946,12 @@ def run_experiment(
     rows = aggregate(records, failed)
     figs: list[Path] = []
     if figures:
-        from hmpcc_launch import plots
+        from hmpcc_launch.plots.canvas import PlotError
+        from hmpcc_launch.plots.paper import experiment_figures
 
         try:
-            figs = plots.experiment_figures(out, records, rows)
-        except plots.PlotError as e:
+            figs = experiment_figures(out, records, rows)
+        except PlotError as e:
             log.error("no figures: %s", e)
     write_manifest(out, records, failed)
     mode = "in-process" if inprocess else "distributed (one process per robot over Zenoh)"
@@ -1017,12 +1018,13 @@ def cmd_experiment(args) -> int:
 
 
 def cmd_plot(args) -> int:
-    from hmpcc_launch import plots
+    from hmpcc_launch.plots.canvas import PlotError
+    from hmpcc_launch.plots.figures import plot_run
 
     run_dir = Path(args.run_dir)
     try:
-        paths = plots.plot_run(run_dir, Path(args.out) if args.out else None, gif=args.gif)
-    except plots.PlotError as e:
+        paths = plot_run(run_dir, Path(args.out) if args.out else None, gif=args.gif)
+    except PlotError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     for p in paths:

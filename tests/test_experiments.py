@@ -19,7 +19,8 @@ import pytest
 
 from hmpcc.contract.scenario import load_scenario
 from hmpcc_launch import experiments as ex
-from hmpcc_launch import plots
+from hmpcc_launch.plots import canvas
+from hmpcc_launch.plots.figures import plot_run
 
 ROOT = Path(__file__).resolve().parents[1]
 LAUNCH = str(ROOT / "launch.py")
@@ -193,8 +194,8 @@ def _check_png(path: Path, kind: str) -> None:
 
     assert path.stat().st_size > 5000, path
     img = mpimg.imread(path)
-    w, h = plots.FIGSIZE[kind]
-    assert img.shape == (round(h * plots.DPI), round(w * plots.DPI), 4), path
+    w, h = canvas.FIGSIZE[kind]
+    assert img.shape == (round(h * canvas.DPI), round(w * canvas.DPI), 4), path
     assert float(np.ptp(img[..., :3])) > 0.5  # not a blank canvas
 
 
@@ -227,7 +228,7 @@ def test_plot_a_run_folder(small, tmp_path):
         _check_png(tmp_path / "f" / name, kind)
     with Image.open(tmp_path / "f" / "run.gif") as gif:
         assert gif.n_frames == 16  # steps 0..15
-    paths = plots.plot_run(out / "convex/n3/baseline/seed00")  # no plans: no snapshots
+    paths = plot_run(out / "convex/n3/baseline/seed00")  # no plans: no snapshots
     made = sorted(p.name for p in (out / "convex/n3/baseline/seed00/figures").iterdir())
     assert made == sorted(p.name for p in paths) == ["metrics.png", "trajectories.png"]
     r = launch("plot", tmp_path)
