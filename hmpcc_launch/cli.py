@@ -1,6 +1,7 @@
 """`python launch.py …`: run, add, kill, list, echo, hz, router, experiment, plot.
 
-argparse lives here; every subcommand calls a `main`-style function that takes parsed values.
+argparse lives here and only here: each subcommand's adapter turns the parsed flags into typed
+values and calls a function that takes them (as zenoh-python's examples do).
 """
 
 from __future__ import annotations
@@ -14,8 +15,21 @@ from math import inf
 from pathlib import Path
 
 from hmpcc.contract.scenario import ScenarioError, load_scenario, resolve, with_overrides
+from hmpcc.transport.zenoh_io import add_zenoh_args
+from hmpcc_launch import tools
+from hmpcc_launch.distributed import DistributedOptions, run_distributed
+from hmpcc_launch.endpoints import ZenohFlags
+from hmpcc_launch.experiments import add_experiment_parsers
 
 DEFAULT_SCENARIO = "default"
+
+
+def _zenoh(args: argparse.Namespace) -> ZenohFlags:
+    """The flags of `add_zenoh_args`, parsed."""
+    return ZenohFlags(tuple(args.connect or ()), tuple(args.listen or ()), args.config)
+
+
+# -- run -------------------------------------------------------------------------------------
 
 
 def _default_out(scenario) -> Path:
@@ -23,11 +37,14 @@ def _default_out(scenario) -> Path:
     return Path("runs") / f"{stamp}-{scenario.name}-{scenario.controller.kind}-s{scenario.seed}"
 
 
-def build_scenario(args) -> object:
-    """The resolved scenario of `run`'s arguments (raises ScenarioError)."""
-    s = load_scenario(args.scenario or DEFAULT_SCENARIO)
-    s = with_overrides(s, seed=args.seed, robots=args.robots, humans=args.humans,
-                       duration=args.duration, controller=args.controller)
+def build_scenario(source: str | None, *, seed: int | None = None, robots: int | None = None,
+                   humans: int | None = None, duration: float | None = None,
+                   controller: str | None = None):
+    """The resolved scenario `source` (default DEFAULT_SCENARIO) with the overrides that are not
+    None (duration [s]); raises ScenarioError."""
+    s = load_scenario(source or DEFAULT_SCENARIO)
+    s = with_overrides(s, seed=seed, robots=robots, humans=humans, duration=duration,
+                       controller=controller)
     return resolve(s)
 
 
@@ -59,22 +76,26 @@ def print_summary(summary: dict, out: Path | None, file=sys.stdout) -> None:
 
 
 def cmd_run(args) -> int:
-    args.unbounded = args.duration is not None and (args.duration == 0 or args.duration == inf)
-    if args.unbounded:
-        if args.inprocess:
-            raise ScenarioError("--duration: an unbounded run needs the distributed runtime")
-        args.duration = None
-    scenario = build_scenario(args)
+    unbounded = args.duration is not None and (args.duration == 0 or args.duration == inf)
+    if unbounded and args.inprocess:
+        raise ScenarioError("--duration: an unbounded run needs the distributed runtime")
+    scenario = build_scenario(args.scenario, seed=args.seed, robots=args.robots,
+                              humans=args.humans, duration=None if unbounded else args.duration,
+                              controller=args.controller)
     out = Path(args.out) if args.out else _default_out(scenario)
     if args.inprocess:
+        # here, not at the top: the distributed runtime's launcher never loads the simulation
         from hmpcc_launch.inprocess import run_inprocess
 
         summary = run_inprocess(scenario, out, record_plans=args.record_plans,
                                 progress=not args.quiet)
     else:
-        from hmpcc_launch.distributed import run_distributed
-
-        summary = run_distributed(scenario, out, args)
+        options = DistributedOptions(
+            run_id=args.run_id, zenoh=_zenoh(args), realtime=args.realtime,
+            world_only=args.world_only, start_timeout=args.start_timeout,
+            step_timeout=args.step_timeout, record_plans=args.record_plans, unbounded=unbounded,
+            quiet=args.quiet, verbose=args.verbose)
+        summary = run_distributed(scenario, out, options)
         if summary is None:
             return 1
     if args.json:
@@ -102,11 +123,59 @@ def add_run_parser(sub) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress display")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(func=cmd_run)
-    try:
-        from hmpcc_launch.distributed import add_distributed_run_args
-    except ImportError:
-        return
-    add_distributed_run_args(p)
+    # the distributed runtime's flags
+    p.add_argument("--run-id", default="default", help="key space hmpcc/<run-id>/ (default "
+                                                       "'default', which the tools find)")
+    p.add_argument("--realtime", action="store_true", help="tick on the wall clock at dt")
+    p.add_argument("--world-only", action="store_true",
+                   help="start the world alone; `launch.py add` brings the robots")
+    p.add_argument("--start-timeout", type=float, default=120.0,
+                   help="[s] how long step 0 waits for the scenario's robots")
+    p.add_argument("--step-timeout", type=float, default=60.0,
+                   help="[s] lockstep: how long the world waits for a robot's command")
+    add_zenoh_args(p)
+
+
+# -- the live tools --------------------------------------------------------------------------
+
+
+def add_tool_parsers(sub) -> None:
+    def tool(name, help, func):
+        p = sub.add_parser(name, help=help, description=help)
+        p.add_argument("--run-id", default="default", help="the run's id (default 'default')")
+        add_zenoh_args(p)
+        p.set_defaults(func=func)
+        return p
+
+    p = tool("add", "start a robot process that joins the live run",
+             lambda a: tools.add_robot(a.run_id, _zenoh(a), a.at, a.log, a.verbose))
+    p.add_argument("--at", type=float, nargs="+", metavar="X Y [THETA]",
+                   help="start pose (default: the next scenario slot, or a free pose)")
+    p.add_argument("--log", help="the robot's log file (default: one in the temp folder)")
+    p = tool("kill", "make robot ID leave the live run",
+             lambda a: tools.kill_robot(a.run_id, _zenoh(a), a.id, a.hard))
+    p.add_argument("id", type=int)
+    p.add_argument("--hard", action="store_true", help="kill it abruptly (as a crash)")
+    tool("list", "the live world and robots, with each robot's last solve time",
+         lambda a: tools.list_run(a.run_id, _zenoh(a)))
+    p = tool("echo", "print the messages on KEYEXPR decoded, one line each",
+             lambda a: tools.echo(a.keyexpr, _zenoh(a), a.count, a.timeout, a.full))
+    p.add_argument("keyexpr", help="absolute key expression, e.g. 'hmpcc/default/**'")
+    p.add_argument("--count", type=int, default=0, help="stop after N messages")
+    p.add_argument("--timeout", type=float, default=0, help="[s] stop after this long")
+    p.add_argument("--full", action="store_true", help="do not shorten long messages")
+    p = tool("hz", "message rates on KEYEXPR, per key",
+             lambda a: tools.hz(a.keyexpr, _zenoh(a), a.window, a.windows))
+    p.add_argument("keyexpr")
+    p.add_argument("--window", type=float, default=1.0, help="[s] averaging window")
+    p.add_argument("--windows", type=int, default=0, help="stop after N windows")
+    p = sub.add_parser("router", help="a Zenoh router for a fleet over several hosts",
+                       description="A Zenoh session in router mode (Zenoh's own routing).")
+    add_zenoh_args(p)
+    p.set_defaults(func=lambda a: tools.router(_zenoh(a)))
+
+
+# -- main ------------------------------------------------------------------------------------
 
 
 def make_parser() -> argparse.ArgumentParser:
@@ -116,18 +185,8 @@ def make_parser() -> argparse.ArgumentParser:
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more logging")
     sub = parser.add_subparsers(dest="command", required=True)
     add_run_parser(sub)
-    try:
-        from hmpcc_launch.tools import add_tool_parsers
-    except ImportError:
-        pass
-    else:
-        add_tool_parsers(sub)
-    try:
-        from hmpcc_launch.experiments import add_experiment_parsers
-    except ImportError:
-        pass
-    else:
-        add_experiment_parsers(sub)
+    add_tool_parsers(sub)
+    add_experiment_parsers(sub)
     return parser
 
 

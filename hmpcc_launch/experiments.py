@@ -36,11 +36,10 @@ import numpy as np
 
 from hmpcc.contract.scenario import Scenario, dump_scenario, load_scenario, with_overrides
 from hmpcc.progress import Progress
+from hmpcc_launch.children import ROOT, child_env, experiment_argv, run_argv
 
 log = logging.getLogger("hmpcc.experiment")
 
-ROOT = Path(__file__).resolve().parents[1]
-LAUNCH = ROOT / "launch.py"
 ATTEMPTS = 2  # a failed run is retried once
 
 
@@ -226,12 +225,8 @@ def make_scenario(spec: RunSpec) -> Scenario:
 
 def rerun_command(run_dir: Path, inprocess: bool, record_plans: bool) -> list[str]:
     """The command that re-runs one run folder alone (the same scenario, the same outputs)."""
-    cmd = ["python", "launch.py", "run", str(run_dir / "scenario.toml"), "--out", str(run_dir)]
-    if inprocess:
-        cmd.append("--inprocess")
-    if record_plans:
-        cmd.append("--record-plans")
-    return cmd
+    return run_argv(run_dir / "scenario.toml", run_dir, inprocess=inprocess,
+                    record_plans=record_plans, recorded=True)
 
 
 # -- running ---------------------------------------------------------------------------------
@@ -295,25 +290,10 @@ def run_task(task: RunTask) -> RunOutcome:
 
 
 def _run_distributed(task: RunTask) -> tuple[int, str]:
-    from hmpcc_launch.distributed import child_env
-
     run_dir = Path(task.run_dir)
-    cmd = [
-        sys.executable,
-        str(LAUNCH),
-        "run",
-        str(run_dir / "scenario.toml"),
-        "--run-id",
-        task.run_id,
-        "--listen",
-        f"tcp/127.0.0.1:{_free_port()}",
-        "--out",
-        str(run_dir),
-        "--quiet",
-        "--json",
-    ]
-    if task.record_plans:
-        cmd.append("--record-plans")
+    cmd = run_argv(run_dir / "scenario.toml", run_dir, run_id=task.run_id,
+                   listen=f"tcp/127.0.0.1:{_free_port()}", quiet=True, json=True,
+                   record_plans=task.record_plans)
     proc = subprocess.Popen(
         cmd, cwd=ROOT, env=child_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
     )
@@ -969,23 +949,8 @@ def run_experiment(
 
 def _command_line(args, out: Path) -> str:
     """The `launch.py experiment` command that reproduces these results."""
-    parts = [
-        "python",
-        "launch.py",
-        "experiment",
-        args.name,
-        "--runs",
-        str(args.runs),
-        "--out",
-        str(out),
-    ]
-    if args.duration is not None:
-        parts += ["--duration", repr(args.duration)]
-    if args.robots is not None:
-        parts += ["--robots", ",".join(map(str, args.robots))]
-    if args.inprocess:
-        parts.append("--inprocess")
-    return " ".join(parts)
+    return " ".join(experiment_argv(args.name, args.runs, out, duration=args.duration,
+                                    robots=args.robots, inprocess=args.inprocess))
 
 
 def cmd_experiment(args) -> int:

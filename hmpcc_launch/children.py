@@ -1,0 +1,102 @@
+"""The command lines the launcher starts or records, built here and nowhere else.
+
+Children: the world (``python -m world``), a robot (``python -m agents``) and a ``launch.py run``
+(an experiment's distributed run), each with `child_env`.  Recorded: the ``python launch.py …``
+that re-runs one run folder or a whole experiment, written as seen from the repository root.
+The tests find the world and the robots by their command lines (tests/distributed_util.py):
+keep the order of the flags.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from hmpcc_launch.endpoints import ZenohFlags
+
+ROOT = Path(__file__).resolve().parents[1]
+LAUNCH = ROOT / "launch.py"
+# Zenoh closes a link to an unreachable peer with a 10 s SO_LINGER on its receive pool (2 threads
+# by default): two robots cut off together stalled all routing for 10 s (measured, zenoh 1.10.2).
+ZENOH_RUNTIME = "(rx: (worker_threads: 8))"
+RECORDED = ("python", "launch.py")  # how a recorded command starts (from the repository root)
+
+
+def child_env() -> dict:
+    """The environment of a child: one numerical thread, more zenoh receive threads, ROOT
+    importable (docs/design.md §3)."""
+    env = dict(os.environ)
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        env[var] = "1"
+    env.setdefault("ZENOH_RUNTIME", ZENOH_RUNTIME)
+    env["PYTHONPATH"] = str(ROOT) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH")
+                                     else "")
+    return env
+
+
+def world_argv(scenario_file: Path, out: Path, *, run_id: str, start_timeout: float,
+               step_timeout: float, zenoh: ZenohFlags, realtime: bool, record_plans: bool,
+               unbounded: bool, quiet: bool, verbose: int) -> list[str]:
+    """``python -m world``: the world of a run, writing its outputs to `out`.
+
+    start_timeout, step_timeout [s]; unbounded: run until stopped.
+    """
+    argv = [sys.executable, "-m", "world", str(scenario_file), "--out", str(out),
+            "--run-id", run_id, "--start-timeout", str(start_timeout),
+            "--step-timeout", str(step_timeout), *zenoh.argv()]
+    argv += _switches(realtime=realtime, record_plans=record_plans, unbounded=unbounded,
+                      quiet=quiet)
+    return argv + ["-v"] * verbose
+
+
+def robot_argv(run_id: str, zenoh: ZenohFlags, *, realtime: bool = False,
+               at: Sequence[float] | None = None, announce: bool = False,
+               verbose: int = 0) -> list[str]:
+    """``python -m agents``: one robot joining run `run_id`; `at` is its start pose
+    (x [m], y [m][, theta [rad]]); `announce` prints its id when it has joined."""
+    argv = [sys.executable, "-m", "agents", "--run-id", run_id, *zenoh.argv()]
+    if realtime:
+        argv.append("--realtime")
+    if at is not None:
+        argv += ["--at", *map(str, at)]
+    if announce:
+        argv.append("--announce")
+    return argv + ["-v"] * verbose
+
+
+def run_argv(scenario_file: Path, out: Path, *, run_id: str | None = None,
+             listen: str | None = None, inprocess: bool = False, quiet: bool = False,
+             json: bool = False, record_plans: bool = False, recorded: bool = False) -> list[str]:
+    """``launch.py run SCENARIO_FILE --out OUT …``; `recorded`: as written down for a person
+    (``python launch.py``), else this interpreter and the absolute launch.py."""
+    argv = [*_launch_py(recorded), "run", str(scenario_file)]
+    if run_id is not None:
+        argv += ["--run-id", run_id]
+    if listen is not None:
+        argv += ["--listen", listen]
+    argv += ["--out", str(out)]
+    return argv + _switches(inprocess=inprocess, quiet=quiet, json=json,
+                            record_plans=record_plans)
+
+
+def experiment_argv(name: str, runs: int, out: Path, *, duration: float | None,
+                    robots: Sequence[int] | None, inprocess: bool) -> list[str]:
+    """The recorded ``python launch.py experiment …`` that reproduces an experiment's results
+    (duration [s] written with repr, so that it reads back to the same float)."""
+    argv = [*RECORDED, "experiment", name, "--runs", str(runs), "--out", str(out)]
+    if duration is not None:
+        argv += ["--duration", repr(duration)]
+    if robots is not None:
+        argv += ["--robots", ",".join(map(str, robots))]
+    return argv + _switches(inprocess=inprocess)
+
+
+def _launch_py(recorded: bool) -> list[str]:
+    return list(RECORDED) if recorded else [sys.executable, str(LAUNCH)]
+
+
+def _switches(**flags: bool) -> list[str]:
+    """``--name-with-dashes`` for every true flag, in the order given."""
+    return ["--" + name.replace("_", "-") for name, on in flags.items() if on]
