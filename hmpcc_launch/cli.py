@@ -17,9 +17,11 @@ from pathlib import Path
 from hmpcc.contract.scenario import ScenarioError, load_scenario, resolve, with_overrides
 from hmpcc.transport.zenoh_io import add_zenoh_args
 from hmpcc_launch import tools
+from hmpcc_launch.children import experiment_argv
 from hmpcc_launch.distributed import DistributedOptions, run_distributed
 from hmpcc_launch.endpoints import ZenohFlags
-from hmpcc_launch.experiments import add_experiment_parsers
+from hmpcc_launch.experiments.catalog import EXPERIMENTS
+from hmpcc_launch.experiments.driver import run_experiment
 
 DEFAULT_SCENARIO = "default"
 
@@ -173,6 +175,117 @@ def add_tool_parsers(sub) -> None:
                        description="A Zenoh session in router mode (Zenoh's own routing).")
     add_zenoh_args(p)
     p.set_defaults(func=lambda a: tools.router(_zenoh(a)))
+
+
+# -- experiment and plot ---------------------------------------------------------------------
+
+
+def _counts(text: str) -> tuple[int, ...]:
+    try:
+        out = tuple(int(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected counts like 6 or 4,6,8, got {text!r}") from None
+    if not out or min(out) < 1:
+        raise argparse.ArgumentTypeError(f"counts must be positive, got {text!r}")
+    return out
+
+
+def cmd_experiment(args) -> int:
+    if args.name not in EXPERIMENTS:
+        print(
+            f"error: unknown experiment {args.name!r}: choose one of {', '.join(EXPERIMENTS)}",
+            file=sys.stderr,
+        )
+        return 2
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    out = Path(args.out) if args.out else Path("runs") / "experiments" / f"{args.name}-{stamp}"
+    command = " ".join(experiment_argv(args.name, args.runs, out, duration=args.duration,
+                                       robots=args.robots, inprocess=args.inprocess))
+    try:
+        result = run_experiment(
+            args.name,
+            out,
+            runs=args.runs,
+            duration=args.duration,
+            robots=args.robots,
+            jobs=args.jobs,
+            inprocess=args.inprocess,
+            resume=args.resume,
+            figures=not args.no_figures,
+            progress=not args.quiet,
+            command=command,
+        )
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    for t in result.timings:
+        print(f"{t.name}: {t.runs} runs, {t.failed} failed, wall {t.wall_s:.1f} s", file=sys.stderr)
+    figs = result.figures
+    print(
+        f"results in {result.csv_path} and {result.md_path}"
+        + (f", {len(figs)} figures" if figs else ""),
+        file=sys.stderr,
+    )
+    return result.code
+
+
+def cmd_plot(args) -> int:
+    # here, not at the top: the figures' imports only when drawing
+    from hmpcc_launch.plots.canvas import PlotError
+    from hmpcc_launch.plots.figures import plot_run
+
+    try:
+        paths = plot_run(Path(args.run_dir), Path(args.out) if args.out else None, gif=args.gif)
+    except PlotError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    for p in paths:
+        print(p)
+    return 0
+
+
+def add_experiment_parsers(sub) -> None:
+    """Register the `experiment` and `plot` subcommands on argparse subparsers `sub`."""
+    p = sub.add_parser(
+        "experiment",
+        help="the paper's experiment sets: convex (A), maze (B), crowd (C), all",
+        description="Run the paper's experiment sets (docs/design.md §9): convex = A (6 double "
+        "integrators, 10 s), maze = B (4, 6, 8, 10 single integrators, 15 s), crowd "
+        "= C (6 unicycles, 3, 6, 9 humans, alpha 0.1, 15 s; also hmpcc-static, the "
+        "no-prediction ablation), or all; hmpcc and baseline on seeds 0..N-1. "
+        "Writes one run folder per run, results.csv, results.md and the figures.",
+    )
+    p.add_argument("name", help=f"one of {', '.join(EXPERIMENTS)}")
+    p.add_argument("--runs", type=int, default=10, help="seeds per configuration (default 10)")
+    p.add_argument("--out", help="output folder (default runs/experiments/<NAME>-<time>)")
+    p.add_argument("--duration", type=float, help="[s] override every set's duration")
+    p.add_argument(
+        "--robots", type=_counts, help="robot counts replacing the sets' (e.g. 3, or 4,6)"
+    )
+    p.add_argument("--jobs", type=int, default=2, help="concurrent runs (default 2)")
+    p.add_argument(
+        "--inprocess",
+        action="store_true",
+        help="each run in one process (faster); default: one process per robot",
+    )
+    p.add_argument(
+        "--resume", action="store_true", help="keep the runs of --out that already finished"
+    )
+    p.add_argument("--no-figures", action="store_true", help="results only, no figures")
+    p.add_argument("--quiet", action="store_true", help="no progress display")
+    p.set_defaults(func=cmd_experiment)
+
+    q = sub.add_parser(
+        "plot",
+        help="draw one run folder (trajectories, H and E, snapshots)",
+        description="Draw a run folder: trajectories over the environment and "
+        "density, H and E over time, the snapshots when plans.csv "
+        "is present (run --record-plans), and --gif an animation.",
+    )
+    q.add_argument("run_dir", help="a run folder (with scenario.toml, states.csv, metrics.csv)")
+    q.add_argument("--out", help="where to write the figures (default RUN_DIR/figures)")
+    q.add_argument("--gif", action="store_true", help="also an animated GIF of the run")
+    q.set_defaults(func=cmd_plot)
 
 
 # -- main ------------------------------------------------------------------------------------

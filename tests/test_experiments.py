@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from hmpcc.contract.scenario import load_scenario
-from hmpcc_launch import experiments as ex
+from hmpcc_launch.experiments import catalog, driver, planning, scheduler
 from hmpcc_launch.plots import canvas
 from hmpcc_launch.plots.figures import plot_run
 
@@ -82,8 +82,8 @@ def small(tmp_path_factory):
 
 
 def test_plan_of_the_paper_sets():
-    specs = ex.plan_runs("all", 10)
-    by_set = {name: [s for s in specs if s.set == name] for name in ex.SETS}
+    specs = planning.plan_runs("all", 10)
+    by_set = {name: [s for s in specs if s.set == name] for name in catalog.SETS}
     assert len(by_set["convex"]) == 2 * 10  # 6 robots, 2 controllers
     assert len(by_set["maze"]) == 4 * 2 * 10  # 4, 6, 8, 10 robots
     assert len(by_set["crowd"]) == 3 * 3 * 10  # 3, 6, 9 humans, 3 controllers
@@ -94,7 +94,7 @@ def test_plan_of_the_paper_sets():
     assert [s.path.as_posix() for s in specs if s.record_plans] == ["crowd/h3/hmpcc/seed00"]
     assert len({s.path for s in specs}) == len(specs)  # one folder per run
     with pytest.raises(ValueError, match="unknown experiment 'maize'"):
-        ex.plan_runs("maize", 2)
+        planning.plan_runs("maize", 2)
 
 
 def test_small_experiment_writes_every_output(small):
@@ -134,7 +134,7 @@ def test_results_are_consistent_with_the_run_folders(small):
         assert float(r["H_std"]) == pytest.approx(np.std(H, ddof=1), rel=1e-12, abs=1e-15)
         assert float(r["success_rate"]) == pytest.approx(np.mean([s["success"] for s in sums]))
         assert {s["steps"] for s in sums} == {15}
-        assert {s["controller"] for s in sums} == {ex.CONTROLLERS[r["controller"]][0]}
+        assert {s["controller"] for s in sums} == {catalog.CONTROLLERS[r["controller"]][0]}
 
 
 def test_controllers_share_map_and_starts(small):
@@ -289,11 +289,11 @@ def test_scheduler_retries_a_failed_run_once():
     def worker(name):
         calls[name] = calls.get(name, 0) + 1
         ok = name == "good" or (name == "flaky" and calls[name] == 2)
-        return ex.RunOutcome(ok, 0 if ok else 1, "" if ok else "boom", 0.0)
+        return scheduler.RunOutcome(ok, 0 if ok else 1, "" if ok else "boom", 0.0)
 
     retried, done = [], []
     with ThreadPoolExecutor(2) as pool:
-        res = ex.run_tasks(
+        res = scheduler.run_tasks(
             ["good", "flaky", "bad"],
             worker,
             pool,
@@ -306,18 +306,18 @@ def test_scheduler_retries_a_failed_run_once():
 
 
 def test_a_run_that_fails_twice_is_reported_not_counted(tmp_path, monkeypatch):
-    real = ex.run_task
+    real = driver.run_task
 
     def worker(task):
         if "baseline/seed01" in task.run_dir:
-            return ex.RunOutcome(False, 1, "boom", 0.0)
+            return scheduler.RunOutcome(False, 1, "boom", 0.0)
         return real(replace(task, inprocess=True))  # threads, in-process: quick
 
-    monkeypatch.setattr(ex, "run_task", worker)
-    code = ex.run_experiment(
+    monkeypatch.setattr(driver, "run_task", worker)
+    result = driver.run_experiment(
         "convex", tmp_path, runs=2, duration=0.5, robots=(2,), jobs=2, figures=False, progress=False
     )
-    assert code == 1
+    assert result.code == 1 and [f["seed"] for f in result.failed] == [1]
     rows = {r["controller"]: r for r in read_rows(tmp_path / "results.csv")}
     assert (rows["baseline"]["runs"], rows["baseline"]["failed"]) == ("1", "1")
     assert (rows["hmpcc"]["runs"], rows["hmpcc"]["failed"]) == ("2", "0")
@@ -328,22 +328,22 @@ def test_a_run_that_fails_twice_is_reported_not_counted(tmp_path, monkeypatch):
 
 
 def test_resume_keeps_finished_runs_of_the_same_scenario(tmp_path, monkeypatch):
-    real, calls = ex.run_task, []
+    real, calls = driver.run_task, []
 
     def worker(task):
         calls.append(task.run_dir)
         return real(replace(task, inprocess=True))
 
-    monkeypatch.setattr(ex, "run_task", worker)
+    monkeypatch.setattr(driver, "run_task", worker)
     kw = dict(runs=1, robots=(2,), jobs=2, figures=False, progress=False)
-    assert ex.run_experiment("convex", tmp_path, duration=0.5, **kw) == 0
+    assert driver.run_experiment("convex", tmp_path, duration=0.5, **kw).code == 0
     assert len(calls) == 2
     first = (tmp_path / "results.csv").read_text()
     wall = json.loads((tmp_path / "timing.json").read_text())["convex"]["wall_s"]
-    assert ex.run_experiment("convex", tmp_path, duration=0.5, resume=True, **kw) == 0
+    assert driver.run_experiment("convex", tmp_path, duration=0.5, resume=True, **kw).code == 0
     assert len(calls) == 2  # nothing re-run
     assert (tmp_path / "results.csv").read_text() == first
     assert json.loads((tmp_path / "timing.json").read_text())["convex"]["wall_s"] >= wall
-    assert ex.run_experiment("convex", tmp_path, duration=0.7, resume=True, **kw) == 0
+    assert driver.run_experiment("convex", tmp_path, duration=0.7, resume=True, **kw).code == 0
     assert len(calls) == 4  # another scenario: run again
     assert {s["steps"] for s in summaries(tmp_path / "convex/n2/hmpcc")} == {7}
