@@ -1,6 +1,7 @@
 """`python launch.py …`: run, add, kill, list, echo, hz, router, experiment, plot.
 
-argparse lives here; every subcommand calls a `main`-style function that takes parsed values.
+argparse lives here and only here: each subcommand's adapter turns the parsed flags into typed
+values and calls a function that takes them (as zenoh-python's examples do).
 """
 
 from __future__ import annotations
@@ -14,8 +15,23 @@ from math import inf
 from pathlib import Path
 
 from hmpcc.contract.scenario import ScenarioError, load_scenario, resolve, with_overrides
+from hmpcc.transport.zenoh_io import add_zenoh_args
+from hmpcc_launch import tools
+from hmpcc_launch.children import experiment_argv
+from hmpcc_launch.distributed import DistributedOptions, run_distributed
+from hmpcc_launch.endpoints import ZenohFlags
+from hmpcc_launch.experiments.catalog import EXPERIMENTS
+from hmpcc_launch.experiments.driver import run_experiment
 
 DEFAULT_SCENARIO = "default"
+
+
+def _zenoh(args: argparse.Namespace) -> ZenohFlags:
+    """The flags of `add_zenoh_args`, parsed."""
+    return ZenohFlags(tuple(args.connect or ()), tuple(args.listen or ()), args.config)
+
+
+# -- run -------------------------------------------------------------------------------------
 
 
 def _default_out(scenario) -> Path:
@@ -23,11 +39,14 @@ def _default_out(scenario) -> Path:
     return Path("runs") / f"{stamp}-{scenario.name}-{scenario.controller.kind}-s{scenario.seed}"
 
 
-def build_scenario(args) -> object:
-    """The resolved scenario of `run`'s arguments (raises ScenarioError)."""
-    s = load_scenario(args.scenario or DEFAULT_SCENARIO)
-    s = with_overrides(s, seed=args.seed, robots=args.robots, humans=args.humans,
-                       duration=args.duration, controller=args.controller)
+def build_scenario(source: str | None, *, seed: int | None = None, robots: int | None = None,
+                   humans: int | None = None, duration: float | None = None,
+                   controller: str | None = None):
+    """The resolved scenario `source` (default DEFAULT_SCENARIO) with the overrides that are not
+    None (duration [s]); raises ScenarioError."""
+    s = load_scenario(source or DEFAULT_SCENARIO)
+    s = with_overrides(s, seed=seed, robots=robots, humans=humans, duration=duration,
+                       controller=controller)
     return resolve(s)
 
 
@@ -59,22 +78,26 @@ def print_summary(summary: dict, out: Path | None, file=sys.stdout) -> None:
 
 
 def cmd_run(args) -> int:
-    args.unbounded = args.duration is not None and (args.duration == 0 or args.duration == inf)
-    if args.unbounded:
-        if args.inprocess:
-            raise ScenarioError("--duration: an unbounded run needs the distributed runtime")
-        args.duration = None
-    scenario = build_scenario(args)
+    unbounded = args.duration is not None and (args.duration == 0 or args.duration == inf)
+    if unbounded and args.inprocess:
+        raise ScenarioError("--duration: an unbounded run needs the distributed runtime")
+    scenario = build_scenario(args.scenario, seed=args.seed, robots=args.robots,
+                              humans=args.humans, duration=None if unbounded else args.duration,
+                              controller=args.controller)
     out = Path(args.out) if args.out else _default_out(scenario)
     if args.inprocess:
+        # here, not at the top: the distributed runtime's launcher never loads the simulation
         from hmpcc_launch.inprocess import run_inprocess
 
         summary = run_inprocess(scenario, out, record_plans=args.record_plans,
                                 progress=not args.quiet)
     else:
-        from hmpcc_launch.distributed import run_distributed
-
-        summary = run_distributed(scenario, out, args)
+        options = DistributedOptions(
+            run_id=args.run_id, zenoh=_zenoh(args), realtime=args.realtime,
+            world_only=args.world_only, start_timeout=args.start_timeout,
+            step_timeout=args.step_timeout, record_plans=args.record_plans, unbounded=unbounded,
+            quiet=args.quiet, verbose=args.verbose)
+        summary = run_distributed(scenario, out, options)
         if summary is None:
             return 1
     if args.json:
@@ -102,11 +125,170 @@ def add_run_parser(sub) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress display")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(func=cmd_run)
+    # the distributed runtime's flags
+    p.add_argument("--run-id", default="default", help="key space hmpcc/<run-id>/ (default "
+                                                       "'default', which the tools find)")
+    p.add_argument("--realtime", action="store_true", help="tick on the wall clock at dt")
+    p.add_argument("--world-only", action="store_true",
+                   help="start the world alone; `launch.py add` brings the robots")
+    p.add_argument("--start-timeout", type=float, default=120.0,
+                   help="[s] how long step 0 waits for the scenario's robots")
+    p.add_argument("--step-timeout", type=float, default=60.0,
+                   help="[s] lockstep: how long the world waits for a robot's command")
+    add_zenoh_args(p)
+
+
+# -- the live tools --------------------------------------------------------------------------
+
+
+def add_tool_parsers(sub) -> None:
+    def tool(name, help, func):
+        p = sub.add_parser(name, help=help, description=help)
+        p.add_argument("--run-id", default="default", help="the run's id (default 'default')")
+        add_zenoh_args(p)
+        p.set_defaults(func=func)
+        return p
+
+    p = tool("add", "start a robot process that joins the live run",
+             lambda a: tools.add_robot(a.run_id, _zenoh(a), a.at, a.log, a.verbose))
+    p.add_argument("--at", type=float, nargs="+", metavar="X Y [THETA]",
+                   help="start pose (default: the next scenario slot, or a free pose)")
+    p.add_argument("--log", help="the robot's log file (default: one in the temp folder)")
+    p = tool("kill", "make robot ID leave the live run",
+             lambda a: tools.kill_robot(a.run_id, _zenoh(a), a.id, a.hard))
+    p.add_argument("id", type=int)
+    p.add_argument("--hard", action="store_true", help="kill it abruptly (as a crash)")
+    tool("list", "the live world and robots, with each robot's last solve time",
+         lambda a: tools.list_run(a.run_id, _zenoh(a)))
+    p = tool("echo", "print the messages on KEYEXPR decoded, one line each",
+             lambda a: tools.echo(a.keyexpr, _zenoh(a), a.count, a.timeout, a.full))
+    p.add_argument("keyexpr", help="absolute key expression, e.g. 'hmpcc/default/**'")
+    p.add_argument("--count", type=int, default=0, help="stop after N messages")
+    p.add_argument("--timeout", type=float, default=0, help="[s] stop after this long")
+    p.add_argument("--full", action="store_true", help="do not shorten long messages")
+    p = tool("hz", "message rates on KEYEXPR, per key",
+             lambda a: tools.hz(a.keyexpr, _zenoh(a), a.window, a.windows))
+    p.add_argument("keyexpr")
+    p.add_argument("--window", type=float, default=1.0, help="[s] averaging window")
+    p.add_argument("--windows", type=int, default=0, help="stop after N windows")
+    p = sub.add_parser("router", help="a Zenoh router for a fleet over several hosts",
+                       description="A Zenoh session in router mode (Zenoh's own routing).")
+    add_zenoh_args(p)
+    p.set_defaults(func=lambda a: tools.router(_zenoh(a)))
+
+
+# -- experiment and plot ---------------------------------------------------------------------
+
+
+def _counts(text: str) -> tuple[int, ...]:
     try:
-        from hmpcc_launch.distributed import add_distributed_run_args
-    except ImportError:
-        return
-    add_distributed_run_args(p)
+        out = tuple(int(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected counts like 6 or 4,6,8, got {text!r}") from None
+    if not out or min(out) < 1:
+        raise argparse.ArgumentTypeError(f"counts must be positive, got {text!r}")
+    return out
+
+
+def cmd_experiment(args) -> int:
+    if args.name not in EXPERIMENTS:
+        print(
+            f"error: unknown experiment {args.name!r}: choose one of {', '.join(EXPERIMENTS)}",
+            file=sys.stderr,
+        )
+        return 2
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    out = Path(args.out) if args.out else Path("runs") / "experiments" / f"{args.name}-{stamp}"
+    command = " ".join(experiment_argv(args.name, args.runs, out, duration=args.duration,
+                                       robots=args.robots, inprocess=args.inprocess))
+    try:
+        result = run_experiment(
+            args.name,
+            out,
+            runs=args.runs,
+            duration=args.duration,
+            robots=args.robots,
+            jobs=args.jobs,
+            inprocess=args.inprocess,
+            resume=args.resume,
+            figures=not args.no_figures,
+            progress=not args.quiet,
+            command=command,
+        )
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    for t in result.timings:
+        print(f"{t.name}: {t.runs} runs, {t.failed} failed, wall {t.wall_s:.1f} s", file=sys.stderr)
+    figs = result.figures
+    print(
+        f"results in {result.csv_path} and {result.md_path}"
+        + (f", {len(figs)} figures" if figs else ""),
+        file=sys.stderr,
+    )
+    return result.code
+
+
+def cmd_plot(args) -> int:
+    # here, not at the top: the figures' imports only when drawing
+    from hmpcc_launch.plots.canvas import PlotError
+    from hmpcc_launch.plots.figures import plot_run
+
+    try:
+        paths = plot_run(Path(args.run_dir), Path(args.out) if args.out else None, gif=args.gif)
+    except PlotError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    for p in paths:
+        print(p)
+    return 0
+
+
+def add_experiment_parsers(sub) -> None:
+    """Register the `experiment` and `plot` subcommands on argparse subparsers `sub`."""
+    p = sub.add_parser(
+        "experiment",
+        help="the paper's experiment sets: convex (A), maze (B), crowd (C), all",
+        description="Run the paper's experiment sets (docs/design.md §9): convex = A (6 double "
+        "integrators, 10 s), maze = B (4, 6, 8, 10 single integrators, 15 s), crowd "
+        "= C (6 unicycles, 3, 6, 9 humans, alpha 0.1, 15 s; also hmpcc-static, the "
+        "no-prediction ablation), or all; hmpcc and baseline on seeds 0..N-1. "
+        "Writes one run folder per run, results.csv, results.md and the figures.",
+    )
+    p.add_argument("name", help=f"one of {', '.join(EXPERIMENTS)}")
+    p.add_argument("--runs", type=int, default=10, help="seeds per configuration (default 10)")
+    p.add_argument("--out", help="output folder (default runs/experiments/<NAME>-<time>)")
+    p.add_argument("--duration", type=float, help="[s] override every set's duration")
+    p.add_argument(
+        "--robots", type=_counts, help="robot counts replacing the sets' (e.g. 3, or 4,6)"
+    )
+    p.add_argument("--jobs", type=int, default=2, help="concurrent runs (default 2)")
+    p.add_argument(
+        "--inprocess",
+        action="store_true",
+        help="each run in one process (faster); default: one process per robot",
+    )
+    p.add_argument(
+        "--resume", action="store_true", help="keep the runs of --out that already finished"
+    )
+    p.add_argument("--no-figures", action="store_true", help="results only, no figures")
+    p.add_argument("--quiet", action="store_true", help="no progress display")
+    p.set_defaults(func=cmd_experiment)
+
+    q = sub.add_parser(
+        "plot",
+        help="draw one run folder (trajectories, H and E, snapshots)",
+        description="Draw a run folder: trajectories over the environment and "
+        "density, H and E over time, the snapshots when plans.csv "
+        "is present (run --record-plans), and --gif an animation.",
+    )
+    q.add_argument("run_dir", help="a run folder (with scenario.toml, states.csv, metrics.csv)")
+    q.add_argument("--out", help="where to write the figures (default RUN_DIR/figures)")
+    q.add_argument("--gif", action="store_true", help="also an animated GIF of the run")
+    q.set_defaults(func=cmd_plot)
+
+
+# -- main ------------------------------------------------------------------------------------
 
 
 def make_parser() -> argparse.ArgumentParser:
@@ -116,18 +298,8 @@ def make_parser() -> argparse.ArgumentParser:
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more logging")
     sub = parser.add_subparsers(dest="command", required=True)
     add_run_parser(sub)
-    try:
-        from hmpcc_launch.tools import add_tool_parsers
-    except ImportError:
-        pass
-    else:
-        add_tool_parsers(sub)
-    try:
-        from hmpcc_launch.experiments import add_experiment_parsers
-    except ImportError:
-        pass
-    else:
-        add_experiment_parsers(sub)
+    add_tool_parsers(sub)
+    add_experiment_parsers(sub)
     return parser
 
 
