@@ -1,10 +1,11 @@
 """The paper's baseline (docs/design.md §6): limited-range Lloyd plus potential repulsion.
 
-u = sat(k (C − p) + Σ g(d) v_rep n) with n the unit vector away from the nearest point of each
-obstacle piece, circle or human within D_rep, and the authors' gain shape
-g(d) = (0.5 + 0.5 cos(π (d − D_s)/(D_rep − D_s)))^γ, held at 1 for d ≤ D_s.  Humans are treated
-as static obstacles.  v_rep is the largest planar speed the input bounds allow, so that inside
-D_s the repulsion alone can win over the coverage term.
+u = sat(k (C − p) + Σ g(d) / (d − D_s) n), the authors' law: n the unit vector away from the
+nearest point of each obstacle piece, circle or human within D_rep, and the gain shape
+g(d) = (0.5 + 0.5 cos(π (d − D_s)/(D_rep − D_s)))^γ.  At and below D_s the law's denominator
+vanishes and then flips sign (the raw law would pull the robot in): there the repulsion is held
+at g(D_s) / REPULSION_FLOOR, far beyond any input bound, so the saturated input points straight
+away.  Humans are treated as static obstacles.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from hmpcc.model.tolerances import DIRECTION_EPS
 
 # [m] distance of the controlled point ahead of a unicycle's axle (feedback linearization)
 UNICYCLE_LOOKAHEAD = 0.2
+REPULSION_FLOOR = 0.01  # [m] smallest d - D_s in the law's denominator (see above)
 
 
 def repulsion_gain(d: np.ndarray, safety: float, reach: float, gamma: float) -> np.ndarray:
@@ -35,12 +37,6 @@ class BaselineLaw:
         self.dynamics = dynamics
         self.u_min = np.asarray(u_min, float)
         self.u_max = np.asarray(u_max, float)
-        if dynamics == "single_integrator":
-            self.v_rep = float(np.min(np.maximum(np.abs(self.u_min), np.abs(self.u_max))))
-        elif dynamics == "double_integrator":
-            self.v_rep = float(v_max)
-        else:
-            self.v_rep = float(max(abs(self.u_min[0]), abs(self.u_max[0])))
 
     def desired_velocity(self, p, centroid, pieces, circles, humans) -> np.ndarray:
         """Planar velocity [m/s]: coverage + repulsion.  p, centroid: (2,); humans: (H, 2)."""
@@ -64,7 +60,8 @@ class BaselineLaw:
             g = repulsion_gain(d, cfg.safety_distance, cfg.repulsion_range, cfg.repulsion_gamma)
             keep = (g > 0) & (d > DIRECTION_EPS)
             if np.any(keep):
-                v = v + self.v_rep * np.sum(g[keep, None] * off[keep] / d[keep, None], axis=0)
+                mag = g[keep] / np.maximum(d[keep] - cfg.safety_distance, REPULSION_FLOOR)
+                v = v + np.sum(mag[:, None] * off[keep] / d[keep, None], axis=0)  # [m/s]
         return v
 
     def input(self, x, v_des) -> np.ndarray:

@@ -13,7 +13,7 @@ import numpy as np
 
 from agents.baseline import BaselineLaw
 from agents.cell import CellModel
-from agents.mpc import HmpccMpc
+from agents.mpc import HmpccMpc, safety
 from agents.prediction import HumanPredictor
 from hmpcc.contract.messages import Command, RobotSpec, SensedView, SolverStats
 from hmpcc.contract.scenario import ControllerConfig, controller_from_table
@@ -52,7 +52,26 @@ class HmpccController(_Controller):
         cfg = self.cfg
         self.mpc = HmpccMpc(self.dynamics, cfg, spec.dt, spec.u_min, spec.u_max, spec.v_max,
                             spec.radius, convex_halfplanes(spec.boundary))
+        self._hull = self.mpc.model.boundary_normals, self.mpc.model.boundary_offsets
         self.predictor = HumanPredictor.from_config(cfg, spec.dt)
+
+    def _threats(self, ids, obstacles) -> np.ndarray:
+        """Two hypotheses per walker for the MPC's safety score (2H, T + L, 2) [m], both
+        reflected off the walls: the predictor's velocity, and the latest sensed displacement
+        (which sees a turn or a bounce at once, where the predictor's windowed speed lags M
+        steps behind). The static predictor (the ablation) holds every walker still."""
+        steps = self.cfg.horizon + safety.LOOK_AHEAD
+        if not len(ids):
+            return np.zeros((0, steps, 2))
+        starts, vels = [], []
+        for hid in ids:
+            track = self.predictor.track(hid)
+            recent = (track[-1] - track[-2]) / self.spec.dt if len(track) > 1 else np.zeros(2)
+            starts += [track[-1], track[-1]]
+            vels += [self.predictor.velocity(hid), recent]
+        if self.cfg.predictor == "static":
+            vels = [np.zeros(2)] * len(starts)
+        return safety.walker_paths(starts, vels, steps, self.spec.dt, self._hull, obstacles)
 
     def step(self, view: SensedView) -> Command:
         t0 = time.perf_counter()
@@ -67,7 +86,8 @@ class HmpccController(_Controller):
         t2 = time.perf_counter()
         near_n = _nearest_first(view.neighbors, p, cfg.max_neighbors)
         plan = self.mpc.solve(view.state, cell.centroid, cell.mass, view.obstacles, view.circles,
-                              view.neighbors[near_n], means, covs)
+                              view.neighbors[near_n], means, covs,
+                              threats=self._threats(ids, view.obstacles))
         t3 = time.perf_counter()
         if plan.fallback:
             self.log.warning("step %d: fallback (%s)", view.step, plan.status)

@@ -168,11 +168,11 @@ if __name__ == "__main__":
     p.add_argument(
         "--no-escape",
         action="store_true",
-        help="without the unicycle's turning-seed re-solves (to time the rest alone)",
+        help="without the escape re-solves of conflicts (to time the rest alone)",
     )
     a = p.parse_args()
     if a.no_escape:
         import agents.mpc.escape
 
-        agents.mpc.escape.ESCAPE_SLACK = float("inf")
+        agents.mpc.escape.ENABLED = False
     main(a.seeds, a.duration)

@@ -67,7 +67,8 @@ def print_summary(summary: dict, out: Path | None, file=sys.stdout) -> None:
         f"min distance [m]: robot-human {fmt(md['robot_human'])}  robot-obstacle "
         f"{fmt(md['robot_obstacle'])}  robot-robot {fmt(md['robot_robot'])}",
         f"controller step [ms]: p50 {sv['step_ms_p50']:.2f}  p99 {sv['step_ms_p99']:.2f}  "
-        f"max {sv['step_ms_max']:.2f}  fallbacks {sv['fallbacks']}",
+        f"max {sv['step_ms_max']:.2f}  fallbacks {sv['fallbacks']}  "
+        f"escapes {sv.get('escapes', 0)}",
     ]
     if "wall_s" in summary:
         lines.append(f"wall {summary['wall_s']:.1f} s "

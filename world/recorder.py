@@ -89,10 +89,11 @@ class RunRecorder:
             c = commands[rid]
             st = c.stats
             self.step_ms.append(st.solve_ms)
-            r = self.per_robot.setdefault(rid, {"steps": 0, "fallbacks": 0, "solve_ms": [],
-                                                "iterations": 0, "slack": 0.0})
+            r = self.per_robot.setdefault(rid, {"steps": 0, "fallbacks": 0, "escapes": 0,
+                                                "solve_ms": [], "iterations": 0, "slack": 0.0})
             r["steps"] += 1
             r["fallbacks"] += int(st.fallback)
+            r["escapes"] += int("escape" in st.status)  # a safer plan than the first one
             r["solve_ms"].append(st.solve_ms)
             r["iterations"] += st.iterations
             r["slack"] += st.slack
@@ -111,7 +112,7 @@ class RunRecorder:
         fails = [{"step": f.step, "robot": f.robot, "kind": f.kind, "other": f.other}
                  for f in self.safety.failures]
         per_robot = {
-            str(rid): {"steps": r["steps"], "fallbacks": r["fallbacks"],
+            str(rid): {"steps": r["steps"], "fallbacks": r["fallbacks"], "escapes": r["escapes"],
                        "step_ms_p50": _percentile(r["solve_ms"], 50),
                        "step_ms_p99": _percentile(r["solve_ms"], 99),
                        "mean_iterations": r["iterations"] / max(r["steps"], 1),
@@ -137,6 +138,7 @@ class RunRecorder:
                 "step_ms_p99": _percentile(self.step_ms, 99),
                 "step_ms_max": float(max(self.step_ms)) if self.step_ms else 0.0,
                 "fallbacks": sum(r["fallbacks"] for r in self.per_robot.values()),
+                "escapes": sum(r["escapes"] for r in self.per_robot.values()),
                 "missed_commands": self.missed,
                 "per_robot": per_robot,
             },

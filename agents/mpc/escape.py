@@ -1,44 +1,40 @@
-"""Turning seeds: a unicycle pinned by a conflict tries a few cold starts that turn.
+"""Escapes: when a plan is not clear of the walkers, safety ranks first, then cost.
 
-A unicycle at rest cannot see turning in its linearization (heading moves a position only
-through the speed), so when its plan needs slack, i.e. a human or a conflict pins it, the SQP
-is started again from a few turning seeds (left or right at full rate, creeping forward or
-back) and the plan with the lowest cost wins (coverage + input + the slack's price, on the
-nonlinear rollout). Deterministic; it costs extra solves only in those conflicts.
+The first plan of a step is kept when it is clear (its safety score, `safety.intrusion`, is
+below SCORE_EPS), needs no slack and is not a fallback. Otherwise escape manoeuvres along a few
+directions are rolled out (`safety.escape_inputs`; those breaking a hard row are dropped), the
+SQP is started again from the ESCAPE_SEEDS best of them, and the plan kept is the one with the
+lowest safety score in steps of SCORE_TOL, then the lowest cost (coverage + input + the price
+of the slack on the paper's own chance rows, all on the nonlinear rollout). The best manoeuvre
+itself competes too: when no solve is as safe, the robot flies it (``ok`` False: its inputs
+come from no QP). Every plan chosen here says "escape" in its status (summary.json counts
+them). Deterministic; extra solves happen only in conflicts.
 
-The constants are read at call time (``benchmarks/bench_step.py --no-escape`` sets
-ESCAPE_SLACK to infinity).
+The constants are read at call time (``benchmarks/bench_step.py --no-escape`` sets ENABLED to
+False, to time the rest alone).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import replace
 
 import numpy as np
 
+from agents.mpc import safety
+from agents.mpc.acceptance import clean_inputs
 from agents.mpc.plan import Plan, PreviousPlan
 
-ESCAPE_SLACK = 1e-3  # a unicycle plan needing more slack than this tries the turning seeds
-ESCAPE_SPEED = 0.5  # [m/s] speed of the turning seeds (clipped into the bounds)
-ESCAPE_BUDGET = 300  # ADMM iterations per turning seed
-COST_TIE = 1e-9  # a seed's plan replaces the best only if it is cheaper by more than this
+ENABLED = True  # look for escapes at all
+ESCAPE_SLACK = 1e-3  # [d_M^2] a plan needing more slack than this looks for an escape
+SCORE_EPS = 1e-3  # [m] a plan scoring below this is clear of every walker
+SCORE_TOL = 0.02  # [m] safety scores closer than this rank as equal (then cost decides)
+ESCAPE_SEEDS = 2  # SQP restarts from the best manoeuvres
+ESCAPE_BUDGET = 300  # ADMM iterations per restart
+ESCAPE_THREATS = 3  # walkers (nearest first) whose directions seed the manoeuvres
+THREAT_RANGE = 1.0  # [m] walkers whose path comes this near (beyond the clearance) count
 
 SeedSolve = Callable[[np.ndarray], tuple[Plan | None, PreviousPlan | None]]
-
-
-def wanted(dynamics_name: str, plan: Plan) -> bool:
-    """Whether a first plan calls for the turning seeds."""
-    return (
-        dynamics_name == "unicycle"
-        and not plan.fallback
-        and not float(np.sum(plan.slack)) < ESCAPE_SLACK
-    )
-
-
-def turning_seeds(u_min, u_max, t: int) -> list[np.ndarray]:
-    """The seeds (T, 2): forward then back at ESCAPE_SPEED, each turning left then right."""
-    seeds = [(v, w) for v in (ESCAPE_SPEED, -ESCAPE_SPEED) for w in (u_max[1], u_min[1])]
-    return [np.tile([float(np.clip(v, u_min[0], u_max[0])), w], (t, 1)) for v, w in seeds]
 
 
 def plan_cost(plan: Plan, centroid, scale: float, input_weight: float, slack_w) -> float:
@@ -47,37 +43,63 @@ def plan_cost(plan: Plan, centroid, scale: float, input_weight: float, slack_w) 
     return float(cover + input_weight * np.sum(plan.u**2) + np.sum(slack_w * plan.slack))
 
 
-def best_of_seeds(
-    first: Plan,
-    first_prev: PreviousPlan | None,
-    seeds: list[np.ndarray],
-    solve_seed: SeedSolve,
-    cost: Callable[[Plan], float],
-) -> tuple[Plan, PreviousPlan | None]:
-    """The cheapest of ``first`` and the seeds' plans (stopping at one that needs no slack),
-    and its `PreviousPlan`. The plan counts every seed's ADMM iterations; its timings are a
-    copy of the winner's (without "total")."""
-    best, best_cost, best_prev = first, cost(first), first_prev
+def wanted(plan: Plan, score: float) -> bool:
+    """Whether a first plan calls for an escape: not clear, in a conflict, or a fallback."""
+    if not ENABLED:
+        return False
+    return score > SCORE_EPS or plan.fallback or not float(np.sum(plan.slack)) < ESCAPE_SLACK
+
+
+def rank(score: float, cost: float) -> tuple[int, float]:
+    """The lexicographic key of a plan: its safety score's SCORE_TOL step, then its cost."""
+    return int(np.floor(score / SCORE_TOL)), float(cost)
+
+
+def manoeuvres(model, safety_distance: float, x0, threats, feasible: Callable) -> list:
+    """Escape manoeuvres (inputs (T, nu), rollout (T+1, nx)) that meet the hard rows, with
+    stopping among them, safest first (then the one ending farthest from the walkers)."""
+    if not len(threats):
+        return []
+    near = np.argsort(np.hypot(threats[:, 0, 0] - x0[0], threats[:, 0, 1] - x0[1]))
+    dirs = safety.escape_directions(x0[:2], threats[near[:ESCAPE_THREATS]])
+    inputs = safety.escape_inputs(model.dynamics.name, x0, dirs, model.horizon, model.dt,
+                                  model.u_min, model.u_max, model.v_max)
+    xs, us = model.stopped_rollout(x0)
+    found = [(us, xs)] if feasible(xs) else []
+    for u in inputs:
+        u = clean_inputs(model, x0, u)
+        states = model.dynamics.rollout(x0, u, model.dt)
+        if feasible(states):
+            found.append((u, states))
+    if not found:
+        return []
+    pos = np.stack([s[1:, :2] for _, s in found])
+    score = safety.intrusion(pos, threats, safety.clearance(safety_distance))
+    end = pos[:, -1]
+    room = np.min(np.hypot(end[:, None, 0] - threats[None, :, -1, 0],
+                           end[:, None, 1] - threats[None, :, -1, 1]), axis=1)
+    order = np.lexsort((-room, np.floor(score / SCORE_TOL)))
+    return [found[i] for i in order]
+
+
+def best_escape(first: Plan, first_prev, moves, solve_seed: SeedSolve, key: Callable,
+                empty_prev: Callable) -> tuple[Plan, PreviousPlan | None]:
+    """The safest, then cheapest, of the first plan, the SQP restarted from the best
+    manoeuvres and the best manoeuvre itself; and its `PreviousPlan`."""
+    options = [(key(first), 0, first, first_prev)]
     extra_iter = 0
-    for seed in seeds:
-        cand, cand_prev = solve_seed(seed)
-        if cand is None:
-            continue
-        extra_iter += cand.qp_iterations
-        c = cost(cand)
-        if c < best_cost - COST_TIE:
-            best, best_cost, best_prev = cand, c, cand_prev
-        if float(np.sum(best.slack)) < ESCAPE_SLACK:
-            break  # a plan that needs no slack: the conflict is solved
-    plan = Plan(
-        ok=best.ok,
-        u=best.u,
-        states=best.states,
-        iterations=best.iterations,
-        qp_iterations=first.qp_iterations + extra_iter,
-        status=best.status if best is first else f"{best.status} (turning seed)",
-        fallback=best.fallback,
-        slack=best.slack,
-        timings=dict(best.timings),
-    )
-    return plan, best_prev
+    for i, (u, _) in enumerate(moves[:ESCAPE_SEEDS]):
+        cand, cand_prev = solve_seed(u)
+        if cand is not None and not cand.fallback:
+            extra_iter += cand.qp_iterations
+            options.append((key(cand), 1 + i, cand, cand_prev))
+    if moves:
+        u, states = moves[0]
+        raw = Plan(ok=False, u=u, states=states, iterations=0, qp_iterations=0,
+                   status="escape manoeuvre", fallback=False, slack=first.slack,
+                   timings=dict(first.timings))
+        options.append((key(raw), 1 + ESCAPE_SEEDS, raw, empty_prev(u, states)))
+    _, _, best, best_prev = min(options, key=lambda o: (o[0], o[1]))
+    status = best.status if best is first else f"{best.status} (escape)"
+    return replace(best, status=status, qp_iterations=first.qp_iterations + extra_iter,
+                   timings=dict(best.timings)), best_prev

@@ -31,6 +31,25 @@ def chance_kappa(covs, alpha: float, safety_distance: float) -> np.ndarray:
     return -np.log((2.0 * np.pi) ** 2 * det) - 2.0 * np.log(alpha / (np.pi * safety_distance**2))
 
 
+def true_slack(positions, means, covs, alpha: float, safety_distance: float) -> np.ndarray:
+    """delta^j (T,) [d_M^2] on the paper's own (nonlinear) chance rows: the largest
+    kappa_j - d_M^2(p^j) over the humans at each step, 0 where every row is met.
+
+    positions (T, 2) [m]; means (H, T, 2) [m]; covs (H, T, 2, 2) [m^2].
+    """
+    t = len(positions)
+    if not len(means):
+        return np.zeros(t)
+    s00, s11 = covs[..., 0, 0], covs[..., 1, 1]
+    s01 = 0.5 * (covs[..., 0, 1] + covs[..., 1, 0])
+    det = s00 * s11 - s01 * s01
+    kappa = chance_kappa(covs, alpha, safety_distance)
+    dx = positions[None, :, 0] - means[..., 0]
+    dy = positions[None, :, 1] - means[..., 1]
+    dm2 = (s11 * dx * dx - 2.0 * s01 * dx * dy + s00 * dy * dy) / det
+    return np.where(kappa > KAPPA_MIN, np.maximum(kappa - dm2, 0.0), 0.0).max(axis=0)
+
+
 @dataclass(frozen=True, slots=True)
 class HumanRows:
     """The H humans with rows in one solve, per step and human (T, H).

@@ -12,14 +12,16 @@ class Plan:
     """The result of one ``HmpccMpc.solve``.
 
     ok:             True when the plan comes from this solve's QP (converged, or an iterate at
-                    the iteration limit that meets the hard rows: status "... (accepted)")
+                    the iteration limit that meets the hard rows: status "... (accepted)");
+                    False for a fallback and for an escape manoeuvre flown as it is
     u:              (T, nu) inputs u^0..u^(T-1), within the bounds, always finite
     states:         (T+1, nx) the inputs rolled through the true dynamics; states[0] = x^0
     iterations:     SQP iterations run
     qp_iterations:  OSQP iterations summed over the SQP iterations
     status:         OSQP status of the last QP (and, for a fallback, which one was used)
     fallback:       True when u is the shifted previous plan or the stopped input
-    slack:          (T,) delta^1..delta^T [d_M^2] used by the chance rows (0 for a fallback)
+    slack:          (T,) delta^1..delta^T [d_M^2]: the plan's shortfall on the paper's own
+                    (nonlinear) chance rows, whatever the plan's origin (fallbacks included)
     timings:        [ms] "setup" (per-solve geometry), "linearize" (rows, values, bounds),
                     "update" (osqp.update), "solve" (osqp.solve), "total"
     """

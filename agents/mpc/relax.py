@@ -104,13 +104,14 @@ def relaxed_obstacle_need(need, rows, nx_, ny_, stop, free, g_map, model):
 
 
 def reachable_chance_rhs(chance, x_bar, p0, free, g_of, model) -> np.ndarray:
-    """The chance rows' right-hand sides (T, H), each relaxed to REACH_MARGIN short of the
-    best value the inputs can reach where it is not reachable (g_of(): the map G)."""
+    """The chance rows' right-hand sides (T, H); a row that no input sequence within the
+    bounds can meet is relaxed to REACH_MARGIN short of the best value the inputs reach
+    (g_of(): the map G); every reachable row is kept as it is."""
     rhs = chance.rhs
-    # The iterate itself is a trajectory of the linearized model within the bounds:
-    # a row it meets with REACH_MARGIN to spare is reachable, nothing to check.
+    # The iterate itself is a trajectory of the linearized model within the bounds: a row it
+    # meets is reachable, nothing to check. Only rows no input sequence meets are relaxed.
     here = chance.g_x * (x_bar[1:, 0:1] - p0[0]) + chance.g_y * (x_bar[1:, 1:2] - p0[1])
-    if (chance.active & (here < rhs + REACH_MARGIN)).any():
+    if (chance.active & (here < rhs)).any():
         best = best_reach(chance.g_x, chance.g_y, free, g_of(), model.u_min, model.u_max)
-        return np.minimum(rhs, best - REACH_MARGIN)
+        return np.where(best < rhs, best - REACH_MARGIN, rhs)
     return rhs

@@ -8,25 +8,25 @@ less than ``sqp_tolerance``. ``max_iter`` bounds the ADMM iterations of the whol
 refinement gets what is left (none is started with fewer than MIN_QP_ITERATIONS); only a
 first QP whose iterate at the limit fails the check goes on for another ``max_iter``. Without
 a usable iterate the solve falls back (`agents.mpc.fallback`); a unicycle pinned by a conflict
-tries the turning seeds (`agents.mpc.escape`).
+looks for an escape (`agents.mpc.escape`).
 """
 
 from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import scipy.sparse as sp
 
-from agents.mpc import escape
+from agents.mpc import escape, safety
 from agents.mpc.acceptance import Iterate, take
 from agents.mpc.assemble import Assembly, assemble
 from agents.mpc.constants import ANCHOR, MIN_QP_ITERATIONS
 from agents.mpc.context import SolveContext, build_context
-from agents.mpc.fallback import fallback
-from agents.mpc.humans import slack_used
+from agents.mpc.fallback import fallback, hard_constraints_ok
+from agents.mpc.humans import slack_used, true_slack
 from agents.mpc.layout import build_layout, p_diagonal, qp_values
 from agents.mpc.obstacles import EdgeCache
 from agents.mpc.osqp_adapter import OSQP_DEFAULTS, OsqpAdapter, QpResult
@@ -126,6 +126,7 @@ class HmpccMpc:
         self._ctx_key: tuple | None = None  # the data of the last solve's prepared rows
         self._ctx: SolveContext | None = None
         self._edges = EdgeCache()
+        self._clearance = safety.clearance(config.safety_distance)  # [m] of the safety score
 
     # ------------------------------------------------------------------ public
     @property
@@ -152,6 +153,7 @@ class HmpccMpc:
         neighbors=None,
         human_means=None,
         human_covs=None,
+        threats=None,
     ) -> Plan:
         """Plan T steps from the sensed state.
 
@@ -163,30 +165,70 @@ class HmpccMpc:
         neighbors:    (K, 2) [m] sensed neighbour positions
         human_means:  (H, T, 2) [m] predicted means for j = 1..T
         human_covs:   (H, T, 2, 2) [m^2] predicted covariances for j = 1..T
+        threats:      (K, T + L, 2) [m] walkers' centres at j = 1..T+L for the safety score
+                      (several hypotheses per walker welcome; `safety.walker_paths`); None:
+                      the predicted means, extrapolated
 
         Non-finite data gives a fallback plan (never an exception, never NaN); wrong shapes
-        raise ValueError. A unicycle pinned by a conflict also tries the turning seeds.
+        raise ValueError. A plan that is not clear of the walkers, needs slack or falls back
+        looks for an escape (`agents.mpc.escape`). ``Plan.slack`` is the shortfall on the
+        paper's own chance rows, whatever the plan's origin.
         """
         t_start = self._clock()
         prob = parse_problem(
             self.model, x0, centroid, mass, obstacles, circles, neighbors, human_means, human_covs
         )
         plan, prev = self._solve_once(prob, self._prev)
-        if not escape.wanted(self.dynamics.name, plan):
-            self._prev = prev
-            return plan
-        scale = coverage_scale(self.config, prob.mass)
-        weight, slack_w = self.config.input_weight, self.values.slack_w
-        budget = min(self.budget, escape.ESCAPE_BUDGET)
-        plan, self._prev = escape.best_of_seeds(
-            plan,
-            prev,
-            escape.turning_seeds(self.u_min, self.u_max, self.T),
-            lambda seed: self._solve_once(prob, None, seed, budget),
-            lambda p: escape.plan_cost(p, prob.centroid, scale, weight, slack_w),
-        )
+        if prob.finite:
+            threat = self._threats(prob, threats)
+            score = safety.intrusion(plan.positions, threat, self._clearance)
+            if escape.wanted(plan, score):
+                moves = escape.manoeuvres(self.model, self.config.safety_distance, prob.x0,
+                                          threat, self._feasible(prob))
+                budget = min(self.budget, escape.ESCAPE_BUDGET)
+                plan, prev = escape.best_escape(
+                    plan, prev, moves,
+                    lambda seed: self._solve_once(prob, None, seed, budget),
+                    lambda p: self._rank(p, prob, threat),
+                    lambda u, states: PreviousPlan(u, states, np.zeros(self.T),
+                                                   np.zeros(self.layout.m)),
+                )
+            plan = replace(plan, slack=self._true_slack(plan, prob))
+        self._prev = prev
         plan.timings["total"] = 1e3 * (self._clock() - t_start)
         return plan
+
+    def _threats(self, prob: Problem, threats) -> np.ndarray:
+        """Walkers' centres (K, T + L, 2) whose paths come within reach of a plan."""
+        steps = self.T + safety.LOOK_AHEAD
+        if threats is not None:
+            centres = np.asarray(threats, dtype=float).reshape(-1, steps, 2)
+            centres = centres[np.isfinite(centres).all(axis=(1, 2))]
+        elif len(prob.means):
+            centres = safety.extrapolate(prob.means, safety.LOOK_AHEAD)
+        else:
+            return np.zeros((0, steps, 2))
+        x0 = prob.x0
+        d = np.hypot(centres[..., 0] - x0[0], centres[..., 1] - x0[1]).min(axis=1)
+        return centres[d < self._clearance + escape.THREAT_RANGE]
+
+    def _true_slack(self, plan: Plan, prob: Problem) -> np.ndarray:
+        cfg = self.config
+        return true_slack(plan.positions, prob.means, prob.covs, cfg.alpha, cfg.safety_distance)
+
+    def _rank(self, plan: Plan, prob: Problem, threat) -> tuple:
+        """A plan's key for `escape.best_escape`: safety score, then cost on the paper's rows."""
+        score = safety.intrusion(plan.positions, threat, self._clearance)
+        scale = coverage_scale(self.config, prob.mass)
+        cost = escape.plan_cost(replace(plan, slack=self._true_slack(plan, prob)), prob.centroid,
+                           scale, self.config.input_weight, self.values.slack_w)
+        return escape.rank(score, cost)
+
+    def _feasible(self, prob: Problem):
+        """Whether a rollout (T+1, nx) meets the hard constraints (obstacles, boundary, BVC)."""
+        return lambda states: hard_constraints_ok(
+            self.model, self.config, states, prob.pieces, prob.circles, prob.neighbors
+        )
 
     # ------------------------------------------------------------------ one solve
     def _solve_once(self, prob: Problem, prev: PreviousPlan | None, seed=None, budget=None):

@@ -1,0 +1,158 @@
+"""Safety on the paper's set C: contact-free and intrusion-free rates with Wilson 95 % intervals.
+
+Set C (the `crowd` scenario: the maze, 6 unicycles, 15 s) at 3 / 6 / 9 humans x seeds x
+alpha in {0.1, 0.01} x {hmpcc, baseline}, every run in-process on the same seeds. Prints, per
+cell: contact-free and D_s-intrusion-free rates with their Wilson 95 % intervals, the closest
+robot-human distance (min / median over runs), E, fallbacks, the controller step p50 / p99,
+and a classification of every contact from states.csv:
+
+- toward:  the robot's velocity over the 0.5 s before the contact pointed at the walker
+- stopped: the robot moved less than 5 cm/s (frozen, or cornered)
+- evading: the robot was moving away or aside, and the walker still reached it
+
+    python benchmarks/bench_safety.py --seeds 30 --jobs 2     # the README's table (~25 min)
+    python benchmarks/bench_safety.py --seeds 5 --humans 9    # a quick look
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import logging
+import math
+import statistics
+import sys
+import tempfile
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+CONTACT = 0.35  # [m] robot radius 0.1 + human radius 0.25 (the crowd scenario's)
+INTRUSION = 0.5 - 1e-3  # [m] D_s with the solver's 1 mm tolerance
+WINDOW = 5  # steps of motion looked at before a contact
+
+
+def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """Wilson score 95 % interval of a rate k / n."""
+    if n == 0:
+        return (0.0, 1.0)
+    p = k / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def _tracks(states_csv: Path) -> tuple[dict, dict]:
+    robots: dict[int, dict[int, np.ndarray]] = {}
+    humans: dict[int, dict[int, np.ndarray]] = {}
+    with open(states_csv) as f:
+        for row in csv.DictReader(f):
+            table = robots if row["kind"] == "robot" else humans
+            table.setdefault(int(row["id"]), {})[int(row["step"])] = np.array(
+                [float(row["x"]), float(row["y"])])
+    return robots, humans
+
+
+def classify(states_csv: Path, failures: list[dict], dt: float) -> list[str]:
+    """One label per human contact: toward | stopped | evading (see the module docstring)."""
+    robots, humans = _tracks(states_csv)
+    labels = []
+    for f in failures:
+        if f["kind"] != "human":
+            continue
+        k, r, h = f["step"], robots[f["robot"]], humans[f["other"]]
+        k0 = max(min(r), k - WINDOW)
+        if k0 not in r or k not in r or k not in h:
+            labels.append("evading")
+            continue
+        v = (r[k] - r[k0]) / ((k - k0) * dt) if k > k0 else np.zeros(2)
+        to_walker = h[k0] - r[k0]
+        radial = float(v @ to_walker) / max(float(np.hypot(*to_walker)), 1e-9)
+        if np.hypot(*v) < 0.05:
+            labels.append("stopped")
+        elif radial > 0.1:
+            labels.append("toward")
+        else:
+            labels.append("evading")
+    return labels
+
+
+def one_run(job: tuple) -> dict:
+    humans, seed, alpha, controller = job
+    logging.disable(logging.WARNING)
+    from hmpcc.contract.scenario import load_scenario, resolve, with_overrides
+    from hmpcc_launch.inprocess import run_inprocess
+
+    s = with_overrides(load_scenario("crowd"), seed=seed, humans=humans, controller=controller)
+    s = resolve(_with_alpha(s, alpha) if alpha > 0.0 else s)
+    with tempfile.TemporaryDirectory() as tmp:
+        summary = run_inprocess(s, tmp, progress=False)
+        labels = classify(Path(tmp) / "states.csv", summary["failures"], s.dt)
+    d = summary["min_distances"]["robot_human"]
+    return {"humans": humans, "seed": seed, "alpha": alpha, "controller": controller,
+            "closest": math.inf if d is None else d, "E": summary["final"]["E"],
+            "fallbacks": summary["solver"]["fallbacks"], "labels": labels,
+            "p50": summary["solver"]["step_ms_p50"], "p99": summary["solver"]["step_ms_p99"]}
+
+
+def _with_alpha(s, alpha: float):
+    from dataclasses import replace
+
+    return replace(s, controller=replace(s.controller, alpha=alpha))
+
+
+def report(rows: list[dict]) -> None:
+    print("| humans | alpha | controller | contact-free [95 % CI] | intrusion-free [95 % CI] | "
+          "closest min / median [m] | E | fallbacks | step p50 / p99 [ms] | contacts: toward / "
+          "stopped / evading |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    keys = sorted({(r["humans"], -r["alpha"], r["controller"]) for r in rows})
+    for h, neg_alpha, c in keys:
+        cell = [r for r in rows if (r["humans"], -r["alpha"], r["controller"]) == (h, neg_alpha, c)]
+        n = len(cell)
+        free = sum(r["closest"] >= CONTACT for r in cell)
+        clear = sum(r["closest"] >= INTRUSION for r in cell)
+        lo1, hi1 = wilson(free, n)
+        lo2, hi2 = wilson(clear, n)
+        closest = [r["closest"] for r in cell]
+        labels = [x for r in cell for x in r["labels"]]
+        counts = " / ".join(str(labels.count(x)) for x in ("toward", "stopped", "evading"))
+        p50 = statistics.median(r["p50"] for r in cell)
+        p99 = statistics.median(r["p99"] for r in cell)
+        alpha = f"{-neg_alpha:g}" if c == "hmpcc" else "-"
+        print(f"| {h} | {alpha} | {c} | {free}/{n} [{lo1:.2f}, {hi1:.2f}] | "
+              f"{clear}/{n} [{lo2:.2f}, {hi2:.2f}] | {min(closest):.3f} / "
+              f"{statistics.median(closest):.3f} | {statistics.mean(r['E'] for r in cell):.3f} | "
+              f"{sum(r['fallbacks'] for r in cell)} | {p50:.2f} / {p99:.2f} | {counts} |",
+              flush=True)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, default=30, help="seeds 0..N-1 per cell")
+    ap.add_argument("--humans", type=int, nargs="+", default=[3, 6, 9])
+    ap.add_argument("--alpha", type=float, nargs="+", default=[0.1, 0.01])
+    ap.add_argument("--controllers", nargs="+", default=["hmpcc", "baseline"])
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--detail", action="store_true", help="list the runs with an intrusion")
+    a = ap.parse_args()
+    # the baseline has no risk level: it runs once per seed, shown with alpha "-"
+    jobs = [(h, s, al if c == "hmpcc" else 0.0, c) for h in a.humans for c in a.controllers
+            for al in (a.alpha if c == "hmpcc" else a.alpha[:1]) for s in range(a.seeds)]
+    with ProcessPoolExecutor(a.jobs) as pool:
+        rows = list(pool.map(one_run, jobs))
+    report(rows)
+    if a.detail:
+        for r in rows:
+            if r["closest"] < INTRUSION:
+                print(f"humans {r['humans']} alpha {r['alpha']:g} {r['controller']} seed "
+                      f"{r['seed']}: closest {r['closest']:.3f} m, contacts {r['labels']}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

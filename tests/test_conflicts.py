@@ -1,0 +1,62 @@
+"""The conflict battery: a walker comes at a robot stopped in an awkward place; it must step aside.
+
+Every case x dynamics x alpha in {0.1, 0.01} runs in-process to its end (the cases are in
+`conflict_cases.py`). Each asserts no contact and a closest distance outside D_s: all of these
+cases have an escape within the robot's limits (walkers at 1 m/s, robots up to 1.5 m/s, the
+walker at least 3 m off at the start), so physics never forces an intrusion here. A smaller
+alpha is more conservative, and must never make the robot less safe.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import pytest
+
+from hmpcc.contract.scenario import resolve, scenario_from_dict
+from hmpcc_launch.inprocess import run_inprocess
+
+from .conflict_cases import CASES, scenario_table
+
+CONTACT = 0.1 + 0.25  # [m] robot radius + walker radius
+SAFETY_DISTANCE = 0.5  # [m] D_s of every case
+TOLERANCE = 1e-3  # [m] the solver's tolerance on D_s
+DYNAMICS = ("unicycle", "single_integrator", "double_integrator")
+ALPHAS = (0.1, 0.01)
+
+_results: dict[tuple[str, str, float], float] = {}
+
+
+def closest(case, dynamics: str, alpha: float) -> float:
+    """The run's closest robot-walker distance [m] (memoized: the monotonicity test reuses it)."""
+    key = (case.name, dynamics, alpha)
+    if key not in _results:
+        logging.disable(logging.WARNING)
+        try:
+            s = resolve(scenario_from_dict(scenario_table(case, dynamics, alpha), case.name))
+            summary = run_inprocess(s, None, progress=False)
+        finally:
+            logging.disable(logging.NOTSET)
+        assert summary["success"] or all(f["kind"] == "human" for f in summary["failures"]), \
+            summary["failures"]
+        _results[key] = summary["min_distances"]["robot_human"]
+    return _results[key]
+
+
+@pytest.mark.parametrize("alpha", ALPHAS)
+@pytest.mark.parametrize("dynamics", DYNAMICS)
+@pytest.mark.parametrize("case", CASES, ids=[c.name for c in CASES])
+def test_robot_steps_aside(case, dynamics, alpha):
+    d = closest(case, dynamics, alpha)
+    assert d > CONTACT, f"{case.why}: contact at {d:.3f} m"
+    assert d >= SAFETY_DISTANCE - TOLERANCE, f"{case.why}: inside D_s, {d:.3f} m"
+
+
+@pytest.mark.parametrize("dynamics", DYNAMICS)
+@pytest.mark.parametrize("case", CASES, ids=[c.name for c in CASES])
+def test_a_smaller_alpha_is_never_less_safe(case, dynamics):
+    """Safety classes are monotone in alpha: whatever 0.1 keeps outside D_s, 0.01 keeps too."""
+    loose, strict = closest(case, dynamics, 0.1), closest(case, dynamics, 0.01)
+    if loose >= SAFETY_DISTANCE - TOLERANCE:
+        assert strict >= SAFETY_DISTANCE - TOLERANCE, (loose, strict)
+    assert strict > CONTACT or loose <= CONTACT, (loose, strict)
