@@ -16,13 +16,9 @@ from agents.cell import CellModel
 from agents.mpc import HmpccMpc
 from agents.prediction import HumanPredictor
 from hmpcc.contract.messages import Command, RobotSpec, SensedView, SolverStats
-from hmpcc.contract.scenario import ControllerConfig, EnvironmentConfig
+from hmpcc.contract.scenario import EnvironmentConfig
 from hmpcc.model.dynamics import make_dynamics
 from hmpcc.model.geometry import Environment
-
-
-def controller_config(spec: RobotSpec) -> ControllerConfig:
-    return ControllerConfig(**spec.controller)
 
 
 def _nearest_first(points: np.ndarray, p: np.ndarray, limit: int) -> np.ndarray:
@@ -37,7 +33,7 @@ class _Controller:
     def __init__(self, robot: int, spec: RobotSpec):
         self.robot = robot
         self.spec = spec
-        self.cfg = controller_config(spec)
+        self.cfg = spec.controller
         self.dynamics = make_dynamics(spec.dynamics)
         self.cells = CellModel(spec)
         self.log = logging.getLogger(f"hmpcc.robot.{robot}")
@@ -111,7 +107,7 @@ class BaselineController(_Controller):
 
 def make_controller(robot: int, spec: RobotSpec):
     """The controller named by the map's `controller.kind`."""
-    kind = spec.controller["kind"]
+    kind = spec.controller.kind
     if kind == "hmpcc":
         return HmpccController(robot, spec)
     if kind == "baseline":

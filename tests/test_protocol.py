@@ -9,7 +9,7 @@ import logging
 import math
 import struct
 import threading
-from dataclasses import fields, is_dataclass
+from dataclasses import fields, is_dataclass, replace
 from pathlib import Path
 
 import msgpack
@@ -19,6 +19,7 @@ import zenoh
 
 from hmpcc.contract import protocol as p
 from hmpcc.contract.messages import Command, RobotSpec, SensedView, SolverStats
+from hmpcc.contract.scenario import ControllerConfig
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -58,15 +59,7 @@ def _spec(rng) -> RobotSpec:
         u_min=np.array([-1.0, -2.0]),
         u_max=np.array([1.0, 2.0]),
         v_max=1.5,
-        controller={
-            "kind": "hmpcc",
-            "horizon": 10,
-            "alpha": 0.1,
-            "robot_avoidance": "bvc",
-            "predictor": "constant_velocity",
-            "sqp_tolerance": 1e-3,
-            "flag": True,
-        },
+        controller=ControllerConfig(horizon=12, alpha=0.05, robot_avoidance="none", late_ticks=4),
     )
 
 
@@ -273,14 +266,14 @@ def test_decoded_arrays_are_native_and_writeable():
 
 def test_encoders_accept_numpy_scalars_and_lists():
     spec = dict(MESSAGES)["map"]
-    ctrl = {**spec.controller, "horizon": np.int64(12), "alpha": np.float64(0.2)}
+    ctrl = replace(spec.controller, horizon=np.int64(12), alpha=np.float64(0.2))
     spec2 = RobotSpec(
         **{f.name: getattr(spec, f.name) for f in fields(spec)}
         | {"controller": ctrl, "dt": np.float64(0.1)}
     )
     back = p.decode_robot_spec(p.encode_robot_spec(spec2))
-    assert back.controller["horizon"] == 12 and type(back.controller["horizon"]) is int
-    assert back.controller["alpha"] == 0.2 and back.dt == 0.1
+    assert back.controller.horizon == 12 and type(back.controller.horizon) is int
+    assert back.controller.alpha == 0.2 and back.dt == 0.1
     view = p.decode_sense(
         p.encode_sense(
             SensedView(
@@ -521,7 +514,6 @@ def test_semantic_checks():
         {"radius": -1.0},
         {"density_weights": np.array([0.5, -0.5])},
         {"boundary": np.zeros((2, 2))},
-        {"controller": {"x": [1, 2]}},
     ):
         with pytest.raises(p.ProtocolError):
             p.decode_robot_spec(p.encode_robot_spec(RobotSpec(**_fields(spec) | change)))
@@ -542,6 +534,30 @@ def test_semantic_checks():
                 p.Metrics(step=0, t=0.0, H=0.0, E=0.0, failures=(p.FailureRecord(0, 1, "meteor"),))
             )
         )
+
+
+def test_the_map_controller_is_checked_by_the_scenario_rules():
+    spec = dict(MESSAGES)["map"]
+    m = msgpack.unpackb(p.encode(spec), raw=False)
+    assert list(m["controller"]) == [f.name for f in fields(ControllerConfig)]  # every field
+    for change, reason in (
+        ({"horizon": 0}, "map.controller: invalid"),  # the scenario's rule: horizon >= 1
+        ({"alpha": 1.0}, "map.controller: invalid"),
+        ({"kind": "pid"}, "map.controller: invalid"),
+        ({"x": 1}, "map.controller: invalid"),  # no unknown key
+        ({"horizon": 1.5}, "map.controller: invalid"),
+        ({"alpha": math.nan}, "map.controller: not finite"),
+        ({"x": [1, 2]}, "map.controller: wrong type"),
+    ):
+        bad = {**m, "controller": {**m["controller"], **change}}
+        with pytest.raises(p.ProtocolError) as e:
+            p.decode_robot_spec(msgpack.packb(bad, use_bin_type=True))
+        assert e.value.reason == reason, change
+    missing = {**m, "controller": {k: v for k, v in m["controller"].items() if k != "gain"}}
+    with pytest.raises(p.ProtocolError, match="controller.gain: missing"):  # every field given
+        p.decode_robot_spec(msgpack.packb(missing, use_bin_type=True))
+    back = p.decode_robot_spec(p.encode(spec))
+    assert back.controller == spec.controller and type(back.controller) is ControllerConfig
 
 
 def _fields(obj):

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hmpcc.contract.messages import Failure
 from hmpcc.model.density import Density
 from hmpcc.model.geometry import Environment, limited_voronoi_cells, voronoi_partition
 from hmpcc.model.quadrature import batch_moments, moments
@@ -52,14 +53,6 @@ class CoverageMetrics:
         H = -float(np.sum(spread[full]))
         Hr = -float(np.sum(spread[lim] + self.r**2 * np.maximum(mass[full] - mass[lim], 0.0)))
         return Coverage(H=H, E=float(np.sum(mass[lim])) / self.total_mass, Hr=Hr)
-
-
-@dataclass(frozen=True, slots=True)
-class Failure:
-    step: int
-    robot: int
-    kind: str  # obstacle | human | robot | boundary
-    other: int  # the human's or robot's id, -1 for obstacles and the boundary
 
 
 class SafetyMonitor:

@@ -12,7 +12,7 @@ import numpy as np
 import shapely
 
 from hmpcc.contract.messages import RobotSpec, SensedView
-from hmpcc.contract.scenario import STREAM_HUMANS, STREAM_NOISE, Scenario, rng_for, scenario_to_dict
+from hmpcc.contract.scenario import STREAM_HUMANS, STREAM_NOISE, Scenario, rng_for
 from hmpcc.model.density import Density
 from hmpcc.model.dynamics import make_dynamics
 from hmpcc.model.geometry import Environment
@@ -123,7 +123,7 @@ class Simulation:
             u_min=self.u_min.copy(),
             u_max=self.u_max.copy(),
             v_max=float(s.robots.v_max),
-            controller=scenario_to_dict(s)["controller"],
+            controller=s.controller,
         )
 
     def sense(self, robot: int) -> SensedView:

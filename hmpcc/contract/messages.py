@@ -10,6 +10,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from hmpcc.contract.scenario import ControllerConfig
+
 
 @dataclass(frozen=True, slots=True)
 class SensedView:
@@ -88,5 +90,15 @@ class RobotSpec:
     u_min: np.ndarray  # (nu,)
     u_max: np.ndarray  # (nu,)
     v_max: float  # [m/s]
-    controller: dict  # the scenario's [controller] table, every field resolved
+    controller: ControllerConfig  # the scenario's [controller] table, every field resolved
     realtime: bool = False  # the world ticks on the wall clock (robots then watch for silence)
+
+
+@dataclass(frozen=True, slots=True)
+class Failure:
+    """A contact that began at ``step``: kind obstacle | human | robot | boundary."""
+
+    step: int
+    robot: int
+    kind: str
+    other: int = -1  # the human's or robot's id, -1 for obstacles and the boundary

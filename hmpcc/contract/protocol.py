@@ -38,7 +38,8 @@ from typing import Any
 import msgpack
 import numpy as np
 
-from hmpcc.contract.messages import Command, RobotSpec, SensedView, SolverStats
+from hmpcc.contract.messages import Command, Failure, RobotSpec, SensedView, SolverStats
+from hmpcc.contract.scenario import ScenarioError, controller_from_dict
 
 SCHEMA_VERSION = 2
 
@@ -257,14 +258,7 @@ class WorldState:
     solve_ms: np.ndarray | None = None  # (N,) [ms] each robot's last controller step, NaN: none
 
 
-@dataclass(frozen=True, slots=True)
-class FailureRecord:
-    """A contact that began at ``step``: kind obstacle | human | robot | boundary."""
-
-    step: int
-    robot: int
-    kind: str
-    other: int = -1  # the human's or robot's id, -1 for obstacles and the boundary
+FailureRecord = Failure  # the name world/node.py knows
 
 
 @dataclass(frozen=True, slots=True)
@@ -282,7 +276,7 @@ class Metrics:
     min_robot_obstacle: float = math.inf  # [m]
     success: bool = True
     safe: bool = True
-    failures: tuple[FailureRecord, ...] = ()
+    failures: tuple[Failure, ...] = ()
 
 
 @dataclass(frozen=True, slots=True)
@@ -625,7 +619,10 @@ def _spec_fields(spec: RobotSpec) -> dict:
         "u_max": _pack_array(spec.u_max, _F8),
         "v_max": float(spec.v_max),
         "realtime": bool(spec.realtime),
-        "controller": {str(k): _plain(v) for k, v in spec.controller.items()},
+        "controller": {
+            f.name: _plain(getattr(spec.controller, f.name))
+            for f in dataclasses.fields(spec.controller)
+        },
     }
 
 
@@ -648,7 +645,10 @@ def _read_spec(f: _Fields) -> RobotSpec:
         raise f.fail("u_max", "out of range", "need u_min <= u_max, nu >= 1")
     v_max = f.number("v_max", positive=True)
     realtime = f.flag("realtime")
-    controller = f.scalars("controller")
+    try:
+        controller = controller_from_dict(f.scalars("controller"), f.where, complete=True)
+    except ScenarioError as e:
+        raise f.fail("controller", "invalid", str(e)) from None
     f.done()
     return RobotSpec(
         dt=dt,
@@ -840,7 +840,7 @@ def _read_metrics(f: _Fields) -> Metrics:
             0 <= row[0] <= _MAX_INT and 0 <= row[1] <= _MAX_INT and -1 <= row[3] <= _MAX_INT
         ):
             raise f.fail("failures", "wrong type", "rows are [step, robot, kind, other]")
-        failures.append(FailureRecord(*row))
+        failures.append(Failure(*row))
     f.done()
     return Metrics(
         step=step,

@@ -683,6 +683,18 @@ def scenario_from_dict(d: dict, source: str = "<dict>") -> Scenario:
     return s
 
 
+def controller_from_dict(
+    d: dict, source: str = "<dict>", *, complete: bool = False
+) -> ControllerConfig:
+    """A validated `ControllerConfig` from a ``[controller]``-shaped dict, by the rules of the
+    scenario file (the protocol decodes the map's controller with it); ``complete``: every key
+    must be given.  Raises `ScenarioError` naming `source` and the key."""
+    try:
+        return _table(ControllerConfig, _CONTROLLER, required=complete)("controller", d)
+    except _Invalid as e:
+        raise ScenarioError(f"{source}: {e.key}: {e.msg}") from None
+
+
 def _plain(v):
     """Dataclasses to dicts and tuples to lists, recursively, dropping None fields."""
     if is_dataclass(v):
