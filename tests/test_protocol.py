@@ -9,7 +9,7 @@ import logging
 import math
 import struct
 import threading
-from dataclasses import fields, is_dataclass, replace
+from dataclasses import dataclass, fields, is_dataclass, replace
 from pathlib import Path
 
 import msgpack
@@ -18,6 +18,7 @@ import pytest
 import zenoh
 
 from hmpcc.contract import protocol as p
+from hmpcc.contract import wire
 from hmpcc.contract.messages import Command, RobotSpec, SensedView, SolverStats
 from hmpcc.contract.scenario import ControllerConfig
 
@@ -371,7 +372,7 @@ def test_random_msgpack_values_are_rejected():
     for _ in range(2000):
         m = value()
         if isinstance(m, dict):
-            m.update({"v": p.SCHEMA_VERSION, "type": str(rng.choice(list(p._READERS)))})
+            m.update({"v": p.SCHEMA_VERSION, "type": str(rng.choice(list(p.MESSAGE_TYPES)))})
         _all_decoders_reject(msgpack.packb(m, use_bin_type=True))
 
 
@@ -381,9 +382,8 @@ def _mutations(m, path=()):
         here = (*path, name)
         where = "/".join(map(str, here))
         top_level_header = not path and name in ("v", "type")
-        optional = here in (("robot",),) and m.get("type") == "control"
-        if not top_level_header:
-            yield f"missing {where}", _without(m, name), not optional
+        if not top_level_header:  # a nullable field (Control.robot, at) is present as nil
+            yield f"missing {where}", _without(m, name), True
         if isinstance(value, dict) and set(value) == {"dtype", "shape", "data"}:
             yield from _array_mutations(m, name, value, where)
         elif isinstance(value, dict) and name in ("stats", "spec"):
@@ -558,6 +558,56 @@ def test_the_map_controller_is_checked_by_the_scenario_rules():
         p.decode_robot_spec(msgpack.packb(missing, use_bin_type=True))
     back = p.decode_robot_spec(p.encode(spec))
     assert back.controller == spec.controller and type(back.controller) is ControllerConfig
+
+
+def test_every_field_declares_its_wire_kind_and_lives_in_messages():
+    classes = {*p.MESSAGE_TYPES.values(), SolverStats, p.Failure}
+    for cls in classes:
+        assert cls.__module__ == "hmpcc.contract.messages", cls  # one place per message class
+        assert [name for name, _ in wire.schema(cls)] == [f.name for f in fields(cls)]
+    assert p.MESSAGE_TYPES == {msgpack.unpackb(p.encode(m))["type"]: type(m) for _, m in MESSAGES}
+    assert p.FailureRecord is p.Failure  # the former name still works
+
+
+def test_an_undeclared_field_is_refused():
+    @dataclass(frozen=True)
+    class Loose:
+        x: int
+
+    with pytest.raises(TypeError, match="Loose.x declares no wire kind"):
+        wire.schema(Loose)
+
+
+def test_shape_rules_follow_earlier_fields():
+    cmd = dict(MESSAGES)["cmd"]
+    m = msgpack.unpackb(p.encode(cmd), raw=False)
+    # the covariances' second axis must match the means' (T = 10), not just any length
+    short = _fields(cmd) | {"prediction_covs": np.zeros((2, 9, 2, 2))}
+    with pytest.raises(p.ProtocolError) as e:
+        p.decode_command(p.encode(Command(**short)))
+    assert e.value.reason == "cmd.prediction_covs: wrong shape"
+    # a nested message reports its path
+    with pytest.raises(p.ProtocolError) as e:
+        p.decode_command(msgpack.packb({**m, "stats": {**m["stats"], "slack": -1.0}}))
+    assert e.value.reason == "cmd.stats.slack: out of range"
+    with pytest.raises(p.ProtocolError) as e:
+        p.decode_command(msgpack.packb({**m, "stats": [1]}))
+    assert e.value.reason == "cmd.stats: not a map"
+    state = p.WorldState(
+        step=0,
+        t=0.0,
+        robot_ids=[3, 1],
+        robot_states=np.zeros((2, 3)),
+        human_ids=[],
+        humans=[],
+        human_headings=[],
+    )
+    back = p.decode_world_state(p.encode(state))  # solve_ms=None travels as -1 per robot
+    assert back.solve_ms.tolist() == [-1.0, -1.0] and back.humans.shape == (0, 2)
+    with pytest.raises(ValueError, match="WorldState.robot_states: expected an array with 2"):
+        p.encode(replace(state, robot_states=np.zeros(3)))
+    with pytest.raises(ValueError, match="expected SensedView, got Command"):
+        p.encode_sense(cmd)
 
 
 def _fields(obj):

@@ -1,104 +1,236 @@
-"""The data a robot and the world exchange, as plain typed values (no transport here).
+"""Every message of the project, as typed frozen values (docs/design.md §2).
 
-`hmpcc.contract.protocol` turns these into msgpack maps and back; the pure code (sensing,
-controller) only ever sees these dataclasses.  Arrays are float64, one row per agent.
+Why here: all the message classes live in this one module, whoever sends them, so that the
+pure code (sensing, controllers, metrics) and the transport share one definition, and the pure
+code never sees msgpack.  Each field is declared once, with its wire kind from
+`hmpcc.contract.wire` (``neighbors: np.ndarray = floats(("neighbor_ids", 2))``): that one
+declaration is the field's layout on the wire and the rules a decoder checks, so
+`hmpcc.contract.protocol` (key expressions, the msgpack envelope) has no code per message.
+
+Arrays are float64 and ids int64, one row per agent; shapes below use the names of the id
+arrays they follow (K neighbours, H humans, ...).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import math
+from dataclasses import dataclass
 
 import numpy as np
 
-from hmpcc.contract.scenario import ControllerConfig
+from hmpcc.contract.scenario import ControllerConfig, controller_from_dict
+from hmpcc.contract.wire import (
+    arrays,
+    flag,
+    floats,
+    ids,
+    integer,
+    nested,
+    number,
+    numbers,
+    records,
+    table,
+    text,
+)
+
+# kill: the world drops `robot`; leave: a robot exits by itself; crash: a robot kills itself
+# abruptly; stop: the world ends the run
+CONTROL_OPS = ("kill", "leave", "crash", "stop")
+FAILURE_KINDS = ("obstacle", "human", "robot", "boundary")
+
+
+# -- the rules a field's kind does not say (value, fields decoded before it) -> problem --------
+
+
+def _radii_positive(circles: np.ndarray, got: dict):
+    if circles.size and circles[:, 2].min() <= 0.0:
+        return "out of range", "radius <= 0"
+    return None
+
+
+def _non_negative(weights: np.ndarray, got: dict):
+    if weights.min() < 0.0:
+        return "out of range", "need >= 1 weight, all >= 0"
+    return None
+
+
+def _not_below_u_min(u_max: np.ndarray, got: dict):
+    if np.any(got["u_min"] > u_max):
+        return "out of range", "need u_min <= u_max, nu >= 1"
+    return None
+
+
+def _position_or_pose(at: np.ndarray | None, got: dict):
+    if at is not None and len(at) not in (2, 3):
+        return "wrong shape", f"expected [x, y] or [x, y, theta], got {len(at)}"
+    return None
+
+
+def _kill_names_a_robot(robot: int | None, got: dict):
+    if got["op"] == "kill" and robot is None:
+        return "missing", "kill needs a robot id"
+    return None
+
+
+def _controller(d: dict) -> ControllerConfig:
+    """The map's controller table, by the scenario file's rules (every field given)."""
+    return controller_from_dict(d, "the map", complete=True)
+
+
+# -- world -> robot ----------------------------------------------------------------------------
 
 
 @dataclass(frozen=True, slots=True)
 class SensedView:
-    """What robot `robot` senses at `step` (only what lies within its range R).
+    """What robot `robot` senses at `step` (only what lies within its range R)."""
 
-    state:          (nx,) own state [m, m/s, rad]
-    neighbor_ids:   (K,) int
-    neighbors:      (K, 2) [m] positions of robots within R
-    human_ids:      (H,) int
-    humans:         (H, 2) [m] positions of humans within R
-    obstacle_ids:   (P,) int, ids of the convex obstacle pieces within R (stable over the run)
-    obstacles:      tuple of (V_p, 2) [m] arrays, the vertices (CCW) of those convex pieces
-    circles:        (C, 3) [m] rows [cx, cy, radius] of round obstacles within R
+    robot: int = integer()
+    step: int = integer()
+    t: float = number(low=0.0)  # [s]
+    state: np.ndarray = floats((None,), min_rows=1)  # (nx,) own state [m, m/s, rad]
+    neighbor_ids: np.ndarray = ids()  # (K,)
+    neighbors: np.ndarray = floats(("neighbor_ids", 2))  # (K, 2) [m] robots within R
+    human_ids: np.ndarray = ids()  # (H,)
+    humans: np.ndarray = floats(("human_ids", 2))  # (H, 2) [m] humans within R
+    obstacle_ids: np.ndarray = ids()  # (P,) the convex obstacle pieces within R (stable ids)
+    # P arrays (V_p, 2) [m], the vertices (CCW) of those convex pieces
+    obstacles: tuple[np.ndarray, ...] = arrays((None, 2), count="obstacle_ids", min_rows=3)
+    # (C, 3) [m] rows [cx, cy, radius] of round obstacles within R
+    circles: np.ndarray = floats((None, 3), check=_radii_positive)
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class RobotSpec:
+    """What a robot may know before it senses anything (the world's map, docs/design.md §2).
+
+    Built from a resolved scenario by the world; the robot's controller is built from this
+    alone.  Keyword-only, so that the fields can stand in wire order.
     """
 
-    robot: int
-    step: int
-    t: float  # [s]
-    state: np.ndarray
-    neighbor_ids: np.ndarray
-    neighbors: np.ndarray
-    human_ids: np.ndarray
-    humans: np.ndarray
-    obstacle_ids: np.ndarray
-    obstacles: tuple[np.ndarray, ...]
-    circles: np.ndarray
+    dt: float = number(positive=True)  # [s]
+    boundary: np.ndarray = floats((None, 2), min_rows=3)  # (V, 2) [m], CCW
+    density_weights: np.ndarray = floats((None,), min_rows=1, check=_non_negative)  # (K,)
+    density_means: np.ndarray = floats(("density_weights", 2))  # (K, 2) [m]
+    density_covs: np.ndarray = floats(("density_weights", 2, 2))  # (K, 2, 2) [m^2]
+    dynamics: str = text()
+    sensing_range: float = number(positive=True)  # R [m]
+    radius: float = number(positive=True)  # [m]
+    u_min: np.ndarray = floats((None,), min_rows=1)  # (nu,)
+    u_max: np.ndarray = floats(("u_min",), check=_not_below_u_min)  # (nu,)
+    v_max: float = number(positive=True)  # [m/s]
+    # the world ticks on the wall clock (robots then watch for silence)
+    realtime: bool = flag(default=False)
+    # the scenario's [controller] table, every field resolved
+    controller: ControllerConfig = table(_controller)
+
+
+@dataclass(frozen=True, slots=True)
+class JoinRequest:
+    """A robot asks the world for an id. ``at``: (2,) [m] or (3,) [m, m, rad], None = any."""
+
+    at: np.ndarray | None = floats((None,), default=None, nullable=True, check=_position_or_pose)
+    host: str = text(default="")
+
+
+@dataclass(frozen=True, slots=True)
+class JoinReply:
+    """The world's answer: the robot's id, its initial state (nx,), and the map."""
+
+    robot: int = integer()
+    state: np.ndarray = floats((None,), min_rows=1)
+    spec: RobotSpec = nested(RobotSpec)
+
+
+@dataclass(frozen=True, slots=True)
+class ErrorReply:
+    """A query the world refuses (e.g. no free pose), with a reason for humans."""
+
+    error: str = text()
+
+
+# -- robot -> world ----------------------------------------------------------------------------
 
 
 @dataclass(frozen=True, slots=True)
 class SolverStats:
-    status: str = "solved"  # OSQP status of the last solve, or the baseline's "closed_form"
-    iterations: int = 0  # SQP iterations (HMPCC), 0 for the baseline
-    qp_iterations: int = 0  # OSQP iterations summed over the SQP iterations
-    solve_ms: float = 0.0  # [ms] wall time of the whole controller step
-    slack: float = 0.0  # sum of slack used
-    fallback: bool = False  # True when the plan is a fallback (failed solve)
-    timings: dict = field(default_factory=dict)  # [ms] per phase: cell, integrals, ...
+    status: str = text(default="solved")  # OSQP status of the last solve, or "closed_form"
+    iterations: int = integer(default=0)  # SQP iterations (HMPCC), 0 for the baseline
+    qp_iterations: int = integer(default=0)  # OSQP iterations summed over the SQP iterations
+    solve_ms: float = number(low=0.0, default=0.0)  # [ms] wall time of the controller step
+    slack: float = number(low=0.0, default=0.0)  # sum of slack used
+    fallback: bool = flag(default=False)  # True when the plan is a fallback (failed solve)
+    timings: dict = numbers()  # [ms] per phase: cell, integrals, ...
 
 
 @dataclass(frozen=True, slots=True)
 class Command:
-    """A robot's answer to the view of `step`.
+    """A robot's answer to the view of `step`; `u` (nu,) is the input (its meaning follows the
+    dynamics), `plan` (T, 2) [m] the planned positions p^1..p^T (empty for none)."""
 
-    u:                 (nu,) control input (meaning follows the dynamics)
-    plan:              (T, 2) [m] planned positions p^1..p^T (empty for none)
-    prediction_ids:    (H,) int, humans predicted
-    prediction_means:  (H, T, 2) [m]
-    prediction_covs:   (H, T, 2, 2) [m^2]
-    """
+    robot: int = integer()
+    step: int = integer()
+    u: np.ndarray = floats((None,), min_rows=1)
+    plan: np.ndarray = floats((None, 2))
+    prediction_ids: np.ndarray = ids()  # (H,) humans predicted
+    prediction_means: np.ndarray = floats(("prediction_ids", None, 2))  # (H, T, 2) [m]
+    # (H, T, 2, 2) [m^2]
+    prediction_covs: np.ndarray = floats(("prediction_ids", ("prediction_means", 1), 2, 2))
+    stats: SolverStats = nested(SolverStats)
 
-    robot: int
-    step: int
-    u: np.ndarray
-    plan: np.ndarray
-    prediction_ids: np.ndarray
-    prediction_means: np.ndarray
-    prediction_covs: np.ndarray
-    stats: SolverStats
+
+# -- world -> anyone ---------------------------------------------------------------------------
 
 
 @dataclass(frozen=True, slots=True)
-class RobotSpec:
-    """What a robot may know before it senses anything (the world's map, DESIGN §2).
+class WorldState:
+    """Ground truth after step ``step`` (for viewers, recorders, echo)."""
 
-    Built from a resolved scenario by the world; the robot's controller is built from this alone.
-    """
-
-    dt: float  # [s]
-    boundary: np.ndarray  # (V, 2) [m], CCW
-    density_weights: np.ndarray  # (K,)
-    density_means: np.ndarray  # (K, 2) [m]
-    density_covs: np.ndarray  # (K, 2, 2) [m^2]
-    dynamics: str
-    sensing_range: float  # R [m]
-    radius: float  # [m]
-    u_min: np.ndarray  # (nu,)
-    u_max: np.ndarray  # (nu,)
-    v_max: float  # [m/s]
-    controller: ControllerConfig  # the scenario's [controller] table, every field resolved
-    realtime: bool = False  # the world ticks on the wall clock (robots then watch for silence)
+    step: int = integer()
+    t: float = number(low=0.0)  # [s]
+    robot_ids: np.ndarray = ids()  # (N,)
+    robot_states: np.ndarray = floats(("robot_ids", None))  # (N, nx) [m, m/s, rad]
+    human_ids: np.ndarray = ids()  # (H,)
+    humans: np.ndarray = floats(("human_ids", 2))  # (H, 2) [m]
+    human_headings: np.ndarray = floats(("human_ids",))  # (H,) [rad]
+    # (N,) [ms] each robot's last controller step, -1: none yet (None is sent as all -1)
+    solve_ms: np.ndarray | None = floats(("robot_ids",), fill=-1.0, default=None)
 
 
 @dataclass(frozen=True, slots=True)
 class Failure:
-    """A contact that began at ``step``: kind obstacle | human | robot | boundary."""
+    """A contact that began at ``step``: ``kind`` is one of FAILURE_KINDS."""
 
-    step: int
-    robot: int
-    kind: str
-    other: int = -1  # the human's or robot's id, -1 for obstacles and the boundary
+    step: int = integer()
+    robot: int = integer()
+    kind: str = text(FAILURE_KINDS)
+    other: int = integer(low=-1, default=-1)  # the human's or robot's id, -1: obstacle, boundary
+
+
+@dataclass(frozen=True, slots=True)
+class Metrics:
+    """Coverage at ``step`` and safety so far (docs/design.md §7); distances are running
+    minima [m], +inf while there was nothing to measure."""
+
+    step: int = integer()
+    t: float = number(low=0.0)  # [s]
+    H: float = number()
+    E: float = number()
+    Hr: float = number(default=0.0)
+    min_robot_robot: float = number(low=0.0, allow_inf=True, default=math.inf)  # [m]
+    min_robot_human: float = number(low=0.0, allow_inf=True, default=math.inf)  # [m]
+    min_robot_obstacle: float = number(low=0.0, allow_inf=True, default=math.inf)  # [m]
+    success: bool = flag(default=True)
+    safe: bool = flag(default=True)
+    failures: tuple[Failure, ...] = records(Failure)  # rows [step, robot, kind, other]
+
+
+# -- launcher -> world or robot ----------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class Control:
+    """A launcher request: "kill" (world drops ``robot``), "leave" (a robot exits), "crash" (a
+    robot kills itself abruptly, as `kill --hard` across hosts), "stop" (the world ends the run)."""
+
+    op: str = text(CONTROL_OPS)
+    robot: int | None = integer(default=None, nullable=True, check=_kill_names_a_robot)
