@@ -342,9 +342,7 @@ def integer(low: int = 0, *, default=_NO, nullable: bool = False, check: Check |
     return _declare(_Int(low), default, _NO, nullable, check)
 
 
-def number(
-    low: float = -math.inf, *, positive: bool = False, allow_inf: bool = False, default=_NO
-):
+def number(low: float = -math.inf, *, positive: bool = False, allow_inf: bool = False, default=_NO):
     """A finite float >= low (> 0 if positive; +inf too if allow_inf)."""
     return _declare(_Float(low, positive, allow_inf), default, _NO, False, None)
 
