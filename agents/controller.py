@@ -16,14 +16,8 @@ from agents.cell import CellModel
 from agents.mpc import HmpccMpc, safety
 from agents.prediction import HumanPredictor
 from hmpcc.contract.messages import Command, RobotSpec, SensedView, SolverStats
-from hmpcc.contract.scenario import ControllerConfig, controller_from_table
 from hmpcc.model.dynamics import make_dynamics
 from hmpcc.model.geometry import convex_halfplanes
-
-
-def controller_config(spec: RobotSpec) -> ControllerConfig:
-    """The map's controller table, validated (ScenarioError naming the key)."""
-    return controller_from_table(spec.controller, "robot spec")
 
 
 def _nearest_first(points: np.ndarray, p: np.ndarray, limit: int) -> np.ndarray:
@@ -38,7 +32,7 @@ class _Controller:
     def __init__(self, robot: int, spec: RobotSpec):
         self.robot = robot
         self.spec = spec
-        self.cfg = controller_config(spec)
+        self.cfg = spec.controller
         self.dynamics = make_dynamics(spec.dynamics)
         self.cells = CellModel(spec)
         self.log = logging.getLogger(f"hmpcc.robot.{robot}")
@@ -128,7 +122,7 @@ class BaselineController(_Controller):
 
 def make_controller(robot: int, spec: RobotSpec):
     """The controller named by the map's `controller.kind`."""
-    kind = spec.controller["kind"]
+    kind = spec.controller.kind
     if kind == "hmpcc":
         return HmpccController(robot, spec)
     if kind == "baseline":

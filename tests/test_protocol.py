@@ -1,16 +1,15 @@
-"""The contract module: round trips are exact, garbage is always a ProtocolError, keys parse."""
+"""The messages on the wire: round trips are exact, garbage is always a ProtocolError.
+
+Keys and the drop counter: tests/test_protocol_keys.py; the pinned bytes: test_wire_bytes.py.
+"""
 
 from __future__ import annotations
 
-import ast
 import copy
 import json
-import logging
 import math
 import struct
-import threading
-from dataclasses import fields, is_dataclass
-from pathlib import Path
+from dataclasses import dataclass, fields, is_dataclass, replace
 
 import msgpack
 import numpy as np
@@ -18,9 +17,9 @@ import pytest
 import zenoh
 
 from hmpcc.contract import protocol as p
+from hmpcc.contract import wire
 from hmpcc.contract.messages import Command, RobotSpec, SensedView, SolverStats
-
-ROOT = Path(__file__).resolve().parents[1]
+from hmpcc.contract.scenario import ControllerConfig
 
 # values that a lossy float path would change: signed zero, subnormals, extremes, non-dyadics
 TRICKY = np.array(
@@ -58,15 +57,7 @@ def _spec(rng) -> RobotSpec:
         u_min=np.array([-1.0, -2.0]),
         u_max=np.array([1.0, 2.0]),
         v_max=1.5,
-        controller={
-            "kind": "hmpcc",
-            "horizon": 10,
-            "alpha": 0.1,
-            "robot_avoidance": "bvc",
-            "predictor": "constant_velocity",
-            "sqp_tolerance": 1e-3,
-            "flag": True,
-        },
+        controller=ControllerConfig(horizon=12, alpha=0.05, robot_avoidance="none", late_ticks=4),
     )
 
 
@@ -273,14 +264,14 @@ def test_decoded_arrays_are_native_and_writeable():
 
 def test_encoders_accept_numpy_scalars_and_lists():
     spec = dict(MESSAGES)["map"]
-    ctrl = {**spec.controller, "horizon": np.int64(12), "alpha": np.float64(0.2)}
+    ctrl = replace(spec.controller, horizon=np.int64(12), alpha=np.float64(0.2))
     spec2 = RobotSpec(
         **{f.name: getattr(spec, f.name) for f in fields(spec)}
         | {"controller": ctrl, "dt": np.float64(0.1)}
     )
     back = p.decode_robot_spec(p.encode_robot_spec(spec2))
-    assert back.controller["horizon"] == 12 and type(back.controller["horizon"]) is int
-    assert back.controller["alpha"] == 0.2 and back.dt == 0.1
+    assert back.controller.horizon == 12 and type(back.controller.horizon) is int
+    assert back.controller.alpha == 0.2 and back.dt == 0.1
     view = p.decode_sense(
         p.encode_sense(
             SensedView(
@@ -378,7 +369,7 @@ def test_random_msgpack_values_are_rejected():
     for _ in range(2000):
         m = value()
         if isinstance(m, dict):
-            m.update({"v": p.SCHEMA_VERSION, "type": str(rng.choice(list(p._READERS)))})
+            m.update({"v": p.SCHEMA_VERSION, "type": str(rng.choice(list(p.MESSAGE_TYPES)))})
         _all_decoders_reject(msgpack.packb(m, use_bin_type=True))
 
 
@@ -388,9 +379,8 @@ def _mutations(m, path=()):
         here = (*path, name)
         where = "/".join(map(str, here))
         top_level_header = not path and name in ("v", "type")
-        optional = here in (("robot",),) and m.get("type") == "control"
-        if not top_level_header:
-            yield f"missing {where}", _without(m, name), not optional
+        if not top_level_header:  # a nullable field (Control.robot, at) is present as nil
+            yield f"missing {where}", _without(m, name), True
         if isinstance(value, dict) and set(value) == {"dtype", "shape", "data"}:
             yield from _array_mutations(m, name, value, where)
         elif isinstance(value, dict) and name in ("stats", "spec"):
@@ -521,7 +511,6 @@ def test_semantic_checks():
         {"radius": -1.0},
         {"density_weights": np.array([0.5, -0.5])},
         {"boundary": np.zeros((2, 2))},
-        {"controller": {"x": [1, 2]}},
     ):
         with pytest.raises(p.ProtocolError):
             p.decode_robot_spec(p.encode_robot_spec(RobotSpec(**_fields(spec) | change)))
@@ -544,6 +533,80 @@ def test_semantic_checks():
         )
 
 
+def test_the_map_controller_is_checked_by_the_scenario_rules():
+    spec = dict(MESSAGES)["map"]
+    m = msgpack.unpackb(p.encode(spec), raw=False)
+    assert list(m["controller"]) == [f.name for f in fields(ControllerConfig)]  # every field
+    for change, reason in (
+        ({"horizon": 0}, "map.controller: invalid"),  # the scenario's rule: horizon >= 1
+        ({"alpha": 1.0}, "map.controller: invalid"),
+        ({"kind": "pid"}, "map.controller: invalid"),
+        ({"x": 1}, "map.controller: invalid"),  # no unknown key
+        ({"horizon": 1.5}, "map.controller: invalid"),
+        ({"alpha": math.nan}, "map.controller: not finite"),
+        ({"x": [1, 2]}, "map.controller: wrong type"),
+    ):
+        bad = {**m, "controller": {**m["controller"], **change}}
+        with pytest.raises(p.ProtocolError) as e:
+            p.decode_robot_spec(msgpack.packb(bad, use_bin_type=True))
+        assert e.value.reason == reason, change
+    missing = {**m, "controller": {k: v for k, v in m["controller"].items() if k != "gain"}}
+    with pytest.raises(p.ProtocolError, match="controller.gain: missing"):  # every field given
+        p.decode_robot_spec(msgpack.packb(missing, use_bin_type=True))
+    back = p.decode_robot_spec(p.encode(spec))
+    assert back.controller == spec.controller and type(back.controller) is ControllerConfig
+
+
+def test_every_field_declares_its_wire_kind_and_lives_in_messages():
+    classes = {*p.MESSAGE_TYPES.values(), SolverStats, p.Failure}
+    for cls in classes:
+        assert cls.__module__ == "hmpcc.contract.messages", cls  # one place per message class
+        assert [name for name, _ in wire.schema(cls)] == [f.name for f in fields(cls)]
+    assert p.MESSAGE_TYPES == {msgpack.unpackb(p.encode(m))["type"]: type(m) for _, m in MESSAGES}
+    assert p.FailureRecord is p.Failure  # the former name still works
+
+
+def test_an_undeclared_field_is_refused():
+    @dataclass(frozen=True)
+    class Loose:
+        x: int
+
+    with pytest.raises(TypeError, match="Loose.x declares no wire kind"):
+        wire.schema(Loose)
+
+
+def test_shape_rules_follow_earlier_fields():
+    cmd = dict(MESSAGES)["cmd"]
+    m = msgpack.unpackb(p.encode(cmd), raw=False)
+    # the covariances' second axis must match the means' (T = 10), not just any length
+    short = _fields(cmd) | {"prediction_covs": np.zeros((2, 9, 2, 2))}
+    with pytest.raises(p.ProtocolError) as e:
+        p.decode_command(p.encode(Command(**short)))
+    assert e.value.reason == "cmd.prediction_covs: wrong shape"
+    # a nested message reports its path
+    with pytest.raises(p.ProtocolError) as e:
+        p.decode_command(msgpack.packb({**m, "stats": {**m["stats"], "slack": -1.0}}))
+    assert e.value.reason == "cmd.stats.slack: out of range"
+    with pytest.raises(p.ProtocolError) as e:
+        p.decode_command(msgpack.packb({**m, "stats": [1]}))
+    assert e.value.reason == "cmd.stats: not a map"
+    state = p.WorldState(
+        step=0,
+        t=0.0,
+        robot_ids=[3, 1],
+        robot_states=np.zeros((2, 3)),
+        human_ids=[],
+        humans=[],
+        human_headings=[],
+    )
+    back = p.decode_world_state(p.encode(state))  # solve_ms=None travels as -1 per robot
+    assert back.solve_ms.tolist() == [-1.0, -1.0] and back.humans.shape == (0, 2)
+    with pytest.raises(ValueError, match="WorldState.robot_states: expected an array with 2"):
+        p.encode(replace(state, robot_states=np.zeros(3)))
+    with pytest.raises(ValueError, match="expected SensedView, got Command"):
+        p.encode_sense(cmd)
+
+
 def _fields(obj):
     return {f.name: getattr(obj, f.name) for f in fields(obj)}
 
@@ -557,79 +620,6 @@ def test_wrong_message_type_for_the_decoder():
     for not_bytes in ("a string", 17, None, 1.5, [1, 2]):
         with pytest.raises(p.ProtocolError, match="payload is not bytes"):
             p.decode_command(not_bytes)
-
-
-# -- keys --------------------------------------------------------------------------------------
-
-
-@pytest.mark.parametrize("run", ["default", "exp-1.a_b", "X"])
-def test_keys_parse_ids_back(run):
-    k = p.keys(run)
-    for rid in (0, 7, 123456):
-        for key, kind in (
-            (k.sense(rid), "sense"),
-            (k.cmd(rid), "cmd"),
-            (k.robot_control(rid), "robot_control"),
-            (k.alive_robot(rid), "alive_robot"),
-        ):
-            assert key.startswith(f"hmpcc/{run}/")
-            assert p.parse_robot_id(key) == rid
-            assert p.parse_robot_id(key, run=run) == rid
-            assert p.parse_robot_id(key, run=run + "x") is None
-            assert p.key_kind(key) == kind
-            zenoh.KeyExpr(key)  # a valid concrete key expression
-    for key, kind in (
-        (k.state, "state"),
-        (k.metrics, "metrics"),
-        (k.map, "map"),
-        (k.join, "join"),
-        (k.world_control, "world_control"),
-        (k.alive_world, "alive_world"),
-    ):
-        assert p.parse_robot_id(key) is None and p.key_kind(key) == kind
-    assert k.sense(3) == f"hmpcc/{run}/robot/3/sense"
-    assert k.alive_robot(3) == f"hmpcc/{run}/alive/robot/3"
-    assert k.world_control == f"hmpcc/{run}/world/control"
-
-
-def test_wildcards_match_what_they_should():
-    k, other = p.keys("a"), p.keys("b")
-    cmd_any, alive_any, everything = (
-        zenoh.KeyExpr(x) for x in (k.cmd_any, k.alive_robot_any, k.all)
-    )
-    assert cmd_any.includes(k.cmd(5)) and cmd_any.includes(k.cmd(0))
-    assert not cmd_any.includes(k.sense(5)) and not cmd_any.includes(other.cmd(5))
-    assert alive_any.includes(k.alive_robot(2)) and not alive_any.includes(k.alive_world)
-    for key in (k.sense(1), k.cmd(1), k.state, k.join, k.alive_world, k.alive_robot(9)):
-        assert everything.includes(key) and not zenoh.KeyExpr(other.all).includes(key)
-    assert p.parse_robot_id(k.cmd_any) is None and p.key_kind(k.cmd_any) is None
-
-
-def test_bad_keys_and_ids():
-    for key in (
-        "hmpcc/default/robot/07/cmd",
-        "hmpcc/default/robot/-1/cmd",
-        "hmpcc/default/robot/x/cmd",
-        "hmpcc/default/robot/1/other",
-        "other/default/robot/1/cmd",
-        "hmpcc/default/robot/1/cmd/extra",
-        "hmpcc/default/robot//cmd",
-        "hmpcc/default/robot/+1/cmd",
-        "hmpcc/default",
-        "hmpcc/default/alive/robot/1/x",
-        "hmpcc/default/robot/99999999999999999999/cmd",
-        "hmpcc/a b/robot/1/cmd",
-        "",
-    ):
-        assert p.parse_robot_id(key) is None, key
-        assert p.key_kind(key) is None, key
-    for run in ("", "a/b", "a*", "a b", "$x", "x" * 65, 3):
-        with pytest.raises(ValueError):
-            p.keys(run)
-    for rid in (-1, True, 1.0, "1", None):
-        with pytest.raises(ValueError):
-            p.keys().sense(rid)
-    assert p.keys().cmd(np.int64(4)) == "hmpcc/default/robot/4/cmd"
 
 
 # -- decode_any --------------------------------------------------------------------------------
@@ -659,54 +649,3 @@ def test_decode_any_checks_the_key():
         "op": "leave",
         "robot": None,
     }
-
-
-# -- DropCounter -------------------------------------------------------------------------------
-
-
-def test_drop_counter_counts_and_logs_once_per_n(caplog):
-    log = logging.getLogger("test.drops")
-    drops = p.DropCounter(log, every=100)
-    err = None
-    try:
-        p.decode_command(b"\xc1")
-    except p.ProtocolError as e:
-        err = e
-    with caplog.at_level(logging.WARNING, logger="test.drops"):
-        for _ in range(250):
-            drops.drop(err, "hmpcc/x/robot/1/cmd")
-        for _ in range(3):
-            drops.drop("late")
-    assert drops.counts == {"not msgpack": 250, "late": 3}
-    assert drops.total == 253
-    messages = [r.getMessage() for r in caplog.records if r.name == "test.drops"]
-    assert sum("not msgpack" in m for m in messages) == 3  # the 1st, 101st and 201st
-    assert sum("late" in m for m in messages) == 1
-    with pytest.raises(ValueError):
-        p.DropCounter(every=0)
-
-
-def test_drop_counter_is_thread_safe():
-    drops = p.DropCounter(logging.getLogger("test.drops.threads"), every=10**9)
-    threads = [
-        threading.Thread(target=lambda: [drops.drop("r") for _ in range(2000)]) for _ in range(4)
-    ]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join()
-    assert drops.counts == {"r": 8000}
-
-
-# -- the import rule ---------------------------------------------------------------------------
-
-
-def _imports(path: Path) -> set[str]:
-    tree = ast.parse(path.read_text(), filename=str(path))
-    names = set()
-    for node in ast.walk(tree):
-        if isinstance(node, ast.Import):
-            names.update(a.name.split(".")[0] for a in node.names)
-        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-            names.add(node.module.split(".")[0])
-    return names
