@@ -92,6 +92,15 @@ def wait_until(predicate, timeout: float, every: float = 0.05) -> bool:
     return predicate()
 
 
+def listening(port: int) -> bool:
+    """Whether something accepts TCP connections on 127.0.0.1:port now."""
+    try:
+        with socket.create_connection(("127.0.0.1", port), timeout=0.5):
+            return True
+    except OSError:
+        return False
+
+
 def kill_all(pids, sig=signal.SIGKILL) -> None:
     for p in pids:
         try:

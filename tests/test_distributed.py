@@ -24,6 +24,7 @@ from .distributed_util import (
     kill_all,
     launch,
     launch_bg,
+    listening,
     robot_pids,
     tcp_sockets,
     wait_for_step,
@@ -212,6 +213,9 @@ def test_garbage_on_the_keys_is_dropped_and_counted_and_changes_nothing(tmp_path
             time.sleep(0.002)
 
     try:
+        # A client whose first connect finds no listener retries only after 1, 3, 7 s, and
+        # may miss the whole run: connect once the world listens (it then waits for robots).
+        assert wait_until(lambda: listening(port), 120), "the world never listened"
         conf = session_config("client", [endpoint(port)], connect_timeout_ms=20000)
         with open_session(conf) as session:
             t = threading.Thread(target=spam, args=(session,))
