@@ -1,4 +1,4 @@
-"""Benchmark: a robot's limited cell and its integrals on typical cells (DESIGN §4).
+"""Benchmark: a robot's limited cell and its integrals on typical cells (docs/design.md §4).
 
 r = 2.5 m (R = 5 m), 0–5 sensed neighbours, the paper's density (2 components, cov 1.75 I) in a
 10 × 10 m square, without and with a wall obstacle cutting the cell.  Prints p50 / p99 [ms] of

@@ -2,7 +2,7 @@ import os
 import sys
 from pathlib import Path
 
-# One thread per process for the numerical libraries (DESIGN §3), before numpy loads.
+# One thread per process for the numerical libraries (docs/design.md §3), before numpy loads.
 for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(var, "1")
 
