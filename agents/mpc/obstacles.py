@@ -12,73 +12,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from agents.mpc.constants import DIRECTION_EPS, DIVISION_FLOOR
-
-
-def convex_halfplanes(polygon) -> tuple[np.ndarray, np.ndarray]:
-    """Inward half-planes ``A p <= b`` of the convex hull of a polygon (V, 2) [m].
-
-    Returns ``A (K, 2)`` with unit rows and ``b (K,)`` [m].
-
-    >>> a, b = convex_halfplanes([[0, 0], [2, 0], [2, 1], [0, 1]])
-    >>> bool(np.all(a @ [1.0, 0.5] <= b)), bool(np.all(a @ [3.0, 0.5] <= b))
-    (True, False)
-    """
-    import shapely
-
-    hull = shapely.convex_hull(shapely.Polygon(np.asarray(polygon, dtype=float)))
-    v = np.asarray(shapely.get_coordinates(shapely.orient_polygons(hull)))[:-1]  # CCW
-    e = np.roll(v, -1, axis=0) - v
-    length = np.hypot(e[:, 0], e[:, 1])
-    keep = length > DIRECTION_EPS
-    n = np.stack([e[keep, 1], -e[keep, 0]], axis=1) / length[keep, None]  # outward normals
-    return n, np.einsum("ij,ij->i", n, v[keep])
-
-
-@dataclass(frozen=True, slots=True)
-class EdgeTable:
-    """Edges of P convex pieces, each padded to V vertices by repeating its last one.
-
-    tab (10, P V) rows: edge start ax, ay; edge vector bx, by; 1/|b|^2 and 1/|b| (0 on the
-    padding's zero-length edges); the outward unit normal nx, ny; its offset n'a; a mask
-    (+inf on padding edges, which are never "nearest" from inside).
-    """
-
-    tab: np.ndarray
-    n_pieces: int
-    n_vertices: int
-
-
-def edge_table(pieces: tuple[np.ndarray, ...]) -> EdgeTable:
-    """The edge table of convex pieces (V_k, 2) [m] (CCW or CW)."""
-    n_p, vm = len(pieces), max(len(v) for v in pieces)
-    v = np.empty((n_p, vm, 2))
-    for k, piece in enumerate(pieces):
-        v[k, : len(piece)] = piece
-        v[k, len(piece) :] = piece[-1]
-    nxt = np.concatenate([v[:, 1:], v[:, :1]], axis=1)
-    area2 = np.sum(v[..., 0] * nxt[..., 1] - nxt[..., 0] * v[..., 1], axis=1)
-    for k in np.flatnonzero(area2 < 0.0):  # clockwise: reverse to CCW (rare)
-        m = len(pieces[k])
-        v[k, :m] = pieces[k][::-1]
-        v[k, m:] = pieces[k][0]
-        nxt[k] = np.concatenate([v[k, 1:], v[k, :1]])
-    tab = np.empty((10, n_p * vm))
-    tab[0:2] = v.reshape(-1, 2).T
-    tab[2:4] = (nxt - v).reshape(-1, 2).T
-    length = np.hypot(tab[2], tab[3])
-    real = length > DIRECTION_EPS
-    il = np.where(real, 1.0 / np.where(real, length, 1.0), 0.0)
-    tab[4], tab[5] = il * il, il
-    tab[6], tab[7] = tab[3] * il, -tab[2] * il
-    tab[8] = tab[6] * tab[0] + tab[7] * tab[1]
-    tab[9] = np.where(real, 0.0, np.inf)
-    return EdgeTable(tab, n_p, vm)
-
-
-def select_edges(edges: EdgeTable, sel: np.ndarray) -> EdgeTable:
-    """The edge table of the pieces ``sel`` (indices) only."""
-    tab, n_p, vm = edges.tab, edges.n_pieces, edges.n_vertices
-    return EdgeTable(tab.reshape(10, n_p, vm)[:, sel].reshape(10, -1), len(sel), vm)
+from hmpcc.model.convex_set import EdgeTable, edge_table, select_edges, support  # noqa: F401
+from hmpcc.model.geometry import convex_halfplanes  # noqa: F401
 
 
 class EdgeCache:
@@ -93,48 +28,6 @@ class EdgeCache:
         if key != self._key:
             self._key, self._val = key, edge_table(pieces)
         return self._val
-
-
-def support(px: np.ndarray, py: np.ndarray, edges: EdgeTable):
-    """Supporting half-planes of convex pieces at points px, py (N,) [m].
-
-    Returns n_x, n_y (N, P) unit normals away from each piece, off (N, P) with n' p >= off on
-    the point's side, and the distance (N, P) [m] (0 inside). Outside a piece the normal points
-    from its nearest point to p; inside (or on it), it is the outward normal of the nearest edge.
-    """
-    n_p, vm = edges.n_pieces, edges.n_vertices
-    ax, ay, bx, by, il2, il, onx, ony, ooff, mask = edges.tab
-    n = len(px)
-    apx = px[:, None] - ax  # (N, E) from each edge's start to p
-    apy = py[:, None] - ay
-    s = apx * bx
-    s += apy * by
-    s *= il2
-    np.maximum(s, 0.0, out=s)
-    np.minimum(s, 1.0, out=s)  # the nearest point's fraction along each edge
-    dx = apx - s * bx  # from each edge's nearest point to p
-    dy = apy - s * by
-    d2 = dx * dx
-    d2 += dy * dy
-    sd = bx * apy
-    sd -= by * apx
-    sd *= il
-    sd += mask  # signed distance to each edge line (+ inside; padding edges +inf)
-    start = np.arange(n)[:, None] * (n_p * vm) + np.arange(n_p) * vm  # (N, P) flat offsets
-    j = start + np.argmin(d2.reshape(n, n_p, vm), axis=2)  # nearest edge (flat index)
-    e = start + np.argmin(sd.reshape(n, n_p, vm), axis=2)  # nearest edge line from inside
-    dist = np.sqrt(d2.ravel()[j])
-    inside = (sd.ravel()[e] >= 0.0) | (dist < DIRECTION_EPS)
-    inv = 1.0 / np.maximum(dist, DIRECTION_EPS)
-    nox = dx.ravel()[j] * inv
-    noy = dy.ravel()[j] * inv
-    off = nox * px[:, None]
-    off += noy * py[:, None]
-    off -= dist  # n' f = n' p - |p - f| at the nearest point f
-    e %= n_p * vm  # the edge's column in the table
-    n_x = np.where(inside, onx[e], nox)
-    n_y = np.where(inside, ony[e], noy)
-    return n_x, n_y, np.where(inside, ooff[e], off), np.where(inside, 0.0, dist)
 
 
 def circle_halfplanes(px, py, circles: np.ndarray, p0: np.ndarray):
