@@ -152,6 +152,22 @@ def golden_messages(controller) -> dict:
         ),
         "control_kill": p.Control("kill", robot=4),
         "control_stop": p.Control("stop"),
+        # fields added later, left out at their defaults (so the cases above kept their bytes)
+        "cmd_dropped": Command(
+            robot=2,
+            step=7,
+            u=np.array([0.5, -0.25]),
+            plan=np.zeros((0, 2)),
+            prediction_ids=np.zeros(0, int),
+            prediction_means=np.zeros((0, 0, 2)),
+            prediction_covs=np.zeros((0, 0, 2, 2)),
+            stats=SolverStats(
+                status="closed_form",
+                dropped={"sense: step too far ahead": 2, "sense.state: wrong shape": 1},
+            ),
+        ),
+        "error_retry": p.ErrorReply("every slot of the scenario is reserved", retry=True),
+        "control_dropped": p.Control("dropped", robot=2),
     }
 
 
@@ -177,3 +193,14 @@ def test_bytes_are_those_recorded(name):
     msg = golden_messages(CONTROLLER)[name]
     assert p.encode(msg) == recorded
     assert p.encode(p.decode(recorded)) == recorded  # decode then encode changes no byte
+
+
+def test_a_field_added_later_is_left_out_at_its_default_and_read_back_when_absent():
+    msgs = golden_messages(CONTROLLER)
+    old = msgs["cmd_baseline"]
+    assert b"dropped" not in p.encode(old) and b"retry" not in p.encode(msgs["error"])
+    assert p.decode(p.encode(old)).stats.dropped == {}
+    assert p.decode(p.encode(msgs["error"])).retry is False
+    new = p.decode(p.encode(msgs["cmd_dropped"]))
+    assert new.stats.dropped == {"sense: step too far ahead": 2, "sense.state: wrong shape": 1}
+    assert p.decode(p.encode(msgs["error_retry"])).retry is True

@@ -19,8 +19,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from hmpcc.contract.scenario import ControllerConfig, ScenarioError, controller_from_table
+from hmpcc.contract.scenario.limits import MAX_COMPONENTS, MAX_VERTICES
 from hmpcc.contract.wire import (
     arrays,
+    counts,
     flag,
     floats,
     ids,
@@ -34,8 +36,10 @@ from hmpcc.contract.wire import (
 )
 
 # kill: the world drops `robot`; leave: a robot exits by itself; crash: a robot kills itself
-# abruptly; stop: the world ends the run
-CONTROL_OPS = ("kill", "leave", "crash", "stop")
+# abruptly; stop: the world ends the run; dropped: the world tells a robot it was dropped (it
+# missed too many steps), which joins again as a new member
+CONTROL_OPS = ("kill", "leave", "crash", "stop", "dropped")
+MAX_INPUTS = 8  # nu, nx of any model are below this
 FAILURE_KINDS = ("obstacle", "human", "robot", "boundary")
 
 
@@ -90,14 +94,15 @@ class SensedView:
     robot: int = integer()
     step: int = integer()
     t: float = number(low=0.0)  # [s]
-    state: np.ndarray = floats((None,), min_rows=1)  # (nx,) own state [m, m/s, rad]
+    state: np.ndarray = floats((None,), min_rows=1, max_rows=MAX_INPUTS)  # (nx,) [m, m/s, rad]
     neighbor_ids: np.ndarray = ids()  # (K,)
     neighbors: np.ndarray = floats(("neighbor_ids", 2))  # (K, 2) [m] robots within R
     human_ids: np.ndarray = ids()  # (H,)
     humans: np.ndarray = floats(("human_ids", 2))  # (H, 2) [m] humans within R
     obstacle_ids: np.ndarray = ids()  # (P,) the convex obstacle pieces within R (stable ids)
     # P arrays (V_p, 2) [m], the vertices (CCW) of those convex pieces
-    obstacles: tuple[np.ndarray, ...] = arrays((None, 2), count="obstacle_ids", min_rows=3)
+    obstacles: tuple[np.ndarray, ...] = arrays((None, 2), count="obstacle_ids", min_rows=3,
+                                               max_rows=MAX_VERTICES)
     # (C, 3) [m] rows [cx, cy, radius] of round obstacles within R
     circles: np.ndarray = floats((None, 3), check=_radii_positive)
 
@@ -111,14 +116,15 @@ class RobotSpec:
     """
 
     dt: float = number(positive=True)  # [s]
-    boundary: np.ndarray = floats((None, 2), min_rows=3)  # (V, 2) [m], CCW
-    density_weights: np.ndarray = floats((None,), min_rows=1, check=_non_negative)  # (K,)
+    boundary: np.ndarray = floats((None, 2), min_rows=3, max_rows=MAX_VERTICES)  # (V, 2) [m]
+    density_weights: np.ndarray = floats((None,), min_rows=1, max_rows=MAX_COMPONENTS,
+                                         check=_non_negative)  # (K,)
     density_means: np.ndarray = floats(("density_weights", 2))  # (K, 2) [m]
     density_covs: np.ndarray = floats(("density_weights", 2, 2))  # (K, 2, 2) [m^2]
     dynamics: str = text()
     sensing_range: float = number(positive=True)  # R [m]
     radius: float = number(positive=True)  # [m]
-    u_min: np.ndarray = floats((None,), min_rows=1)  # (nu,)
+    u_min: np.ndarray = floats((None,), min_rows=1, max_rows=MAX_INPUTS)  # (nu,)
     u_max: np.ndarray = floats(("u_min",), check=_not_below_u_min)  # (nu,)
     v_max: float = number(positive=True)  # [m/s]
     # the world ticks on the wall clock (robots then watch for silence)
@@ -149,6 +155,8 @@ class ErrorReply:
     """A query the world refuses (e.g. no free pose), with a reason for humans."""
 
     error: str = text()
+    # the refusal is for now only (e.g. every slot reserved before step 0): ask again later
+    retry: bool = flag(default=False, omit=True)
 
 
 # -- robot -> world ----------------------------------------------------------------------------
@@ -163,6 +171,9 @@ class SolverStats:
     slack: float = number(low=0.0, default=0.0)  # sum of slack used
     fallback: bool = flag(default=False)  # True when the plan is a fallback (failed solve)
     timings: dict = numbers()  # [ms] per phase: cell, integrals, ...
+    # the robot's dropped messages so far in this membership, by reason (docs/design.md §2);
+    # left out of the message while there are none
+    dropped: dict = counts(omit=True)
 
 
 @dataclass(frozen=True, slots=True)
@@ -172,7 +183,7 @@ class Command:
 
     robot: int = integer()
     step: int = integer()
-    u: np.ndarray = floats((None,), min_rows=1)
+    u: np.ndarray = floats((None,), min_rows=1, max_rows=MAX_INPUTS)
     plan: np.ndarray = floats((None, 2))
     prediction_ids: np.ndarray = ids()  # (H,) humans predicted
     prediction_means: np.ndarray = floats(("prediction_ids", None, 2))  # (H, T, 2) [m]

@@ -17,6 +17,11 @@ the wrong dtype, shape or size, and ids that are negative or repeated.  An array
 is a tuple with one entry per axis: an int (that length), None (any length), the name of an
 earlier field (as many rows as it has) or ``(name, axis)`` (that axis of an earlier field).
 Every rejection is a `ProtocolError` whose ``reason`` names the field: ``"cmd.u: not finite"``.
+
+Growing a message.  A field added to a message after its bytes were fixed is declared with
+``omit=True`` and a default: it is left out of the map while it holds its default, so every
+message that does not use it keeps its bytes, and a map without it (an older sender) decodes to
+the default.
 """
 
 from __future__ import annotations
@@ -33,6 +38,8 @@ I8 = "<i8"
 MAX_INT = 2**63 - 1  # msgpack's int64; larger ints are not ids, steps or counts
 MAX_DIM = 1_000_000  # no array axis is longer (a forged shape never reaches numpy)
 MAX_STR = 4096  # [characters]
+MAX_COUNTS = 64  # entries of a `counts` map (drop reasons: a bounded set)
+MAX_KEY = 200  # [characters] of a `counts` key
 _WIRE = "wire"  # the dataclass field metadata key of a field's kind
 # a check on a decoded value: (value, the fields decoded before it) -> (problem, detail) | None
 Check = Callable[[Any, dict], tuple[str, str] | None]
@@ -72,6 +79,8 @@ class Kind:
 
     nullable = False  # None travels as nil
     check: Check | None = None  # a further rule, run after `decode`
+    omit = False  # left out of the map while it holds its default (``default()``)
+    default: Callable[[], Any] | None = None  # the value of an omitted field
 
     def encode(self, value, owner) -> Any:
         raise NotImplementedError
@@ -170,10 +179,12 @@ def _unpack_array(raw, shape: tuple[int | None, ...], dtype: str, fail: Where) -
 class _Floats(Kind):
     """A float64 array; see the module docstring for ``shape``."""
 
-    def __init__(self, shape: tuple, min_rows: int = 0, fill: float | None = None) -> None:
+    def __init__(self, shape: tuple, min_rows: int = 0, fill: float | None = None,
+                 max_rows: int = MAX_DIM) -> None:
         self.shape = shape
         self.fixed = not any(isinstance(d, str | tuple) for d in shape)  # refers to no field
         self.min_rows = min_rows
+        self.max_rows = max_rows
         self.fill = fill  # None is sent as this value, one per row of the first-axis field
 
     def encode(self, value, owner):
@@ -189,9 +200,11 @@ class _Floats(Kind):
     def decode(self, raw, got, fail):
         dims = self.shape if self.fixed else tuple(_length(d, got) for d in self.shape)
         a = _unpack_array(raw, dims, F8, fail)
+        what = "values" if a.ndim == 1 else "rows"
         if len(a) < self.min_rows:
-            what = "values" if a.ndim == 1 else "rows"
             raise fail("wrong shape", f"needs >= {self.min_rows} {what}, got {len(a)}")
+        if len(a) > self.max_rows:
+            raise fail("too long", f"needs <= {self.max_rows} {what}, got {len(a)}")
         return a
 
 
@@ -247,6 +260,25 @@ class _Numbers(Kind):
 
     def decode(self, raw, got, fail):
         return {k: float(v) for k, v in _scalars(raw, fail, (int, float)).items()}
+
+
+class _Counts(Kind):
+    """A map of str -> int >= 0 (e.g. drops by reason): at most MAX_COUNTS entries, keys of at
+    most MAX_KEY characters."""
+
+    def encode(self, value, owner):
+        return {str(k): int(v) for k, v in value.items()}
+
+    def decode(self, raw, got, fail):
+        if isinstance(raw, dict) and len(raw) > MAX_COUNTS:
+            raise fail("too long", f"{len(raw)} entries")
+        counts = _scalars(raw, fail, (int,))
+        for k, v in counts.items():
+            if len(k) > MAX_KEY:
+                raise fail("too long", f"a key of {len(k)} characters")
+            if not 0 <= v <= MAX_INT:
+                raise fail("out of range", f"{k[:40]}: {v}")
+        return dict(counts)
 
 
 def _scalars(raw, fail: Where, types: tuple[type, ...]) -> dict:
@@ -329,17 +361,24 @@ def plain(value):
 _NO = dataclasses.MISSING  # no default: the field must be given
 
 
-def _declare(kind: Kind, default, default_factory, nullable: bool, check: Check | None) -> Any:
+def _declare(kind: Kind, default, default_factory, nullable: bool, check: Check | None,
+             omit: bool = False) -> Any:
     kind.nullable = nullable
     kind.check = check
+    if omit:
+        if default is _NO and default_factory is _NO:
+            raise TypeError("a field left out at its default needs a default")
+        kind.omit = True
+        kind.default = default_factory if default_factory is not _NO else (lambda: default)
     return dataclasses.field(
         default=default, default_factory=default_factory, metadata={_WIRE: kind}
     )
 
 
-def integer(low: int = 0, *, default=_NO, nullable: bool = False, check: Check | None = None):
+def integer(low: int = 0, *, default=_NO, nullable: bool = False, check: Check | None = None,
+            omit: bool = False):
     """An int in [low, 2**63 - 1]."""
-    return _declare(_Int(low), default, _NO, nullable, check)
+    return _declare(_Int(low), default, _NO, nullable, check, omit)
 
 
 def number(low: float = -math.inf, *, positive: bool = False, allow_inf: bool = False, default=_NO):
@@ -352,9 +391,9 @@ def text(choices: tuple[str, ...] | None = None, *, default=_NO):
     return _declare(_Text(choices), default, _NO, False, None)
 
 
-def flag(*, default=_NO):
+def flag(*, default=_NO, omit: bool = False):
     """A bool."""
-    return _declare(_Flag(), default, _NO, False, None)
+    return _declare(_Flag(), default, _NO, False, None, omit)
 
 
 def floats(
@@ -362,13 +401,14 @@ def floats(
     *,
     min_rows: int = 0,
     fill: float | None = None,
+    max_rows: int = MAX_DIM,
     default=_NO,
     nullable: bool = False,
     check: Check | None = None,
 ):
-    """A float64 array of ``shape`` with >= ``min_rows`` rows; with ``fill``, None is sent as
-    an array of that value (one per row of the field named by ``shape[0]``)."""
-    return _declare(_Floats(shape, min_rows, fill), default, _NO, nullable, check)
+    """A float64 array of ``shape`` with ``min_rows`` to ``max_rows`` rows; with ``fill``, None
+    is sent as an array of that value (one per row of the field named by ``shape[0]``)."""
+    return _declare(_Floats(shape, min_rows, fill, max_rows), default, _NO, nullable, check)
 
 
 def ids():
@@ -376,14 +416,20 @@ def ids():
     return _declare(_Ids(), _NO, _NO, False, None)
 
 
-def arrays(shape: tuple, *, count: str, min_rows: int = 0):
+def arrays(shape: tuple, *, count: str, min_rows: int = 0, max_rows: int = MAX_DIM):
     """A tuple of float64 arrays of ``shape``, as many as the field ``count`` has rows."""
-    return _declare(_Arrays(_Floats(shape, min_rows), count), _NO, _NO, False, None)
+    return _declare(_Arrays(_Floats(shape, min_rows, max_rows=max_rows), count), _NO, _NO, False,
+                    None)
 
 
 def numbers():
     """A dict str -> float (default empty)."""
     return _declare(_Numbers(), _NO, dict, False, None)
+
+
+def counts(*, omit: bool = False):
+    """A dict str -> int >= 0 (default empty), e.g. counts by reason."""
+    return _declare(_Counts(), _NO, dict, False, None, omit)
 
 
 def table(parse: Callable[[dict], Any]):
@@ -429,10 +475,18 @@ def to_wire(message) -> dict:
     try:
         for name, kind in schema(type(message)):
             value = getattr(message, name)
+            if kind.omit and _is_default(value, kind.default()):
+                continue
             out[name] = None if value is None and kind.nullable else kind.encode(value, message)
     except ValueError as e:
         raise ValueError(f"{type(message).__name__}.{name}: {e}") from None
     return out
+
+
+def _is_default(value, default) -> bool:
+    if isinstance(value, np.ndarray) or isinstance(default, np.ndarray):
+        return False
+    return type(value) is type(default) and value == default
 
 
 def _decode_field(kind: Kind, raw, got: dict, fail: Where):
@@ -463,11 +517,16 @@ def from_wire(cls: type, m, where: str, header: tuple[str, ...] = ()):
     if not isinstance(m, dict):
         raise ProtocolError(f"{where}: not a map", type(m).__name__)
     got: dict = {}
+    present = 0
     for name, kind, fail in _plan(cls, where):
         if name not in m:
-            raise fail("missing")
+            if not kind.omit:
+                raise fail("missing")
+            got[name] = kind.default()
+            continue
         got[name] = _decode_field(kind, m[name], got, fail)
-    if len(m) != len(got) + len(header):
+        present += 1
+    if len(m) != present + len(header):
         extra = set(m).difference(got, header)
         raise ProtocolError(f"{where}: unknown field", ", ".join(sorted(map(str, extra))))
     return cls(**got)

@@ -140,6 +140,15 @@ class ControllerConfig:
 
 
 @dataclass(frozen=True, slots=True)
+class RuntimeConfig:
+    """How the distributed runtime treats faults (docs/design.md §3)."""
+
+    # lockstep: a robot that misses this many consecutive steps (no command within the step
+    # timeout) is dropped from the run, so one silent member cannot stall it for ever
+    missed_steps: int = setting(3, integer(1))
+
+
+@dataclass(frozen=True, slots=True)
 class Scenario:
     name: str = setting("default", text)
     seed: int = setting(0, integer(0))
@@ -150,6 +159,7 @@ class Scenario:
     robots: RobotsConfig = setting(factory=RobotsConfig)
     humans: HumansConfig = setting(factory=HumansConfig)
     controller: ControllerConfig = setting(factory=ControllerConfig)
+    runtime: RuntimeConfig = setting(factory=RuntimeConfig)
 
     @property
     def steps(self) -> int:

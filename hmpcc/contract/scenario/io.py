@@ -11,6 +11,7 @@ from pathlib import Path
 import tomli_w
 
 from hmpcc.contract.scenario.config import Scenario, ScenarioError
+from hmpcc.contract.scenario.limits import MAX_FILE_BYTES
 from hmpcc.contract.scenario.resolve import plain, resolve
 from hmpcc.contract.scenario.validate import scenario_from_dict
 
@@ -69,19 +70,38 @@ def load_scenario(source: str | os.PathLike) -> Scenario:
         text = _builtin_dir().joinpath(label).read_text(encoding="utf-8")
     else:
         label = os.fspath(source)
-        try:
-            text = Path(label).read_text(encoding="utf-8")
-        except OSError as e:
-            known = ", ".join(builtin_names())
-            raise ScenarioError(
-                f"{label}: cannot read the scenario ({e.strerror}); "
-                f"give a built-in name ({known}) or a path to a TOML file"
-            ) from None
+        text = _read_text(label)
     try:
         d = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise ScenarioError(f"{label}: invalid TOML: {e}") from None
+    except RecursionError:
+        raise ScenarioError(f"{label}: invalid TOML: arrays or tables nested too deeply") from None
     return scenario_from_dict(d, source=label)
+
+
+def _read_text(label: str) -> str:
+    """The text of a scenario file: a regular file of at most MAX_FILE_BYTES, in UTF-8."""
+    path = Path(label)
+    try:
+        if path.exists() and not path.is_file():  # a folder, a FIFO (a read that never ends)
+            raise ScenarioError(f"{label}: not a regular file")
+        size = path.stat().st_size
+        if size > MAX_FILE_BYTES:
+            raise ScenarioError(f"{label}: {size} bytes, more than the stated limit of "
+                                f"{MAX_FILE_BYTES} bytes for a scenario file")
+        data = path.read_bytes()[: MAX_FILE_BYTES + 1]
+    except OSError as e:
+        known = ", ".join(builtin_names())
+        raise ScenarioError(
+            f"{label}: cannot read the scenario ({e.strerror}); "
+            f"give a built-in name ({known}) or a path to a TOML file"
+        ) from None
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise ScenarioError(f"{label}: not UTF-8 text (byte {e.start}: {e.reason}); "
+                            "a scenario file is TOML, which is UTF-8") from None
 
 
 def with_overrides(

@@ -12,6 +12,7 @@ from hmpcc.contract.scenario.config import (
     default_input_bounds,
 )
 from hmpcc.contract.scenario.fields import Invalid, table
+from hmpcc.contract.scenario.limits import check_limits
 from hmpcc.contract.scenario.space import FreeSpace
 from hmpcc.model.dynamics import make_dynamics
 
@@ -51,7 +52,9 @@ def check_starts(key: str, rows, space: FreeSpace) -> None:
 
 
 def check_scenario(s: Scenario) -> None:
-    """Checks that involve more than one field (the single values are checked by the parsers)."""
+    """Checks that involve more than one field (the single values are checked by the parsers),
+    and the stated limits, first (nothing is built from a value beyond its bound)."""
+    check_limits(s)
     if s.duration < s.dt:
         raise Invalid("duration", f"must be at least dt = {s.dt:g} s, got {s.duration:g}")
     env = s.environment
