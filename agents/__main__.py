@@ -1,13 +1,23 @@
 """`python -m agents`: one robot process that joins a live run."""
 
+import signal
+import threading
+
 from hmpcc.startup import apply_startup_env
 
 apply_startup_env()  # before numpy loads
 
 import argparse  # noqa: E402
+import json  # noqa: E402
 import logging  # noqa: E402
 import os  # noqa: E402
 import sys  # noqa: E402
+
+# A signal that comes while the process starts must end it cleanly too: the handlers (installed
+# first thing below) only set this event, which the robot's loop watches (agents.node).
+STOP = threading.Event()
+# reconnect soon after a lost link (a short partition, SIGSTOP), within agents.node.REJOIN_GRACE
+RECONNECT = {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}
 
 
 def main(run_id: str, at, realtime: bool, join_timeout: float, announce: bool, zargs) -> int:
@@ -21,15 +31,21 @@ def main(run_id: str, at, realtime: bool, join_timeout: float, announce: bool, z
             os.dup2(devnull, 1)
 
     try:
-        with open_session(config_from_args(zargs, "client", connect_timeout_ms=10000)) as session:
+        conf = config_from_args(zargs, "client", connect_timeout_ms=10000)
+        conf.insert_json5("connect/retry", json.dumps(RECONNECT))
+        with open_session(conf) as session:
+            if STOP.is_set():
+                return 0
             return run_robot(session, run_id, at=at, realtime=realtime,
-                             join_timeout=join_timeout, announce=say_joined)
+                             join_timeout=join_timeout, announce=say_joined, stop=STOP)
     except (ConnectionError, ValueError) as e:
         print(f"robot: {e}", file=sys.stderr)
         return 1
 
 
 if __name__ == "__main__":
+    for _sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        signal.signal(_sig, lambda signum, frame: STOP.set())
     from hmpcc.transport.zenoh_io import add_zenoh_args
 
     p = argparse.ArgumentParser(prog="python -m agents", description=__doc__)

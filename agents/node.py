@@ -2,11 +2,25 @@
 
 join (query) → map in the reply → liveliness token → for every `sense` sample: controller.step →
 `cmd`.  It subscribes to its own keys only (`robot/<id>/sense`, `robot/<id>/control`) and watches
-the world's liveliness token: when that token goes, the robot stops and exits.
+the world's liveliness token: when that token goes and does not come back within
+`REJOIN_GRACE`, the robot stops and exits.
+
+A view or control that does not fit this robot (another robot's, a state of the wrong size, an
+obstacle that is no convex polygon, a step it answered already or one absurdly far ahead) is
+dropped and counted, never applied and never fatal; so is a view on which the controller raises.
+The counts travel in the commands' stats (`SolverStats.dropped`), so the world's summary.json has
+them.  A robot that was dropped from the run while it still lives — its link was lost (SIGSTOP,
+a short partition: the world's token went and came back) or it missed too many lockstep steps
+(the world says `dropped`) — joins again as a new member (docs/design.md §3).
+
+`RobotNode` is one membership without Zenoh: its handlers of raw payloads (`on_sense`,
+`on_control`) and `answer` are what the callbacks and the loop call, and what
+tests/test_fuzz.py calls directly.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import os
 import signal
@@ -19,11 +33,18 @@ import zenoh
 
 from agents.controller import make_controller
 from hmpcc.contract import protocol as proto
+from hmpcc.contract.messages import Command, RobotSpec, SensedView
+from hmpcc.model.dynamics import make_dynamics
+from hmpcc.model.polygons import is_convex_ring, valid_polygon
 from hmpcc.transport.zenoh_io import get_one, wait_alive
 
 log = logging.getLogger("hmpcc.robot")
 
 SILENT_TICKS = 10  # real time: this many ticks without a view is a fault (the world is gone)
+MAX_STEP_JUMP = 10_000  # a view this many steps past the last answered one is refused
+RESYNC_VIEWS = 2  # consecutive older views, one step apart, that reset the last answered step
+MAX_CONTROLLER_FAILURES = 3  # consecutive views the controller fails on before the robot quits
+REJOIN_GRACE = 2.0  # [s] after losing the world's token, how long to wait for it to come back
 
 
 class LatestView:
@@ -46,6 +67,166 @@ class LatestView:
             return view
 
 
+class StepGate:
+    """Which views a robot answers, by step: each step once, never one far ahead.
+
+    The world's steps only go up, so a view older than the last answered one is stale; but if
+    that last one was a forgery within `MAX_STEP_JUMP`, the world's own views now all look
+    stale: `RESYNC_VIEWS` of them in a row, one step apart, take over (so a forged step can
+    cost a robot a step or two, never the run).
+    """
+
+    def __init__(self):
+        self.last: int | None = None  # the last answered step
+        self._older: list[int] = []  # the run of older views seen since
+
+    def refuse(self, step: int) -> str | None:
+        """None to answer a view of `step`, else why not (a drop reason)."""
+        if self.last is None:
+            return None
+        if step == self.last:
+            return "sense: step already answered"
+        if step > self.last:
+            return "sense: step too far ahead" if step - self.last > MAX_STEP_JUMP else None
+        if self._older and step != self._older[-1] + 1:
+            self._older = []
+        self._older.append(step)
+        if len(self._older) >= RESYNC_VIEWS:
+            return None
+        return "sense: older than the last answered step"
+
+    def answered(self, step: int) -> None:
+        self.last = step
+        self._older = []
+
+
+class ControllerBroken(RuntimeError):
+    """The controller failed on MAX_CONTROLLER_FAILURES views in a row: a fault, not a message."""
+
+
+def _pieces_problem(view: SensedView, known: set[bytes]) -> str | None:
+    """Why the sensed obstacle pieces are not the convex polygons the world sends, if not.
+
+    `known`: the bytes of pieces already found good (a robot sees the same few again and again).
+    """
+    for piece in view.obstacles:
+        key = piece.tobytes()
+        if key in known:
+            continue
+        closed = np.concatenate([piece, piece[:1]])
+        try:
+            valid_polygon(piece, "piece")
+        except ValueError:
+            return "sense.obstacles: not a valid polygon"
+        if not is_convex_ring(closed):
+            return "sense.obstacles: not a convex polygon"
+        if len(known) > 4096:
+            known.clear()
+        known.add(key)
+    return None
+
+
+class RobotNode:
+    """One membership of a robot process in a run: id, controller, channels, counters."""
+
+    def __init__(self, robot: int, spec: RobotSpec):
+        self.robot = robot
+        self.spec = spec
+        self.log = logging.getLogger(f"hmpcc.robot.{robot}")
+        self.nx = make_dynamics(spec.dynamics).nx
+        self.controller = make_controller(robot, spec)
+        self.views = LatestView()
+        self.gate = StepGate()
+        self.drops = proto.DropCounter(self.log)
+        self.leave = threading.Event()  # told to leave, or a signal
+        self.dropped = threading.Event()  # the world dropped this membership
+        self.world_lost = threading.Event()  # the world's token went (latched)
+        self.failures = 0  # consecutive views the controller failed on
+        self._good_pieces: set[bytes] = set()
+        self.last_state: np.ndarray | None = None
+        self.served = 0
+
+    def on_sense(self, key: str, payload) -> None:
+        try:
+            view = proto.decode_sense(payload)
+        except proto.ProtocolError as e:
+            self.drops.drop(e, key)
+            return
+        problem = self._misfit(view)
+        if problem is not None:
+            self.drops.drop(problem, key)
+            return
+        self.views.put(view)
+
+    def _misfit(self, view: SensedView) -> str | None:
+        if view.robot != self.robot:
+            return "sense: robot id differs from its key"
+        if len(view.state) != self.nx:
+            return "sense.state: not the model's state size"
+        return _pieces_problem(view, self._good_pieces)
+
+    def on_control(self, key: str, payload) -> None:
+        try:
+            c = proto.decode_control(payload)
+        except proto.ProtocolError as e:
+            self.drops.drop(e, key)
+            return
+        if c.robot is not None and c.robot != self.robot:
+            self.drops.drop("control: for another robot", key)
+        elif c.op == "leave":
+            self.leave.set()
+            self.views.put(None)
+        elif c.op == "dropped":
+            self.dropped.set()
+            self.views.put(None)
+        elif c.op == "crash":  # `launch.py kill --hard` of a robot on another host
+            os.kill(os.getpid(), signal.SIGKILL)
+        else:
+            self.drops.drop("control: not an op for a robot", key)
+
+    def on_world(self, alive: bool) -> None:
+        if not alive:
+            self.world_lost.set()
+            self.views.put(None)
+
+    def answer(self, view: SensedView) -> bytes | None:
+        """The encoded command for a view, or None when the view is dropped (with the reason)."""
+        reason = self.gate.refuse(view.step)
+        if reason is not None:
+            self.drops.drop(reason)
+            return None
+        try:
+            cmd = self.controller.step(view)
+            payload = proto.encode(self._with_drops(cmd))
+        except Exception as e:  # a view the checks let through but the controller cannot take
+            self.failures += 1
+            if self.drops.drop("sense: the controller failed on this view") == 1:
+                self.log.exception("step %d: the controller failed", view.step)
+            if self.failures >= MAX_CONTROLLER_FAILURES:
+                raise ControllerBroken(f"the controller failed on {self.failures} views in a "
+                                       f"row, the last with {type(e).__name__}: {e}") from e
+            return None
+        self.failures = 0
+        self.gate.answered(view.step)
+        self.last_state = view.state
+        self.served += 1
+        return payload
+
+    def _with_drops(self, cmd: Command) -> Command:
+        counts = self.drops.counts
+        if not counts:
+            return cmd
+        return dataclasses.replace(cmd, stats=dataclasses.replace(cmd.stats, dropped=counts))
+
+    def rejoin_pose(self) -> list[float] | None:
+        """Where this robot is, to ask for when it joins again ([x, y, theta] or [x, y])."""
+        if self.last_state is None:
+            return None
+        x = self.last_state
+        return [float(x[0]), float(x[1]), float(x[2])] if self.nx == 3 else [float(x[0]),
+                                                                                 float(x[1])]
+
+
 def subscriptions(keys: proto.Keys, robot: int) -> dict[str, str]:
     """Every key expression a robot process subscribes to (data and liveliness), by role.
 
@@ -55,73 +236,51 @@ def subscriptions(keys: proto.Keys, robot: int) -> dict[str, str]:
             "alive_world": keys.alive_world}
 
 
-def join(session: zenoh.Session, keys: proto.Keys, at=None, timeout: float = 30.0):
-    """Ask the world for an id; JoinReply, or raises ConnectionError / ValueError."""
+def join(session: zenoh.Session, keys: proto.Keys, at=None, timeout: float = 30.0,
+         stop: threading.Event | None = None):
+    """Ask the world for an id; JoinReply, or raises ConnectionError / ValueError.
+
+    A refusal for now (``retry``: every slot reserved, too many joins pending) is asked again
+    until `timeout` [s] (or until `stop` is set).
+    """
     req = proto.JoinRequest(at=None if at is None else np.asarray(at, float),
                             host=f"{socket.gethostname()}:{os.getpid()}")
     deadline = time.monotonic() + timeout
+    busy = None
     while True:
         payload = get_one(session, keys.join, proto.encode(req), timeout=2.0)
         if payload is not None:
-            reply = proto.decode_join_reply(payload)
-            if isinstance(reply, proto.ErrorReply):
+            try:
+                reply = proto.decode_join_reply(payload)
+            except proto.ProtocolError as e:
+                raise ValueError(f"the world's join reply is not valid: {e}") from None
+            if isinstance(reply, proto.JoinReply):
+                return reply
+            if not reply.retry:
                 raise ValueError(f"the world refused to let this robot join: {reply.error}")
-            return reply
-        if time.monotonic() > deadline:
+            busy = reply.error
+        if time.monotonic() > deadline or (stop is not None and stop.is_set()):
+            if busy is not None:
+                raise ConnectionError(f"the world kept refusing for now: {busy}")
             raise ConnectionError(f"no world answered on {keys.join} within {timeout:.0f} s")
-        time.sleep(0.2)
+        time.sleep(0.2 if busy is None else 0.5)
 
 
-def run_robot(session: zenoh.Session, run_id: str, *, at=None, realtime: bool = False,
-              join_timeout: float = 30.0, announce=None) -> int:
-    """Join the run and serve it until the world goes or we are told to leave; exit code."""
-    keys = proto.keys(run_id)
-    reply = join(session, keys, at, join_timeout)
-    rid, spec = reply.robot, reply.spec
-    realtime = realtime or spec.realtime
-    rlog = logging.getLogger(f"hmpcc.robot.{rid}")
-    controller = make_controller(rid, spec)
-    views = LatestView()
-    leave = threading.Event()
-    world_gone = threading.Event()
-    drops = proto.DropCounter(rlog)
+def _serve(session: zenoh.Session, keys: proto.Keys, node: RobotNode, realtime: bool,
+           stop: threading.Event, announce) -> str:
+    """Serve one membership; why it ended: "stop", "leave", "dropped", "world", "silent"."""
+    rlog, rid = node.log, node.robot
     subs = subscriptions(keys, rid)
 
     def on_sense(sample: zenoh.Sample) -> None:
-        try:
-            view = proto.decode_sense(sample.payload.to_bytes())
-        except proto.ProtocolError as e:
-            drops.drop(e, str(sample.key_expr))
-            return
-        if view.robot != rid:
-            drops.drop("sense: robot id differs from its key", str(sample.key_expr))
-            return
-        views.put(view)
+        node.on_sense(str(sample.key_expr), sample.payload.to_bytes())
 
     def on_control(sample: zenoh.Sample) -> None:
-        try:
-            c = proto.decode_control(sample.payload.to_bytes())
-        except proto.ProtocolError as e:
-            drops.drop(e, str(sample.key_expr))
-            return
-        if c.op == "leave":
-            leave.set()
-            views.put(None)
-        elif c.op == "crash":  # `launch.py kill --hard` of a robot on another host
-            os.kill(os.getpid(), signal.SIGKILL)
+        node.on_control(str(sample.key_expr), sample.payload.to_bytes())
 
     def on_world(sample: zenoh.Sample) -> None:
-        if sample.kind == zenoh.SampleKind.DELETE:
-            world_gone.set()
-        else:
-            world_gone.clear()
+        node.on_world(sample.kind == zenoh.SampleKind.PUT)
 
-    def stop(signum, frame):
-        leave.set()
-
-    signal.signal(signal.SIGINT, stop)
-    signal.signal(signal.SIGTERM, stop)
-    served = 0
     with session.declare_subscriber(subs["sense"], on_sense), \
             session.declare_subscriber(subs["control"], on_control), \
             session.liveliness().declare_subscriber(subs["alive_world"], on_world, history=True), \
@@ -129,29 +288,77 @@ def run_robot(session: zenoh.Session, run_id: str, *, at=None, realtime: bool = 
             session.liveliness().declare_token(keys.alive_robot(rid)):
         if not wait_alive(session, keys.alive_world, timeout=5.0):
             rlog.error("the world is not alive: stopping")
-            return 1
+            return "world"
         if announce is not None:
             announce(rid)
         rlog.info("joined as robot %d", rid)
-        last_step = -1
         last_view_at = time.monotonic()
-        silent_after = SILENT_TICKS * spec.dt
-        while not leave.is_set() and not world_gone.is_set():
-            view = views.take(timeout=0.1)
+        silent_after = SILENT_TICKS * node.spec.dt
+        while True:
+            for why, event in (("stop", stop), ("leave", node.leave), ("dropped", node.dropped),
+                               ("world", node.world_lost)):
+                if event.is_set():
+                    return why
+            view = node.views.take(timeout=0.1)
             if view is None:
                 # silence counts only once the run has started: step 0 waits for the whole team
-                if realtime and last_step >= 0 and time.monotonic() - last_view_at > silent_after:
+                if realtime and node.gate.last is not None \
+                        and time.monotonic() - last_view_at > silent_after:
                     rlog.warning("no view for %.1f s: stopping", silent_after)
-                    break
+                    return "silent"
                 continue
             last_view_at = time.monotonic()
-            if view.step <= last_step:
-                continue  # a repeated or stale view
-            last_step = view.step
-            cmd = controller.step(view)
-            publisher.put(proto.encode(cmd))
-            served += 1
-        if world_gone.is_set():
-            rlog.info("the world's liveliness token is gone (run over or world down): stopping")
-    rlog.info("robot %d leaves after %d commands (%d messages dropped)", rid, served, drops.total)
-    return 0
+            payload = node.answer(view)
+            if payload is not None:
+                publisher.put(payload)
+
+
+def run_robot(session: zenoh.Session, run_id: str, *, at=None, realtime: bool = False,
+              join_timeout: float = 30.0, announce=None, stop: threading.Event | None = None
+              ) -> int:
+    """Join the run and serve it until the world goes or we are told to leave; exit code.
+
+    `stop`: set by the caller's signal handlers; None installs handlers for SIGINT and SIGTERM
+    here.  A membership the world dropped is followed by a new join (a new id), at the pose the
+    robot was at if it is free, else at any free pose.  The first join's refusal raises
+    (ConnectionError, ValueError); a later one ends the process with code 1.
+    """
+    keys = proto.keys(run_id)
+    if stop is None:
+        stop = threading.Event()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda signum, frame: stop.set())
+    first = True
+    while True:
+        try:
+            reply = join(session, keys, at, join_timeout, stop)
+        except (ConnectionError, ValueError) as e:
+            if first:
+                raise
+            if isinstance(e, ValueError) and at is not None:
+                at = None  # the pose it was at is taken: any free pose will do
+                continue
+            log.error("could not join again: %s", e)
+            return 1
+        first = False
+        node = RobotNode(reply.robot, reply.spec)
+        try:
+            why = _serve(session, keys, node, realtime or reply.spec.realtime, stop, announce)
+        except ControllerBroken as e:
+            node.log.error("%s: leaving the run", e)
+            return 1
+        finally:
+            node.log.info("robot %d leaves after %d commands (%d messages dropped)", node.robot,
+                          node.served, node.drops.total)
+        if why in ("stop", "leave"):
+            return 0
+        if why != "dropped":
+            time.sleep(0.2)  # a lost link shows as the token going, then coming back
+            if stop.is_set() or not wait_alive(session, keys.alive_world, timeout=REJOIN_GRACE):
+                node.log.info("the world's liveliness token is gone (run over or world down): "
+                              "stopping")
+                return 0
+        node.log.warning("dropped from the run (%s) while the world lives: joining again",
+                         "it missed steps" if why == "dropped" else "its link was lost")
+        announce = None  # `launch.py add` reads one line: the first join's
+        at = node.rejoin_pose()

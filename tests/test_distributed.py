@@ -230,7 +230,7 @@ def test_garbage_on_the_keys_is_dropped_and_counted_and_changes_nothing(tmp_path
     assert sent[0] > 100
     assert (out / "states.csv").read_bytes() == (tmp_path / "ref" / "states.csv").read_bytes()
     summary = json.loads((out / "summary.json").read_text())
-    assert sum(summary["dropped_messages"].values()) > 0
+    assert sum(summary["dropped_messages"]["world"].values()) > 0
     assert zenoh  # the spammer used a real session
 
 

@@ -1,8 +1,15 @@
 """`python -m world SCENARIO`: the world process of a run (ground truth, sensing, outputs)."""
 
+import signal
+import threading
+
 from hmpcc.startup import apply_startup_env
 
 apply_startup_env()  # before numpy loads
+
+# A signal that comes while the process starts (imports, the session) must end it cleanly too:
+# the handlers (installed first thing below) only set this event, which the world's loop watches.
+STOP = threading.Event()
 
 import argparse  # noqa: E402
 import json  # noqa: E402
@@ -15,7 +22,7 @@ def main(source: str, out: str | None, run_id: str, realtime: bool, record_plans
     from hmpcc.contract.scenario import ScenarioError, load_scenario, resolve
     from hmpcc.progress import Progress
     from hmpcc.transport.zenoh_io import config_from_args, open_session
-    from world.node import WorldNode, install_signal_handlers
+    from world.node import WorldNode
 
     try:
         scenario = resolve(load_scenario(source))
@@ -31,8 +38,8 @@ def main(source: str, out: str | None, run_id: str, realtime: bool, record_plans
         with open_session(config_from_args(zargs, "peer")) as session:
             node = WorldNode(session, scenario, out, run_id, realtime=realtime,
                              record_plans=record_plans, start_timeout=start_timeout,
-                             step_timeout=step_timeout, progress=progress, unbounded=unbounded)
-            install_signal_handlers(node)
+                             step_timeout=step_timeout, progress=progress, unbounded=unbounded,
+                             stop_requested=STOP)
             summary = node.run()
     except (ConnectionError, ValueError) as e:
         print(f"world: {e}", file=sys.stderr)
@@ -46,6 +53,8 @@ def main(source: str, out: str | None, run_id: str, realtime: bool, record_plans
 
 
 if __name__ == "__main__":
+    for _sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        signal.signal(_sig, lambda signum, frame: STOP.set())
     from hmpcc.transport.zenoh_io import add_zenoh_args
 
     p = argparse.ArgumentParser(prog="python -m world", description=__doc__)

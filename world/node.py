@@ -1,9 +1,15 @@
 """The world process over Zenoh: the only module of `world` that opens a Zenoh session.
 
 It drives the same `Simulation` and `RunRecorder` as the in-process loop; this module only turns
-Zenoh samples into calls and back.  Threads: Zenoh callbacks only decode and hand events to the
-main loop through a queue (or, for `join`, reserve an id under a lock); the main loop owns the
-simulation and time (lockstep or real time, DESIGN §3).
+Zenoh samples into calls and back.  Threads: Zenoh callbacks only decode, check what a message
+can be checked against alone, and hand events to the main loop through a queue (or, for `join`,
+reserve an id under a lock); the main loop owns the simulation and time (lockstep or real time,
+docs/design.md §3) and checks what needs the run's state (is this robot in the run, is this the
+current step).  Every message that does not fit is dropped and counted by reason, never applied
+and never fatal (docs/design.md §2, "Validation").
+
+The handlers of raw payloads (`on_cmd`, `on_control`, `on_join`, `on_alive`) are what the Zenoh
+callbacks call; tests call them directly with fuzzed payloads (tests/test_fuzz.py).
 """
 
 from __future__ import annotations
@@ -14,7 +20,6 @@ import queue
 import signal
 import threading
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -23,27 +28,26 @@ import zenoh
 from hmpcc.contract import protocol as proto
 from hmpcc.contract.messages import Command
 from hmpcc.contract.scenario import Scenario
+from hmpcc.contract.scenario.limits import MAX_HORIZON, MAX_HUMANS
+from world.membership import Busy, Membership
 from world.recorder import RunRecorder
 from world.sim import Simulation
 
 log = logging.getLogger("hmpcc.world")
 
-JOIN_TOKEN_TIMEOUT = 15.0  # [s] a reserved id is released if its liveliness token never shows
-
-
-@dataclass(slots=True)
-class _Pending:
-    state: np.ndarray
-    deadline: float  # time.monotonic()
-
 
 class WorldNode:
-    """Serves one run.  `run()` returns the summary (also written to `out`)."""
+    """Serves one run.  `run()` returns the summary (also written to `out`).
+
+    `stop_requested`: an event that ends the run when set (a signal handler installed before
+    the node existed may hold one already).
+    """
 
     def __init__(self, session: zenoh.Session, scenario: Scenario, out: str | Path | None,
                  run_id: str, *, realtime: bool = False, record_plans: bool = False,
                  start_timeout: float = 120.0, step_timeout: float = 60.0,
-                 progress=None, unbounded: bool = False):
+                 progress=None, unbounded: bool = False,
+                 stop_requested: threading.Event | None = None):
         self.session = session
         self.scenario = scenario
         self.keys = proto.keys(run_id)
@@ -53,117 +57,164 @@ class WorldNode:
         self.progress = progress
         self.unbounded = unbounded  # run until stopped (Ctrl-C, `stop`), whatever the duration
         self.sim = Simulation(scenario)
+        self.nu = self.sim.dynamics.nu
         self.spec = dataclasses.replace(self.sim.spec(), realtime=realtime)
         self.spec_bytes = proto.encode(self.spec)
         self.rec = RunRecorder(out, self.sim, record_plans=record_plans)
         self.drops = proto.DropCounter(log)
         self.events: queue.Queue = queue.Queue()
-        self.lock = threading.Lock()  # guards the join bookkeeping below
-        self.started = False
-        self.free_slots = list(range(scenario.robots.count))
-        self.pending: dict[int, _Pending] = {}
+        self.members = Membership(self.sim, self.drops)
+        self.lock = self.members.lock  # guards sim.robots against the join callbacks
         self.last_solve_ms: dict[int, float] = {}
+        self.robot_drops: dict[int, dict] = {}  # each robot's own drops, from its commands
         self.left: list[dict] = []
-        self.stop_requested = threading.Event()
+        self.stop_requested = stop_requested if stop_requested is not None else threading.Event()
         self.late = 0
         self.stopped_for_silence = 0
+        self.misses: dict[int, int] = {}  # lockstep: consecutive missed steps per robot
+        self.latest: dict[int, Command] = {}  # real time: the newest command per robot
 
-    # -- callbacks (Zenoh threads): decode, hand over -----------------------------------------
+    # -- handlers of raw payloads (Zenoh threads): decode, check, hand over -------------------
 
-    def _on_cmd(self, sample: zenoh.Sample) -> None:
-        key = str(sample.key_expr)
+    def on_cmd(self, key: str, payload) -> None:
         try:
-            cmd = proto.decode_command(sample.payload.to_bytes())
+            cmd = proto.decode_command(payload)
         except proto.ProtocolError as e:
             self.drops.drop(e, key)
             return
-        if proto.parse_robot_id(key) != cmd.robot:
-            self.drops.drop("cmd: robot id differs from its key", key)
+        problem = self._misfit(key, cmd)
+        if problem is not None:
+            self.drops.drop(problem, key)
             return
         self.events.put(("cmd", cmd))
 
-    def _on_alive(self, sample: zenoh.Sample) -> None:
-        rid = proto.parse_robot_id(str(sample.key_expr))
-        if rid is None:
-            return
-        self.events.put(("alive" if sample.kind == zenoh.SampleKind.PUT else "dead", rid))
+    def _misfit(self, key: str, cmd: Command) -> str | None:
+        """Why a decoded command cannot be a command of this run (a bounded set of reasons)."""
+        if proto.parse_robot_id(key) != cmd.robot:
+            return "cmd: robot id differs from its key"
+        if len(cmd.u) != self.nu:
+            return "cmd.u: not the model's number of inputs"
+        if len(cmd.plan) > MAX_HORIZON or cmd.prediction_means.shape[1] > MAX_HORIZON:
+            return "cmd: plan or prediction longer than the horizon limit"
+        if len(cmd.prediction_ids) > MAX_HUMANS:
+            return "cmd: more predicted humans than the limit"
+        return None
 
-    def _on_control(self, sample: zenoh.Sample) -> None:
+    def on_control(self, key: str, payload) -> None:
         try:
-            c = proto.decode_control(sample.payload.to_bytes())
+            c = proto.decode_control(payload)
         except proto.ProtocolError as e:
-            self.drops.drop(e, str(sample.key_expr))
+            self.drops.drop(e, key)
             return
         if c.op == "stop":
             self.stop_requested.set()
-        self.events.put(("control", c))
+        elif c.op == "kill":
+            self.events.put(("kill", c.robot))
+        else:
+            self.drops.drop("control: not an op for the world", key)
 
-    def _on_map(self, query: zenoh.Query) -> None:
-        query.reply(self.keys.map, self.spec_bytes)
-
-    def _on_join(self, query: zenoh.Query) -> None:
+    def on_join(self, payload) -> bytes:
+        """The reply to a `world/join` query."""
         try:
-            payload = query.payload.to_bytes() if query.payload is not None else b""
             req = proto.decode_join_request(payload)
         except proto.ProtocolError as e:
             self.drops.drop(e, self.keys.join)
-            query.reply(self.keys.join, proto.encode(proto.ErrorReply(f"bad join request: {e}")))
-            return
+            return proto.encode(proto.ErrorReply(f"bad join request: {e}"))
         try:
-            rid, state = self._reserve(req)
+            rid, state = self.members.reserve(req)
+        except Busy as e:
+            return proto.encode(proto.ErrorReply(str(e), retry=True))
         except ValueError as e:
-            query.reply(self.keys.join, proto.encode(proto.ErrorReply(str(e))))
-            return
-        reply = proto.JoinReply(robot=rid, state=state, spec=self.spec)
-        query.reply(self.keys.join, proto.encode(reply))
-        log.info("join: robot %d (host %s) at %s", rid, req.host or "?", np.round(state, 3))
+            return proto.encode(proto.ErrorReply(str(e)))
+        log.info("join: robot %d (host %.80r) at %s", rid, req.host or "?", np.round(state, 3))
+        return proto.encode(proto.JoinReply(robot=rid, state=state, spec=self.spec))
 
-    def _reserve(self, req: proto.JoinRequest) -> tuple[int, np.ndarray]:
-        with self.lock:
-            now = time.monotonic()
-            for rid, p in list(self.pending.items()):  # release reservations never taken up
-                if now > p.deadline:
-                    del self.pending[rid]
-                    if rid < self.scenario.robots.count and not self.started:
-                        self.free_slots.insert(0, rid)
-            if not self.started and req.at is None and self.free_slots:
-                rid = self.free_slots.pop(0)
-                state = self.sim.slot_state(rid)
-            else:
-                state = self.sim.free_pose(req.at)  # ValueError when blocked
-                rid = self.sim.new_robot_id()
-            self.pending[rid] = _Pending(state, now + JOIN_TOKEN_TIMEOUT)
-            return rid, state
+    def on_alive(self, key: str, alive: bool) -> None:
+        rid = proto.parse_robot_id(key)
+        if rid is None:
+            self.drops.drop("alive: not a robot id", key)
+            return
+        self.events.put(("alive" if alive else "dead", rid))
+
+    # -- the Zenoh callbacks ------------------------------------------------------------------
+
+    def _cmd_sample(self, sample: zenoh.Sample) -> None:
+        self.on_cmd(str(sample.key_expr), sample.payload.to_bytes())
+
+    def _control_sample(self, sample: zenoh.Sample) -> None:
+        self.on_control(str(sample.key_expr), sample.payload.to_bytes())
+
+    def _alive_sample(self, sample: zenoh.Sample) -> None:
+        self.on_alive(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
+
+    def _map_query(self, query: zenoh.Query) -> None:
+        query.reply(self.keys.map, self.spec_bytes)
+
+    def _join_query(self, query: zenoh.Query) -> None:
+        payload = query.payload.to_bytes() if query.payload is not None else b""
+        query.reply(self.keys.join, self.on_join(payload))
 
     # -- main loop ----------------------------------------------------------------------------
+
+    def _take_command(self, cmd: Command, commands: dict[int, Command] | None) -> None:
+        """Keep a command if it answers what the world asked, else drop it with the reason.
+
+        Lockstep: only the current step's, and the first one wins (a copy or a forgery for any
+        other step cannot replace it).  Real time: the newest one that is not ahead of the
+        world (a forged far-future step cannot become a robot's newest for the rest of the run).
+        """
+        r = cmd.robot
+        if r not in self.sim.robots:
+            self.drops.drop("cmd: robot not in the run")
+            return
+        if self.realtime:
+            if cmd.step > self.sim.step:
+                self.drops.drop("cmd: step ahead of the world")
+                return
+            old = self.latest.get(r)
+            if old is not None and cmd.step <= old.step:
+                self.drops.drop("cmd: not newer than the robot's last")
+                return
+            self.latest[r] = cmd
+        else:
+            if commands is None or cmd.step != self.sim.step:
+                self.drops.drop("cmd: not the current step")
+                return
+            if r in commands:
+                self.drops.drop("cmd: a second command for this step")
+                return
+            commands[r] = cmd
+        self.last_solve_ms[r] = cmd.stats.solve_ms
+        if cmd.stats.dropped:
+            self.robot_drops[r] = cmd.stats.dropped
 
     def _handle(self, event, commands: dict[int, Command] | None) -> None:
         kind, value = event
         if kind == "cmd":
-            if value.robot in self.sim.robots:
-                self.last_solve_ms[value.robot] = value.stats.solve_ms
-                if commands is not None:
-                    commands[value.robot] = value
+            self._take_command(value, commands)
         elif kind == "alive":
-            with self.lock:  # join callbacks read sim.robots (free poses) under this lock
-                p = self.pending.pop(value, None)
-                if p is not None and value not in self.sim.robots:
-                    self.sim.add_robot(value, p.state)
+            if not self.members.arrived(value):
+                self._tell_dropped(value)  # a token without a reservation: join again
         elif kind == "dead":
             with self.lock:
-                p = self.pending.pop(value, None)
+                p = self.members.pending.pop(value, None)
                 removed = self.sim.remove_robot(value)
-                if (p is not None or removed) and not self.started \
+                if (p is not None or removed) and not self.members.started \
                         and value < self.scenario.robots.count:
-                    self.free_slots.insert(0, value)  # a slot robot gone before step 0: free again
+                    self.members.free_slot(value)  # a slot robot gone before step 0: free again
                 elif removed:
                     self.left.append({"robot": value, "step": self.sim.step})
-        elif kind == "control" and value.op == "kill" and value.robot is not None:
-            self.session.put(self.keys.robot_control(value.robot),
-                             proto.encode(proto.Control(op="leave", robot=value.robot)))
+        elif kind == "kill" and value is not None:
+            self.session.put(self.keys.robot_control(value),
+                             proto.encode(proto.Control(op="leave", robot=value)))
+
+    def _tell_dropped(self, rid: int) -> None:
+        self.session.put(self.keys.robot_control(rid),
+                         proto.encode(proto.Control(op="dropped", robot=rid)))
 
     def _drain(self, commands=None, timeout: float | None = None) -> None:
         """Handle every queued event; wait up to `timeout` [s] for the first one."""
+        self.members.expire()
         try:
             event = self.events.get(timeout=timeout) if timeout else self.events.get_nowait()
         except queue.Empty:
@@ -178,13 +229,9 @@ class WorldNode:
     def _wait_for_team(self) -> bool:
         """Step 0 waits until every scenario robot is in (False on timeout or stop)."""
         deadline = time.monotonic() + self.start_timeout
-        count = self.scenario.robots.count
         while time.monotonic() < deadline and not self.stop_requested.is_set():
             self._drain(timeout=0.05)
-            slots_in = sum(1 for r in range(count) if r in self.sim.robots)
-            if slots_in == count:
-                with self.lock:
-                    self.started = True
+            if self.members.start_if_complete():
                 return True
         return False
 
@@ -221,47 +268,86 @@ class WorldNode:
                 log.warning("step %d: no command from robots %s in %.0f s", step, waiting,
                             self.step_timeout)
                 self.rec.missed += len(waiting)
+                for r in waiting:
+                    self.misses[r] = self.misses.get(r, 0) + 1
                 break
             self._drain(commands, timeout=0.05)
-            # a command of another step is stale: drop it
-            for r in [r for r, c in commands.items() if c.step != step]:
-                del commands[r]
+        for r in commands:
+            self.misses.pop(r, None)
         return commands
+
+    def _drop_silent(self) -> None:
+        """Lockstep: drop every robot that missed `runtime.missed_steps` steps in a row, and
+        tell it so (it joins again as a new member if it still lives)."""
+        limit = self.scenario.runtime.missed_steps
+        for r in sorted(r for r, n in self.misses.items() if n >= limit):
+            del self.misses[r]
+            with self.lock:
+                removed = self.sim.remove_robot(r)
+            if removed:
+                log.warning("robot %d dropped: it missed %d steps in a row", r, limit)
+                self.left.append({"robot": r, "step": self.sim.step, "how": "missed_steps"})
+                self._tell_dropped(r)
 
     def run(self) -> dict | None:
         """Serve the run to its end; the summary, or None if step 0 never came."""
         k = self.keys
         s = self.session
         with s.liveliness().declare_token(k.alive_world), \
-                s.declare_queryable(k.map, self._on_map), \
-                s.declare_queryable(k.join, self._on_join), \
-                s.declare_subscriber(k.cmd_any, self._on_cmd), \
-                s.declare_subscriber(k.world_control, self._on_control), \
-                s.liveliness().declare_subscriber(k.alive_robot_any, self._on_alive, history=True):
+                s.declare_queryable(k.map, self._map_query), \
+                s.declare_queryable(k.join, self._join_query), \
+                s.declare_subscriber(k.cmd_any, self._cmd_sample), \
+                s.declare_subscriber(k.world_control, self._control_sample), \
+                s.liveliness().declare_subscriber(k.alive_robot_any, self._alive_sample,
+                                                  history=True):
             if not self._wait_for_team():
-                log.error("step 0 never came: %d of %d robots joined within %.0f s",
-                          len(self.sim.robots), self.scenario.robots.count, self.start_timeout)
+                if self.stop_requested.is_set():
+                    log.warning("stopped before step 0")
+                    return self.rec.finish(self._extra(0.0, 0))
+                log.error("step 0 never came within %.0f s: %s", self.start_timeout,
+                          self.members.missing_slots())
                 return None
-            summary = self._loop()
+            try:
+                summary = self._loop()
+            except Exception as e:
+                log.exception("the world failed at step %d", self.sim.step)
+                self.rec.finish({**self._extra(0.0, 0), "error": f"{type(e).__name__}: {e}"},
+                                complete=False)
+                raise
         return summary
+
+    def _extra(self, wall: float, robot_steps: int) -> dict:
+        """The summary keys of the distributed runtime (docs/design.md §8)."""
+        return {
+            "mode": "realtime" if self.realtime else "lockstep",
+            "wall_s": wall,
+            "wall_ms_per_robot_step": 1e3 * wall / max(robot_steps, 1),
+            "robots_left": self.left,
+            "late_commands": self.late,
+            "stopped_for_silence": self.stopped_for_silence,
+            "dropped_messages": {"world": self.drops.counts,
+                                 "robots": {str(r): dict(d)
+                                            for r, d in sorted(self.robot_drops.items())}},
+            "interrupted": self.stop_requested.is_set(),
+        }
 
     def _loop(self) -> dict:
         wall0 = time.perf_counter()
         steps = None if self.unbounded else self.scenario.steps
         row = self.rec.record_state()
         self._publish_state(row)
-        latest: dict[int, Command] = {}
         tick0 = time.monotonic()
         robot_steps = 0
         while (steps is None or self.sim.step < steps) and not self.stop_requested.is_set():
             if self.realtime:
-                commands = self._realtime_inputs(latest, tick0)
+                commands = self._realtime_inputs(tick0)
             else:
                 commands = self._lockstep_step()
             fresh = {r: c for r, c in commands.items() if c.step == self.sim.step}
             self.rec.record_commands(self.sim.step, fresh)
             robot_steps += len(self.sim.robots)
             self.sim.advance({r: c.u for r, c in commands.items() if r in self.sim.robots})
+            self._drop_silent()
             self._drain()  # joins and deaths take effect between steps
             row = self.rec.record_state()
             self._publish_state(row)
@@ -269,24 +355,15 @@ class WorldNode:
                 self.progress(self.sim.step, steps, row)
             if self.realtime:
                 self._publish_views()
-        wall = time.perf_counter() - wall0
-        return self.rec.finish({
-            "mode": "realtime" if self.realtime else "lockstep",
-            "wall_s": wall,
-            "wall_ms_per_robot_step": 1e3 * wall / max(robot_steps, 1),
-            "robots_left": self.left,
-            "late_commands": self.late,
-            "stopped_for_silence": self.stopped_for_silence,
-            "dropped_messages": self.drops.counts,
-            "interrupted": self.stop_requested.is_set(),
-        })
+        return self.rec.finish(self._extra(time.perf_counter() - wall0, robot_steps))
 
-    def _realtime_inputs(self, latest: dict[int, Command], tick0: float) -> dict[int, Command]:
+    def _realtime_inputs(self, tick0: float) -> dict[int, Command]:
         """Real time: sleep to the next tick, then the newest command per robot (DESIGN §3).
 
         A command answering the current step applies now; an older one is kept for at most
         `late_ticks` ticks, after which the robot is stopped (no command: the world's stop input).
         """
+        latest = self.latest
         if self.sim.step == 0 and not latest:
             self._publish_views()
         target = tick0 + (self.sim.step + 1) * self.sim.dt
@@ -294,11 +371,7 @@ class WorldNode:
             left = target - time.monotonic()
             if left <= 0:
                 break
-            pending: dict[int, Command] = {}
-            self._drain(pending, timeout=min(left, 0.02))
-            for r, c in pending.items():
-                if r not in latest or c.step > latest[r].step:
-                    latest[r] = c
+            self._drain(None, timeout=min(left, 0.02))
         step = self.sim.step
         late_ticks = self.scenario.controller.late_ticks
         chosen = {}
@@ -317,10 +390,14 @@ class WorldNode:
         return chosen
 
 
-def install_signal_handlers(node: WorldNode) -> None:
-    """Ctrl-C / SIGTERM end the run cleanly: outputs written, token withdrawn."""
-    def stop(signum, frame):
-        node.stop_requested.set()
+def install_signal_handlers(stop: threading.Event) -> None:
+    """Ctrl-C, SIGTERM and SIGHUP end the run cleanly: outputs written, token withdrawn.
 
-    signal.signal(signal.SIGINT, stop)
-    signal.signal(signal.SIGTERM, stop)
+    Installed first thing by `python -m world`, so a signal that comes while the process still
+    starts (imports, the session) ends it cleanly too.
+    """
+    def on_signal(signum, frame):
+        stop.set()
+
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sig, on_signal)

@@ -2,13 +2,21 @@
 
 Floats are written with repr so files read back bit-identical, and the same run always writes
 the same bytes (states.csv is the reproducibility contract between in-process and distributed).
+
+Crash safety (docs/design.md §8): each step's rows of a CSV go to the operating system in one
+write, unbuffered, as the step is recorded; so a world that is killed leaves files that end on a
+whole step (or, rarely, inside the last one, which `launch.py run` then cuts off), and
+metrics.csv is never more than one step behind states.csv.  summary.json says ``"complete":
+true`` when the world wrote it at the end of the run.
 """
 
 from __future__ import annotations
 
 import csv
+import io
 import json
 import math
+import os
 from pathlib import Path
 
 import numpy as np
@@ -21,6 +29,29 @@ from world.sim import Simulation
 
 def _percentile(values, q):
     return float(np.percentile(values, q)) if len(values) else 0.0
+
+
+class StepWriter:
+    """A CSV file written one step at a time: `writerows` sends all the rows of a step to the
+    operating system in one unbuffered write (lines end with \\n, as csv.writer writes them)."""
+
+    def __init__(self, path: Path, header: list[str]):
+        self._f = open(path, "wb", buffering=0)
+        self.writerows([header])
+
+    def writerows(self, rows) -> None:
+        text = io.StringIO()
+        csv.writer(text, lineterminator="\n").writerows(rows)
+        data = text.getvalue().encode()
+        view = memoryview(data)
+        while view:  # a write to a regular file is whole unless a signal cuts it short
+            view = view[os.write(self._f.fileno(), view):]
+
+    def writerow(self, row) -> None:
+        self.writerows([row])
+
+    def close(self) -> None:
+        self._f.close()
 
 
 class RunRecorder:
@@ -53,10 +84,8 @@ class RunRecorder:
                                         "syy"])
 
     def _open(self, name, header):
-        f = open(self.out / name, "w", newline="")
-        self._files.append(f)
-        w = csv.writer(f, lineterminator="\n")
-        w.writerow(header)
+        w = StepWriter(self.out / name, header)
+        self._files.append(w)
         return w
 
     def record_state(self) -> dict:
@@ -71,13 +100,15 @@ class RunRecorder:
         self.last_metrics = row
         if self.out is not None:
             has_heading = sim.scenario.robots.dynamics == "unicycle"
+            rows = []
             for rid, x in zip(ids, states, strict=True):
                 theta = float(x[2]) if has_heading else 0.0
-                self._states.writerow([sim.step, repr(sim.t), "robot", int(rid), repr(float(x[0])),
-                                       repr(float(x[1])), repr(theta)])
+                rows.append([sim.step, repr(sim.t), "robot", int(rid), repr(float(x[0])),
+                             repr(float(x[1])), repr(theta)])
             for hid, hxy, th in zip(sim.crowd.ids, sim.crowd.xy, sim.crowd.heading, strict=True):
-                self._states.writerow([sim.step, repr(sim.t), "human", int(hid),
-                                       repr(float(hxy[0])), repr(float(hxy[1])), repr(float(th))])
+                rows.append([sim.step, repr(sim.t), "human", int(hid),
+                             repr(float(hxy[0])), repr(float(hxy[1])), repr(float(th))])
+            self._states.writerows(rows)  # the states first: metrics never run ahead of them
             self._metrics.writerow([sim.step, repr(sim.t), repr(cov.H), repr(cov.E), repr(cov.Hr),
                                     len(ids)] + [repr(v) if math.isfinite(v) else ""
                                                  for v in dmin.values()])
@@ -98,14 +129,16 @@ class RunRecorder:
             r["iterations"] += st.iterations
             r["slack"] += st.slack
             if self._plans is not None:
-                for j, (x, y) in enumerate(c.plan, start=1):
-                    self._plans.writerow([step, rid, j, repr(float(x)), repr(float(y))])
+                self._plans.writerows([step, rid, j, repr(float(x)), repr(float(y))]
+                                      for j, (x, y) in enumerate(c.plan, start=1))
+                rows = []
                 for h, hid in enumerate(c.prediction_ids):
                     for j in range(c.prediction_means.shape[1]):
                         m, S = c.prediction_means[h, j], c.prediction_covs[h, j]
-                        self._predictions.writerow([step, rid, int(hid), j + 1, repr(float(m[0])),
-                                                    repr(float(m[1])), repr(float(S[0, 0])),
-                                                    repr(float(S[0, 1])), repr(float(S[1, 1]))])
+                        rows.append([step, rid, int(hid), j + 1, repr(float(m[0])),
+                                     repr(float(m[1])), repr(float(S[0, 0])),
+                                     repr(float(S[0, 1])), repr(float(S[1, 1]))])
+                self._predictions.writerows(rows)
 
     def summary(self, extra: dict | None = None) -> dict:
         s = self.sim.scenario
@@ -147,14 +180,26 @@ class RunRecorder:
             summary.update(extra)
         return summary
 
-    def finish(self, extra: dict | None = None) -> dict:
-        """Close the CSV files, write summary.json, return the summary."""
-        summary = self.summary(extra)
+    def finish(self, extra: dict | None = None, complete: bool = True) -> dict:
+        """Close the CSV files, write summary.json, return the summary.
+
+        `complete`: the run got to its end (its duration, a `stop`, or a signal asking it to
+        end: ``interrupted`` says which); False when the world writes what it has after a
+        failure (docs/design.md §8).
+        """
+        summary = {**self.summary(extra), "complete": complete}
         for f in self._files:
             f.close()
         self._files = []
         if self.out is not None:
-            with open(self.out / "summary.json", "w") as f:
-                json.dump(summary, f, indent=2, sort_keys=False)
-                f.write("\n")
+            write_summary(self.out, summary)
         return summary
+
+
+def write_summary(out: Path, summary: dict) -> None:
+    """summary.json in the folder `out`, replaced whole (never a half-written file)."""
+    tmp = Path(out) / "summary.json.tmp"
+    with open(tmp, "w") as f:
+        json.dump(summary, f, indent=2, sort_keys=False)
+        f.write("\n")
+    os.replace(tmp, Path(out) / "summary.json")

@@ -1,0 +1,130 @@
+"""Who is in the run: join reservations, the scenario's slots, and step 0 (docs/design.md §3).
+
+A join query reserves an id and a start state; the robot enters the simulation when its
+liveliness token appears.  A reservation whose token does not appear within
+`JOIN_TOKEN_TIMEOUT` expires (counted as a drop), and its slot is free again.  While step 0
+waits, a join without a pose takes the next free slot of the scenario; when every free slot is
+reserved but not yet taken, it is told to ask again (`Busy`) rather than given an id beyond the
+scenario's, so joins that never declare a token cannot push the real robots out of their slots.
+"""
+
+from __future__ import annotations
+
+import bisect
+import logging
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from hmpcc.contract import protocol as proto
+from world.sim import Simulation
+
+log = logging.getLogger("hmpcc.world")
+
+JOIN_TOKEN_TIMEOUT = 10.0  # [s] a reserved id is released if its liveliness token never shows
+MAX_PENDING = 64  # reservations waiting for their token at once (a flood of joins is refused)
+
+
+class Busy(ValueError):
+    """A join refused for now: ask again later."""
+
+
+@dataclass(slots=True)
+class _Pending:
+    state: np.ndarray
+    deadline: float  # time.monotonic()
+    host: str
+
+
+class Membership:
+    """Join bookkeeping of one run; `lock` guards it and the simulation's robots (the join
+    callbacks run on Zenoh threads, the rest on the world's main loop)."""
+
+    def __init__(self, sim: Simulation, drops: proto.DropCounter):
+        self.sim = sim
+        self.drops = drops
+        self.count = sim.scenario.robots.count
+        self.lock = threading.Lock()
+        self.started = False
+        self.free_slots = list(range(self.count))  # sorted
+        self.pending: dict[int, _Pending] = {}
+
+    def reserve(self, req: proto.JoinRequest) -> tuple[int, np.ndarray]:
+        """An id and a start state for a join request (ValueError: refused, Busy: for now)."""
+        with self.lock:
+            self._expire(time.monotonic())
+            if len(self.pending) >= MAX_PENDING:
+                raise Busy(f"{len(self.pending)} joins wait for their liveliness token; "
+                           "ask again later")
+            if not self.started and req.at is None and self.free_slots:
+                rid = self.free_slots.pop(0)
+                state = self.sim.slot_state(rid)
+            elif not self.started and req.at is None and self._slots_reserved():
+                raise Busy("every free slot of the scenario is reserved by a robot whose "
+                           "liveliness token has not appeared yet; ask again later")
+            else:
+                state = self.sim.free_pose(req.at)  # ValueError when blocked
+                rid = self.sim.new_robot_id()
+            self.pending[rid] = _Pending(state, time.monotonic() + JOIN_TOKEN_TIMEOUT,
+                                         req.host[:80])
+            return rid, state
+
+    def _slots_reserved(self) -> bool:
+        return any(r < self.count for r in self.pending)
+
+    def expire(self) -> None:
+        """Release the reservations whose token never came (called by the main loop)."""
+        with self.lock:
+            self._expire(time.monotonic())
+
+    def _expire(self, now: float) -> None:
+        for rid, p in list(self.pending.items()):
+            if now > p.deadline:
+                del self.pending[rid]
+                log.warning("robot %d (host %r): no liveliness token within %.0f s of its "
+                            "join; the reservation is released", rid, p.host, JOIN_TOKEN_TIMEOUT)
+                self.drops.drop("join: no liveliness token followed (reservation expired)")
+                if rid < self.count and not self.started:
+                    self.free_slot(rid)
+
+    def free_slot(self, rid: int) -> None:
+        """A scenario slot is free again (call with the lock held)."""
+        if rid not in self.free_slots:
+            bisect.insort(self.free_slots, rid)
+
+    def arrived(self, rid: int) -> bool:
+        """A robot's token appeared: it enters the simulation if it had a reservation.  False
+        for a token the world has no reservation for (expired, or a robot it dropped)."""
+        with self.lock:
+            p = self.pending.pop(rid, None)
+            if rid in self.sim.robots:
+                return True
+            if p is None:
+                return False
+            self.sim.add_robot(rid, p.state)
+            return True
+
+    def start_if_complete(self) -> bool:
+        """Step 0 begins once every slot of the scenario is in the simulation."""
+        with self.lock:
+            if all(r in self.sim.robots for r in range(self.count)):
+                self.started = True
+            return self.started
+
+    def missing_slots(self) -> str:
+        """Why step 0 has not come, slot by slot (for the start-timeout error)."""
+        with self.lock:
+            joined = sum(1 for r in range(self.count) if r in self.sim.robots)
+            parts = [f"{joined} of {self.count} robots joined"]
+            reserved = sorted(r for r in self.pending if r < self.count)
+            if reserved:
+                parts.append(f"slots {reserved} reserved, their liveliness token not seen yet")
+            never = [r for r in self.free_slots]
+            if never:
+                parts.append(f"slots {never} never asked for")
+            extra = sorted(r for r in self.sim.robots if r >= self.count)
+            if extra:
+                parts.append(f"robots {extra} joined beyond the scenario's slots")
+            return "; ".join(parts)
