@@ -44,7 +44,7 @@ SILENT_TICKS = 10  # real time: this many ticks without a view is a fault (the w
 MAX_STEP_JUMP = 10_000  # a view this many steps past the last answered one is refused
 RESYNC_VIEWS = 2  # consecutive older views, one step apart, that reset the last answered step
 MAX_CONTROLLER_FAILURES = 3  # consecutive views the controller fails on before the robot quits
-REJOIN_GRACE = 2.0  # [s] after losing the world's token, how long to wait for it to come back
+REJOIN_GRACE = 1.5  # [s] after losing the world's token, how long to wait for it to come back
 
 
 class LatestView:
@@ -313,6 +313,22 @@ def _serve(session: zenoh.Session, keys: proto.Keys, node: RobotNode, realtime: 
                 publisher.put(payload)
 
 
+def _world_comes_back(session: zenoh.Session, keys: proto.Keys, stop: threading.Event) -> bool:
+    """Whether the world's token is (again) alive within REJOIN_GRACE; False at once on `stop`.
+
+    A lost link shows as the token going, then coming back when the session reconnects.
+    """
+    deadline = time.monotonic() + REJOIN_GRACE
+    if stop.wait(0.2):
+        return False
+    while time.monotonic() < deadline:
+        if stop.is_set():
+            return False
+        if wait_alive(session, keys.alive_world, timeout=0.25):
+            return not stop.is_set()
+    return False
+
+
 def run_robot(session: zenoh.Session, run_id: str, *, at=None, realtime: bool = False,
               join_timeout: float = 30.0, announce=None, stop: threading.Event | None = None
               ) -> int:
@@ -352,12 +368,10 @@ def run_robot(session: zenoh.Session, run_id: str, *, at=None, realtime: bool = 
                           node.served, node.drops.total)
         if why in ("stop", "leave"):
             return 0
-        if why != "dropped":
-            time.sleep(0.2)  # a lost link shows as the token going, then coming back
-            if stop.is_set() or not wait_alive(session, keys.alive_world, timeout=REJOIN_GRACE):
-                node.log.info("the world's liveliness token is gone (run over or world down): "
-                              "stopping")
-                return 0
+        if why != "dropped" and not _world_comes_back(session, keys, stop):
+            node.log.info("the world's liveliness token is gone (run over or world down): "
+                          "stopping")
+            return 0
         node.log.warning("dropped from the run (%s) while the world lives: joining again",
                          "it missed steps" if why == "dropped" else "its link was lost")
         announce = None  # `launch.py add` reads one line: the first join's

@@ -9,9 +9,11 @@ keep the order of the flags.
 
 from __future__ import annotations
 
+import ctypes
 import os
+import signal
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from hmpcc_launch.endpoints import ZenohFlags
@@ -22,6 +24,38 @@ LAUNCH = ROOT / "launch.py"
 # by default): two robots cut off together stalled all routing for 10 s (measured, zenoh 1.10.2).
 ZENOH_RUNTIME = "(rx: (worker_threads: 8))"
 RECORDED = ("python", "launch.py")  # how a recorded command starts (from the repository root)
+
+
+PR_SET_PDEATHSIG = 1  # linux/prctl.h
+
+
+def _prctl():
+    try:
+        return ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):  # not Linux: children of `run` then outlive a killed run
+        return None
+
+
+_PRCTL = _prctl()
+
+
+def die_with_parent(sig: int = signal.SIGTERM) -> Callable[[], None] | None:
+    """A ``preexec_fn`` for `run`'s children: the child gets `sig` when the process that
+    started it dies, even by SIGKILL (Linux ``PR_SET_PDEATHSIG``); None where prctl is missing.
+
+    SIGTERM, so that a world still writes its summary and a robot leaves cleanly.  Only for the
+    children of ``launch.py run``: a robot brought by ``launch.py add`` lives on its own.
+    """
+    if _PRCTL is None:
+        return None
+    parent = os.getpid()
+
+    def preexec() -> None:  # in the child, between fork and exec: no allocation-heavy work
+        _PRCTL(PR_SET_PDEATHSIG, int(sig), 0, 0, 0)
+        if os.getppid() != parent:  # the parent died before prctl took effect
+            os.kill(os.getpid(), sig)
+
+    return preexec
 
 
 def child_env() -> dict:
