@@ -34,6 +34,7 @@ import zenoh
 from agents.controller import make_controller
 from hmpcc.contract import protocol as proto
 from hmpcc.contract.messages import Command, RobotSpec, SensedView
+from hmpcc.contract.scenario.limits import MAX_COORD
 from hmpcc.model.dynamics import make_dynamics
 from hmpcc.model.polygons import is_convex_ring, valid_polygon
 from hmpcc.transport.zenoh_io import get_one, wait_alive
@@ -79,25 +80,28 @@ class StepGate:
     def __init__(self):
         self.last: int | None = None  # the last answered step
         self._older: list[int] = []  # the run of older views seen since
+        self._lock = threading.Lock()  # refuse runs on Zenoh's thread, answered on the loop's
 
     def refuse(self, step: int) -> str | None:
         """None to answer a view of `step`, else why not (a drop reason)."""
-        if self.last is None:
-            return None
-        if step == self.last:
-            return "sense: step already answered"
-        if step > self.last:
-            return "sense: step too far ahead" if step - self.last > MAX_STEP_JUMP else None
-        if self._older and step != self._older[-1] + 1:
-            self._older = []
-        self._older.append(step)
-        if len(self._older) >= RESYNC_VIEWS:
-            return None
-        return "sense: older than the last answered step"
+        with self._lock:
+            if self.last is None:
+                return None
+            if step == self.last:
+                return "sense: step already answered"
+            if step > self.last:
+                return "sense: step too far ahead" if step - self.last > MAX_STEP_JUMP else None
+            if self._older and step != self._older[-1] + 1:
+                self._older = []
+            self._older.append(step)
+            if len(self._older) >= RESYNC_VIEWS:
+                return None
+            return "sense: older than the last answered step"
 
     def answered(self, step: int) -> None:
-        self.last = step
-        self._older = []
+        with self._lock:
+            self.last = step
+            self._older = []
 
 
 class ControllerBroken(RuntimeError):
@@ -152,7 +156,9 @@ class RobotNode:
         except proto.ProtocolError as e:
             self.drops.drop(e, key)
             return
-        problem = self._misfit(view)
+        # the step is checked here too, so that a view refused for its step never takes the
+        # place of the world's own view waiting in the channel of one
+        problem = self._misfit(view) or self.gate.refuse(view.step)
         if problem is not None:
             self.drops.drop(problem, key)
             return
@@ -163,6 +169,9 @@ class RobotNode:
             return "sense: robot id differs from its key"
         if len(view.state) != self.nx:
             return "sense.state: not the model's state size"
+        arrays = (view.state, view.neighbors, view.humans, view.circles, *view.obstacles)
+        if max((float(np.abs(a).max()) for a in arrays if a.size), default=0.0) > MAX_COORD:
+            return "sense: a value beyond the coordinate limit"
         return _pieces_problem(view, self._good_pieces)
 
     def on_control(self, key: str, payload) -> None:
@@ -190,13 +199,15 @@ class RobotNode:
             self.views.put(None)
 
     def answer(self, view: SensedView) -> bytes | None:
-        """The encoded command for a view, or None when the view is dropped (with the reason)."""
-        reason = self.gate.refuse(view.step)
-        if reason is not None:
-            self.drops.drop(reason)
+        """The encoded command for a view `on_sense` took, or None when the view is dropped
+        (with the reason)."""
+        if view.step == self.gate.last:  # a copy taken while the first one was being answered
+            self.drops.drop("sense: step already answered")
             return None
         try:
             cmd = self.controller.step(view)
+            if not (np.isfinite(cmd.u).all() and np.isfinite(cmd.plan).all()):
+                raise ValueError("a non-finite input or plan")
             payload = proto.encode(self._with_drops(cmd))
         except Exception as e:  # a view the checks let through but the controller cannot take
             self.failures += 1

@@ -66,10 +66,14 @@ def _at_most(key: str, value, limit, what: str = "") -> None:
                            f"docs/design.md §8), got {value:g}")
 
 
+def _point(key: str, xy) -> None:
+    for x in xy[:2]:
+        _at_most(key, x, MAX_COORD, " m")
+
+
 def _points(key: str, rows) -> None:
     for i, row in enumerate(rows or ()):
-        for x in row[:2]:
-            _at_most(f"{key}[{i}]", x, MAX_COORD, " m")
+        _point(f"{key}[{i}]", row)
 
 
 def check_counts(key: str, items, limit: int, what: str) -> None:
@@ -92,7 +96,7 @@ def _check_environment(env) -> None:
                                                f"vertices in all (a stated limit), got {total}")
     check_counts("environment.circles", env.circles, MAX_CIRCLES, "circles")
     for k, c in enumerate(env.circles):
-        _points(f"environment.circles[{k}].center", [c.center])
+        _point(f"environment.circles[{k}].center", c.center)
         _at_most(f"environment.circles[{k}].radius", c.radius, MAX_COORD, " m")
 
 
@@ -100,7 +104,7 @@ def _check_density(d) -> None:
     check_counts("density.components", d.components, MAX_COMPONENTS, "components")
     for k, c in enumerate(d.components):
         _at_most(f"density.components[{k}].weight", c.weight, MAX_WEIGHT)
-        _points(f"density.components[{k}].mean", [c.mean])
+        _point(f"density.components[{k}].mean", c.mean)
         for row in c.cov:
             for x in row:
                 _at_most(f"density.components[{k}].cov", x, MAX_WEIGHT, " m^2")
