@@ -10,7 +10,9 @@ examples here too).
 from __future__ import annotations
 
 import os
+import re
 import warnings
+from collections import Counter
 
 import numpy as np
 import pytest
@@ -67,18 +69,25 @@ def reasons_are_given(counter: proto.DropCounter) -> None:
         assert isinstance(reason, str) and reason.strip() and n > 0
 
 
-@fuzz(400)
-@given(payloads(VALID), ANY_KEY)
-def test_every_decoder_raises_only_protocol_errors_with_a_reason(payload, key):
+def decoders_property(payload, key, reasons: Counter) -> None:
+    """Every decoder returns a message or raises ProtocolError with a reason (counted)."""
     for decode in DECODERS:
         try:
             decode(payload)
         except proto.ProtocolError as e:
             assert e.reason.strip()
+            reasons[e.reason] += 1
     try:
         proto.decode_any(key, payload)
     except proto.ProtocolError as e:
         assert e.reason.strip()
+        reasons[e.reason] += 1
+
+
+@fuzz(400)
+@given(payloads(VALID), ANY_KEY)
+def test_every_decoder_raises_only_protocol_errors_with_a_reason(payload, key):
+    decoders_property(payload, key, Counter())
 
 
 # -- the world --------------------------------------------------------------------------------
@@ -96,9 +105,9 @@ def world(session, tmp_path_factory):
     return WorldHarness(session, s, tmp_path_factory.mktemp("world"))
 
 
-@fuzz(60)
-@given(st.data())
-def test_the_world_applies_only_commands_that_fit_the_current_step(world, data):
+def world_commands_property(world: WorldHarness, data) -> None:
+    """Of fuzzed commands, the world applies only those of its robots, for the current step,
+    with the model's number of inputs, and one per robot; the rest are counted by reason."""
     node = world.node
     step = node.sim.step
     for _ in range(data.draw(st.integers(1, 6))):
@@ -111,9 +120,14 @@ def test_the_world_applies_only_commands_that_fit_the_current_step(world, data):
     reasons_are_given(node.drops)
 
 
-@fuzz(150)
-@given(payloads(VALID), ANY_KEY, st.booleans())
-def test_every_world_handler_takes_any_payload(world, payload, key, alive):
+@fuzz(60)
+@given(st.data())
+def test_the_world_applies_only_commands_that_fit_the_current_step(world, data):
+    world_commands_property(world, data)
+
+
+def world_handlers_property(world: WorldHarness, payload, key, alive) -> None:
+    """Every handler of the world takes any payload on any key; the loop goes on."""
     node = world.node
     node.on_cmd(key, payload)
     node.on_control(key, payload)
@@ -123,6 +137,12 @@ def test_every_world_handler_takes_any_payload(world, payload, key, alive):
     node.stop_requested.clear()  # a fuzzed `stop` is honoured; the fuzzing goes on
     world.lockstep_step()
     reasons_are_given(node.drops)
+
+
+@fuzz(150)
+@given(payloads(VALID), ANY_KEY, st.booleans())
+def test_every_world_handler_takes_any_payload(world, payload, key, alive):
+    world_handlers_property(world, payload, key, alive)
 
 
 def test_the_fuzzed_world_still_writes_whole_steps_and_its_summary(world):
@@ -141,9 +161,9 @@ def robot(request):
     return robot_node(resolve(load_scenario(request.param)))
 
 
-@fuzz(40)
-@given(st.data())
-def test_a_robot_answers_only_views_that_fit_and_never_fails(robot, data):
+def robot_views_property(robot, data) -> None:
+    """A robot answers only views that fit it, with a command that decodes, and its controller
+    never fails on a view its checks let through."""
     from agents.node import StepGate
 
     robot.gate = StepGate()  # each example starts afresh, so that views reach the controller
@@ -160,13 +180,18 @@ def test_a_robot_answers_only_views_that_fit_and_never_fails(robot, data):
         cmd = proto.decode_command(payload)  # what the robot sends decodes
         assert cmd.step == view.step and len(cmd.u) == len(robot.spec.u_min)
         assert np.isfinite(cmd.u).all()
-    assert robot.failures < 3
+    assert robot.failures == 0
     reasons_are_given(robot.drops)
 
 
-@fuzz(60)
-@given(payloads(VALID), ANY_KEY, STEPS)
-def test_every_robot_handler_takes_any_payload(robot, payload, key, step):
+@fuzz(40)
+@given(st.data())
+def test_a_robot_answers_only_views_that_fit_and_never_fails(robot, data):
+    robot_views_property(robot, data)
+
+
+def robot_handlers_property(robot, payload, key, step) -> None:
+    """Every handler of a robot takes any payload on any key (a valid `crash` aside)."""
     robot.on_sense(key, payload)
     if not is_crash(payload):
         robot.on_control(key, payload)
@@ -177,6 +202,12 @@ def test_every_robot_handler_takes_any_payload(robot, payload, key, step):
         robot.gate.last = None
         robot.answer(view)
     reasons_are_given(robot.drops)
+
+
+@fuzz(60)
+@given(payloads(VALID), ANY_KEY, STEPS)
+def test_every_robot_handler_takes_any_payload(robot, payload, key, step):
+    robot_handlers_property(robot, payload, key, step)
 
 
 def test_a_far_future_step_cannot_lock_a_robot_out():
@@ -198,27 +229,48 @@ def test_a_far_future_step_cannot_lock_a_robot_out():
 BASE = scenario_to_dict(load_scenario("crowd"))
 
 
-@fuzz(150)
-@given(scenario_files(BASE))
-def test_a_scenario_file_loads_or_is_refused_naming_the_file(tmp_path_factory, data):
-    path = tmp_path_factory.mktemp("s") / "fuzzed.toml"
+def _key_of(error: ScenarioError) -> str:
+    """The key an error names (``FILE: key: why``), list indices left out, for counting."""
+    parts = str(error).split(": ")
+    if "unknown key" in str(error):
+        return "(an unknown key)"
+    key = parts[1] if len(parts) > 2 else parts[-1]
+    return re.sub(r"\[\d+\]", "[i]", re.sub(r" \(byte \d+", "", key))[:60]
+
+
+def scenario_file_property(folder, data: bytes, reasons: Counter) -> None:
+    """A scenario file loads (and a small one resolves) or is refused naming the file."""
+    path = folder / "fuzzed.toml"
     path.write_bytes(data)
     try:
         s = load_scenario(path)
     except ScenarioError as e:
         assert "fuzzed.toml: " in str(e)
+        reasons[_key_of(e)] += 1
         return
     if s.robots.count + s.humans.count <= 20:
         try:
             resolve(s)
         except ScenarioError as e:
             assert str(e).strip()
+            reasons[_key_of(e)] += 1
+
+
+@fuzz(150)
+@given(scenario_files(BASE))
+def test_a_scenario_file_loads_or_is_refused_naming_the_file(tmp_path_factory, data):
+    scenario_file_property(tmp_path_factory.mktemp("s"), data, Counter())
+
+
+def scenario_table_property(table: dict, reasons: Counter) -> None:
+    try:
+        scenario_from_dict(table, source="fuzzed")
+    except ScenarioError as e:
+        assert str(e).startswith("fuzzed: ")
+        reasons[_key_of(e)] += 1
 
 
 @fuzz(150)
 @given(scenario_tables(BASE))
 def test_a_scenario_table_is_validated_or_refused_with_a_key(table):
-    try:
-        scenario_from_dict(table, source="fuzzed")
-    except ScenarioError as e:
-        assert str(e).startswith("fuzzed: ")
+    scenario_table_property(table, Counter())
