@@ -35,7 +35,11 @@ def main(source: str, out: str | None, run_id: str, realtime: bool, record_plans
         bar.update(step, f"H {row['H']:.3f}  E {row['E']:.3f}  robots {row['robots']}")
 
     try:
-        with open_session(config_from_args(zargs, "peer")) as session:
+        conf = config_from_args(zargs, "peer")
+        # zenoh keeps every peer's shared-memory segment mapped for ever (eclipse-zenoh/zenoh
+        # #2787, #1700): ~20 MB of RSS per robot process that ever joined; our messages are small
+        conf.insert_json5("transport/shared_memory/enabled", "false")
+        with open_session(conf) as session:
             node = WorldNode(session, scenario, out, run_id, realtime=realtime,
                              record_plans=record_plans, start_timeout=start_timeout,
                              step_timeout=step_timeout, progress=progress, unbounded=unbounded,
