@@ -10,7 +10,7 @@ and a classification of every contact from states.csv:
 - stopped: the robot moved less than 5 cm/s (frozen, or cornered)
 - evading: the robot was moving away or aside, and the walker still reached it
 
-    python benchmarks/bench_safety.py --seeds 30 --jobs 2     # the README's table (~25 min)
+    python benchmarks/bench_safety.py --seeds 30 --jobs 2     # the README's table (~30 min)
     python benchmarks/bench_safety.py --seeds 5 --humans 9    # a quick look
 """
 
@@ -96,6 +96,7 @@ def one_run(job: tuple) -> dict:
     return {"humans": humans, "seed": seed, "alpha": alpha, "controller": controller,
             "closest": math.inf if d is None else d, "E": summary["final"]["E"],
             "fallbacks": summary["solver"]["fallbacks"], "labels": labels,
+            "escapes": summary["solver"].get("escapes", 0),
             "p50": summary["solver"]["step_ms_p50"], "p99": summary["solver"]["step_ms_p99"]}
 
 
@@ -105,47 +106,53 @@ def _with_alpha(s, alpha: float):
     return replace(s, controller=replace(s.controller, alpha=alpha))
 
 
-def report(rows: list[dict]) -> None:
+def print_header() -> None:
     print("| humans | alpha | controller | contact-free [95 % CI] | intrusion-free [95 % CI] | "
-          "closest min / median [m] | E | fallbacks | step p50 / p99 [ms] | contacts: toward / "
-          "stopped / evading |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
-    keys = sorted({(r["humans"], -r["alpha"], r["controller"]) for r in rows})
-    for h, neg_alpha, c in keys:
-        cell = [r for r in rows if (r["humans"], -r["alpha"], r["controller"]) == (h, neg_alpha, c)]
-        n = len(cell)
-        free = sum(r["closest"] >= CONTACT for r in cell)
-        clear = sum(r["closest"] >= INTRUSION for r in cell)
-        lo1, hi1 = wilson(free, n)
-        lo2, hi2 = wilson(clear, n)
-        closest = [r["closest"] for r in cell]
-        labels = [x for r in cell for x in r["labels"]]
-        counts = " / ".join(str(labels.count(x)) for x in ("toward", "stopped", "evading"))
-        p50 = statistics.median(r["p50"] for r in cell)
-        p99 = statistics.median(r["p99"] for r in cell)
-        alpha = f"{-neg_alpha:g}" if c == "hmpcc" else "-"
-        print(f"| {h} | {alpha} | {c} | {free}/{n} [{lo1:.2f}, {hi1:.2f}] | "
-              f"{clear}/{n} [{lo2:.2f}, {hi2:.2f}] | {min(closest):.3f} / "
-              f"{statistics.median(closest):.3f} | {statistics.mean(r['E'] for r in cell):.3f} | "
-              f"{sum(r['fallbacks'] for r in cell)} | {p50:.2f} / {p99:.2f} | {counts} |",
-              flush=True)
+          "closest min / median [m] | E | fallbacks | escapes | step p50 / p99 [ms] | "
+          "contacts: toward / stopped / evading |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|", flush=True)
+
+
+def print_row(cell: list[dict]) -> None:
+    """One table row: the runs of one (humans, alpha, controller) cell."""
+    h, c = cell[0]["humans"], cell[0]["controller"]
+    n = len(cell)
+    free = sum(r["closest"] >= CONTACT for r in cell)
+    clear = sum(r["closest"] >= INTRUSION for r in cell)
+    lo1, hi1 = wilson(free, n)
+    lo2, hi2 = wilson(clear, n)
+    closest = [r["closest"] for r in cell]
+    labels = [x for r in cell for x in r["labels"]]
+    counts = " / ".join(str(labels.count(x)) for x in ("toward", "stopped", "evading"))
+    p50 = statistics.median(r["p50"] for r in cell)
+    p99 = statistics.median(r["p99"] for r in cell)
+    alpha = f"{cell[0]['alpha']:g}" if c == "hmpcc" else "-"
+    print(f"| {h} | {alpha} | {c} | {free}/{n} [{lo1:.2f}, {hi1:.2f}] | "
+          f"{clear}/{n} [{lo2:.2f}, {hi2:.2f}] | {min(closest):.3f} / "
+          f"{statistics.median(closest):.3f} | {statistics.mean(r['E'] for r in cell):.3f} | "
+          f"{sum(r['fallbacks'] for r in cell)} | {sum(r['escapes'] for r in cell)} | "
+          f"{p50:.2f} / {p99:.2f} | {counts} |", flush=True)
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=30, help="seeds 0..N-1 per cell")
-    ap.add_argument("--humans", type=int, nargs="+", default=[3, 6, 9])
+    ap.add_argument("--humans", type=int, nargs="+", default=[9, 6, 3])
     ap.add_argument("--alpha", type=float, nargs="+", default=[0.1, 0.01])
     ap.add_argument("--controllers", nargs="+", default=["hmpcc", "baseline"])
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--detail", action="store_true", help="list the runs with an intrusion")
     a = ap.parse_args()
     # the baseline has no risk level: it runs once per seed, shown with alpha "-"
-    jobs = [(h, s, al if c == "hmpcc" else 0.0, c) for h in a.humans for c in a.controllers
-            for al in (a.alpha if c == "hmpcc" else a.alpha[:1]) for s in range(a.seeds)]
+    cells = [(h, al if c == "hmpcc" else 0.0, c) for h in a.humans for c in a.controllers
+             for al in (a.alpha if c == "hmpcc" else a.alpha[:1])]
+    rows = []
+    print_header()
     with ProcessPoolExecutor(a.jobs) as pool:
-        rows = list(pool.map(one_run, jobs))
-    report(rows)
+        for h, al, c in cells:  # a row as soon as its cell is done
+            cell = list(pool.map(one_run, [(h, s, al, c) for s in range(a.seeds)]))
+            print_row(cell)
+            rows += cell
     if a.detail:
         for r in rows:
             if r["closest"] < INTRUSION:
