@@ -57,7 +57,8 @@ def rank(score: float, cost: float) -> tuple[int, float]:
 
 def manoeuvres(model, safety_distance: float, x0, threats, feasible: Callable) -> list:
     """Escape manoeuvres (inputs (T, nu), rollout (T+1, nx)) that meet the hard rows, with
-    stopping among them, safest first (then the one ending farthest from the walkers)."""
+    stopping among them, safest first (then the one ending farthest from the walkers).
+    ``feasible``: (N, T+1, nx) rollouts -> (N,) bool."""
     if not len(threats):
         return []
     near = np.argsort(np.hypot(threats[:, 0, 0] - x0[0], threats[:, 0, 1] - x0[1]))
@@ -65,12 +66,12 @@ def manoeuvres(model, safety_distance: float, x0, threats, feasible: Callable) -
     inputs = safety.escape_inputs(model.dynamics.name, x0, dirs, model.horizon, model.dt,
                                   model.u_min, model.u_max, model.v_max)
     xs, us = model.stopped_rollout(x0)
-    found = [(us, xs)] if feasible(xs) else []
+    moves = [(us, xs)]
     for u in inputs:
         u = clean_inputs(model, x0, u)
-        states = model.dynamics.rollout(x0, u, model.dt)
-        if feasible(states):
-            found.append((u, states))
+        moves.append((u, model.dynamics.rollout(x0, u, model.dt)))
+    ok = feasible(np.stack([x for _, x in moves]))
+    found = [m for m, good in zip(moves, ok, strict=True) if good]
     if not found:
         return []
     pos = np.stack([s[1:, :2] for _, s in found])

@@ -43,28 +43,35 @@ def fallback(model, cfg, shift_perm, prev: PreviousPlan | None, prob, status: st
 
 def hard_constraints_ok(model, cfg, states, pieces, circles, neighbors) -> bool:
     """True if a rollout (T+1, nx) meets the hard constraints at steps 1..T (tolerance)."""
+    edges = edge_table(pieces) if pieces else None
+    return bool(hard_constraints_ok_batch(model, cfg, states[None], edges, circles, neighbors)[0])
+
+
+def hard_constraints_ok_batch(model, cfg, states, edges, circles, neighbors) -> np.ndarray:
+    """(N,) bool: which of N rollouts (N, T+1, nx) from the same x^0 meet the hard constraints
+    at steps 1..T to FEASIBILITY_TOL: boundary, speed, obstacles (``edges``, an `EdgeTable` or
+    None) and circles at D_s, the buffered Voronoi cell of the neighbours."""
     tol = FEASIBILITY_TOL
-    p = states[1:, :2]
-    if not np.all(np.isfinite(states)):
-        return False
-    if np.any(p @ model.boundary_normals.T > model.boundary_offsets + tol):
-        return False
-    if model.has_velocity and np.any(np.abs(states[1:, 2:4]) > model.v_max + tol):
-        return False
-    if pieces and np.any(
-        support(p[:, 0], p[:, 1], edge_table(pieces))[3] < cfg.safety_distance - tol
-    ):
-        return False
+    states = np.asarray(states, dtype=float)
+    n, t1 = states.shape[:2]
+    p = states[:, 1:, :2]  # (N, T, 2)
+    ok = np.isfinite(states).all(axis=(1, 2))
+    ok &= ~np.any(p @ model.boundary_normals.T > model.boundary_offsets + tol, axis=(1, 2))
+    if model.has_velocity:
+        ok &= ~np.any(np.abs(states[:, 1:, 2:4]) > model.v_max + tol, axis=(1, 2))
+    flat = p.reshape(-1, 2)
+    if edges is not None:
+        dist = support(flat[:, 0], flat[:, 1], edges)[3].reshape(n, t1 - 1, -1)
+        ok &= ~np.any(dist < cfg.safety_distance - tol, axis=(1, 2))
     if len(circles):
-        dc = np.hypot(p[:, None, 0] - circles[:, 0], p[:, None, 1] - circles[:, 1])
-        if np.any(dc - circles[:, 2] < cfg.safety_distance - tol):
-            return False
+        dc = np.hypot(flat[:, None, 0] - circles[:, 0], flat[:, None, 1] - circles[:, 1])
+        gap = (dc - circles[:, 2]).reshape(n, t1 - 1, -1)
+        ok &= ~np.any(gap < cfg.safety_distance - tol, axis=(1, 2))
     if cfg.robot_avoidance == "bvc" and len(neighbors):
-        p0 = states[0, :2]
+        p0 = states[0, 0, :2]
         d = neighbors - p0
         dist = np.hypot(d[:, 0], d[:, 1])
-        ok = dist > DIRECTION_EPS
-        n = d[ok] / dist[ok, None]
-        if np.any((p - p0) @ n.T > 0.5 * dist[ok] - model.radius + tol):
-            return False
-    return True
+        keep = dist > DIRECTION_EPS
+        nn = d[keep] / dist[keep, None]
+        ok &= ~np.any((p - p0) @ nn.T > 0.5 * dist[keep] - model.radius + tol, axis=(1, 2))
+    return ok

@@ -60,19 +60,49 @@ def walker_paths(starts, velocities, steps: int, dt: float, halfplanes=None, pie
     walls = [] if halfplanes is None else [_inward(*halfplanes, radius)]
     walls += [_outward(piece, radius) for piece in pieces]
     out = np.empty((len(p), steps, 2))
-    for j in range(steps):
+    if not walls:
+        return p[:, None, :] + v[:, None, :] * dt * np.arange(1, steps + 1)[None, :, None]
+    # all edges at once, to find the (rare) steps where some walker meets a wall
+    normals = np.concatenate([n for n, _, _ in walls])
+    offsets = np.concatenate([off for _, off, _ in walls])
+    sizes = [len(off) for _, off, _ in walls]
+    starts_at = np.cumsum([0, *sizes[:-1]])
+    inward = np.concatenate([np.full(k, free) for k, (_, _, free) in zip(sizes, walls,
+                                                                        strict=True)])
+    pieces_idx = [np.arange(a, a + k) for a, k, (_, _, free) in zip(starts_at, sizes, walls,
+                                                                   strict=True) if not free]
+    vmax = max((len(i) for i in pieces_idx), default=0)
+    padded = np.array([np.pad(i, (0, vmax - len(i)), mode="edge") for i in pieces_idx], int)
+    # the straight paths first (the same sums as step by step); walls only from the first
+    # step at which some walker meets one
+    step = np.broadcast_to((v * dt)[:, None, :], (len(p), steps, 2))
+    out[:] = np.add.accumulate(np.concatenate([p[:, None], step], axis=1), axis=1)[:, 1:]
+    s = out @ normals.T - offsets  # (K, steps, E) [m] beyond each edge line
+    hit = (s[..., inward] > 0.0).any(axis=(0, 2))
+    if len(padded):
+        hit |= (s[..., padded] < 0.0).all(axis=3).any(axis=(0, 2))
+    if not hit.any():
+        return out
+    first = int(np.argmax(hit))
+    p = out[:, first - 1].copy() if first else p
+    for j in range(first, steps):
         p = p + v * dt
-        for n, off, inside_is_free in walls:
-            s = p @ n.T - off  # (K, E) [m] beyond each edge line (grown by the radius)
-            hit = (s > 0.0).any(axis=1) if inside_is_free else (s < 0.0).all(axis=1)
-            for i in np.flatnonzero(hit).tolist():
-                e = int(np.argmax(s[i]))  # the edge crossed (the shallowest, for a piece)
-                depth = s[i, e] if inside_is_free else -s[i, e]
-                sign = -1.0 if inside_is_free else 1.0
-                p[i] += sign * 2.0 * depth * n[e]
-                v[i] -= 2.0 * float(n[e] @ v[i]) * n[e]
+        _reflect(p, v, walls)
         out[:, j] = p
     return out
+
+
+def _reflect(p: np.ndarray, v: np.ndarray, walls) -> None:
+    """Reflect, in place, the walkers (K, 2) that are beyond a wall, wall set by wall set."""
+    for n, off, inside_is_free in walls:
+        s = p @ n.T - off  # (K, E) [m] beyond each edge line (grown by the radius)
+        hit = (s > 0.0).any(axis=1) if inside_is_free else (s < 0.0).all(axis=1)
+        for i in np.flatnonzero(hit).tolist():
+            e = int(np.argmax(s[i]))  # the edge crossed (the shallowest, for a piece)
+            depth = s[i, e] if inside_is_free else -s[i, e]
+            sign = -1.0 if inside_is_free else 1.0
+            p[i] += sign * 2.0 * depth * n[e]
+            v[i] -= 2.0 * float(n[e] @ v[i]) * n[e]
 
 
 def _inward(a, b, radius):

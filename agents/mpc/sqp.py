@@ -25,7 +25,7 @@ from agents.mpc.acceptance import Iterate, take
 from agents.mpc.assemble import Assembly, assemble
 from agents.mpc.constants import ANCHOR, MIN_QP_ITERATIONS
 from agents.mpc.context import SolveContext, build_context
-from agents.mpc.fallback import fallback, hard_constraints_ok
+from agents.mpc.fallback import fallback, hard_constraints_ok_batch
 from agents.mpc.humans import slack_used, true_slack
 from agents.mpc.layout import build_layout, p_diagonal, qp_values
 from agents.mpc.obstacles import EdgeCache
@@ -225,9 +225,10 @@ class HmpccMpc:
         return escape.rank(score, cost)
 
     def _feasible(self, prob: Problem):
-        """Whether a rollout (T+1, nx) meets the hard constraints (obstacles, boundary, BVC)."""
-        return lambda states: hard_constraints_ok(
-            self.model, self.config, states, prob.pieces, prob.circles, prob.neighbors
+        """Which rollouts (N, T+1, nx) meet the hard constraints (obstacles, boundary, BVC)."""
+        edges = self._edges(prob.pieces) if prob.pieces else None
+        return lambda states: hard_constraints_ok_batch(
+            self.model, self.config, states, edges, prob.circles, prob.neighbors
         )
 
     # ------------------------------------------------------------------ one solve
