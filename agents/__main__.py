@@ -21,7 +21,8 @@ def main(run_id: str, at, realtime: bool, join_timeout: float, announce: bool, z
             os.dup2(devnull, 1)
 
     try:
-        with open_session(config_from_args(zargs, "client", connect_timeout_ms=10000)) as session:
+        with open_session(config_from_args(zargs, "client", role="robot",
+                                             connect_timeout_ms=10000)) as session:
             return run_robot(session, run_id, at=at, realtime=realtime,
                              join_timeout=join_timeout, announce=say_joined)
     except (ConnectionError, ValueError) as e:

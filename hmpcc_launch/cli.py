@@ -1,4 +1,4 @@
-"""`python launch.py …`: run, add, kill, list, echo, hz, router, experiment, plot.
+"""`python launch.py …`: run, add, kill, list, echo, hz, router, experiment, plot, certs.
 
 argparse lives here and only here: each subcommand's adapter turns the parsed flags into typed
 values and calls a function that takes them (as zenoh-python's examples do).
@@ -17,6 +17,7 @@ from pathlib import Path
 from hmpcc.contract.scenario import ScenarioError, load_scenario, resolve, with_overrides
 from hmpcc.transport.zenoh_io import add_zenoh_args
 from hmpcc_launch import tools
+from hmpcc_launch.certs import add_certs_parser
 from hmpcc_launch.children import experiment_argv
 from hmpcc_launch.distributed import DistributedOptions, run_distributed
 from hmpcc_launch.endpoints import ZenohFlags
@@ -27,8 +28,12 @@ DEFAULT_SCENARIO = "default"
 
 
 def _zenoh(args: argparse.Namespace) -> ZenohFlags:
-    """The flags of `add_zenoh_args`, parsed."""
-    return ZenohFlags(tuple(args.connect or ()), tuple(args.listen or ()), args.config)
+    """The flags of `add_zenoh_args` (with --secure), parsed; exit 2 when they do not fit."""
+    try:
+        return ZenohFlags.from_args(args)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        raise SystemExit(2) from None
 
 
 # -- run -------------------------------------------------------------------------------------
@@ -301,6 +306,7 @@ def make_parser() -> argparse.ArgumentParser:
     add_run_parser(sub)
     add_tool_parsers(sub)
     add_experiment_parsers(sub)
+    add_certs_parser(sub)
     return parser
 
 

@@ -67,7 +67,7 @@ def run_distributed(scenario: Scenario, out: Path, options: DistributedOptions) 
     env = child_env()
     world = _start_world(scenario_file, out, o, env)
     robots: list[subprocess.Popen] = []
-    robot_zenoh = ZenohFlags(connect=tuple(o.zenoh.clients_connect()), config=o.zenoh.config)
+    robot_zenoh = o.zenoh.for_clients()  # with --secure each robot shows the robot certificate
     code = None
     try:
         if not o.world_only:

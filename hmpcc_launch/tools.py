@@ -7,6 +7,7 @@ values (cli parses the flags); what it prints is its output, its return value th
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import signal
@@ -22,14 +23,18 @@ from collections.abc import Sequence
 import zenoh
 
 from hmpcc.contract import protocol as proto
-from hmpcc.transport.zenoh_io import DEFAULT_ENDPOINT, alive_keys, open_session, wait_alive
+from hmpcc.transport.zenoh_io import alive_keys, open_session, wait_alive
 from hmpcc_launch.children import ROOT, child_env, robot_argv
 from hmpcc_launch.endpoints import ZenohFlags
 
 
 def _client(flags: ZenohFlags):
     try:
-        return open_session(flags.session_config("client", connect_timeout_ms=None))
+        conf = flags.session_config("client", connect_timeout_ms=None)
+    except ValueError as e:  # --secure without this role's files
+        raise SystemExit(f"error: {e}") from None
+    try:
+        return open_session(conf)
     except ConnectionError as e:
         raise SystemExit(f"error: {e} — is a run live? (start one with `launch.py run`)") from None
 
@@ -46,7 +51,7 @@ def add_robot(run_id: str, flags: ZenohFlags, at: Sequence[float] | None, log: s
             print(f"error: no world alive in run {run_id!r} at {flags.tool_connect()}",
                   file=sys.stderr)
             return 1
-    robot_flags = ZenohFlags(connect=tuple(flags.tool_connect()), config=flags.config)
+    robot_flags = flags.for_tool_child()  # --secure: the robot shows the robot certificate
     cmd = robot_argv(run_id, robot_flags, at=at, announce=True, verbose=verbose)
     # The robot outlives this command: its own process group, stdin closed, stdout only for the
     # id, its log in a file (holding our stderr open would keep a caller waiting for EOF).
@@ -203,9 +208,12 @@ def hz(keyexpr: str, flags: ZenohFlags, window: float, windows: int) -> int:
 # -- router ------------------------------------------------------------------------------------
 
 def router(flags: ZenohFlags) -> int:
-    """A Zenoh router (listening on DEFAULT_ENDPOINT unless told) until Ctrl-C or SIGTERM."""
-    listen = list(flags.listen or [DEFAULT_ENDPOINT])
-    conf = ZenohFlags(flags.connect, tuple(listen), flags.config).session_config("router")
+    """A Zenoh router (listening on the default endpoint unless told) until Ctrl-C or SIGTERM."""
+    listen = list(flags.listen or [flags.default_endpoint])
+    try:
+        conf = dataclasses.replace(flags, listen=tuple(listen)).session_config("router")
+    except ValueError as e:  # --secure without the router's files
+        raise SystemExit(f"error: {e}") from None
     stop = threading.Event()
     signal.signal(signal.SIGINT, lambda *a: stop.set())
     signal.signal(signal.SIGTERM, lambda *a: stop.set())

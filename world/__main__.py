@@ -28,7 +28,7 @@ def main(source: str, out: str | None, run_id: str, realtime: bool, record_plans
         bar.update(step, f"H {row['H']:.3f}  E {row['E']:.3f}  robots {row['robots']}")
 
     try:
-        with open_session(config_from_args(zargs, "peer")) as session:
+        with open_session(config_from_args(zargs, "peer", role="world")) as session:
             node = WorldNode(session, scenario, out, run_id, realtime=realtime,
                              record_plans=record_plans, start_timeout=start_timeout,
                              step_timeout=step_timeout, progress=progress, unbounded=unbounded)

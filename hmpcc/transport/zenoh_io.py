@@ -38,11 +38,14 @@ from pathlib import Path
 
 import zenoh
 
+from hmpcc.transport.secure import SECURE_ENDPOINT, check_tls_endpoints, secure_settings
+
 log = logging.getLogger(__name__)
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 LEASE_MS = 1000  # [ms] link lease announced to the other side (zenoh's default: 10000)
 MODES = ("client", "peer", "router")
+DEFAULT_ROLES = {"client": "operator", "peer": "world", "router": "router"}  # with secure_dir
 
 
 def _endpoints(values, what: str) -> list[str]:
@@ -73,6 +76,8 @@ def session_config(
     config_file: str | Path | None = None,
     lease_ms: int | None = LEASE_MS,
     connect_timeout_ms: int | None = None,
+    secure_dir: str | Path | None = None,
+    role: str | None = None,
 ) -> zenoh.Config:
     """The configuration of one session of the project's topology.
 
@@ -86,6 +91,11 @@ def session_config(
     lease_ms: [ms] link lease, None keeps the file's (or zenoh's) value
     connect_timeout_ms: [ms] how long opening retries an endpoint that does not answer yet;
               None fails at once (zenoh's default)
+    secure_dir: the secure fleet mode (`hmpcc.transport.secure`): mutual TLS with the files of
+              this folder, tls/ endpoints only (the defaults become SECURE_ENDPOINT), and access
+              control by certificate name in a session that listens
+    role:     whose certificate the session shows with secure_dir: "world", "robot",
+              "operator" or "router" (None: DEFAULT_ROLES[mode]; a robot says "robot")
     """
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
@@ -103,12 +113,13 @@ def session_config(
         listen = listen or _file_endpoints(conf, "listen/endpoints", mode)
     else:
         conf = zenoh.Config()
+    default = DEFAULT_ENDPOINT if secure_dir is None else SECURE_ENDPOINT
     if mode == "client":
         if listen:
             raise ValueError(f"a client session does not listen (got listen {listen})")
-        connect = connect or [DEFAULT_ENDPOINT]
+        connect = connect or [default]
     elif not listen and (mode == "router" or not connect):
-        listen = [DEFAULT_ENDPOINT]
+        listen = [default]
     settings = {
         "mode": mode,
         "connect/endpoints": connect,
@@ -124,6 +135,11 @@ def session_config(
         if type(connect_timeout_ms) is not int or connect_timeout_ms <= 0:
             raise ValueError(f"connect_timeout_ms must be a positive int, got {connect_timeout_ms}")
         settings["connect/timeout_ms"] = connect_timeout_ms
+    if secure_dir is not None:
+        check_tls_endpoints(connect, "connect")
+        check_tls_endpoints(listen, "listen")
+        role = role or DEFAULT_ROLES[mode]
+        settings.update(secure_settings(role, secure_dir, listens=bool(listen)))
     for key, value in settings.items():
         conf.insert_json5(key, json.dumps(value))
     return conf
@@ -142,7 +158,8 @@ def open_session(config: zenoh.Config) -> zenoh.Session:
 
 
 def add_zenoh_args(parser: argparse.ArgumentParser) -> argparse._ArgumentGroup:
-    """Add ``--connect/-e``, ``--listen/-l`` (repeatable) and ``--config/-c`` to ``parser``.
+    """Add ``--connect/-e``, ``--listen/-l`` (repeatable), ``--config/-c`` and ``--secure`` to
+    ``parser``.
 
     No ``--mode``: the topology fixes each session's mode.  Use `config_from_args` after parsing.
     """
@@ -173,12 +190,23 @@ def add_zenoh_args(parser: argparse.ArgumentParser) -> argparse._ArgumentGroup:
         default=None,
         help="a zenoh JSON5 configuration file to start from",
     )
+    group.add_argument(
+        "--secure",
+        dest="secure",
+        metavar="DIR",
+        default=None,
+        help="secure fleet mode: mutual TLS with the certificates of DIR (`launch.py certs DIR`)"
+        f" and access control by certificate name; tls/ endpoints (default {SECURE_ENDPOINT})",
+    )
     return group
 
 
-def config_from_args(args: argparse.Namespace, mode: str, **kwargs) -> zenoh.Config:
-    """`session_config` from the flags of `add_zenoh_args` (kwargs: lease_ms, ...)."""
-    return session_config(mode, args.connect or (), args.listen or (), args.config, **kwargs)
+def config_from_args(args: argparse.Namespace, mode: str, role: str | None = None,
+                     **kwargs) -> zenoh.Config:
+    """`session_config` from the flags of `add_zenoh_args`; `role` is whose certificate the
+    session shows with ``--secure`` (kwargs: lease_ms, ...)."""
+    return session_config(mode, args.connect or (), args.listen or (), args.config,
+                          secure_dir=getattr(args, "secure", None), role=role, **kwargs)
 
 
 def wait_alive(session: zenoh.Session, keyexpr: str, timeout: float, poll: float = 0.02) -> bool:
