@@ -22,7 +22,7 @@ from hmpcc_launch.endpoints import ZenohFlags
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = ROOT / "hmpcc_launch"
-ZENOH = ["--connect", "--listen", "--config"]
+ZENOH = ["--connect", "--listen", "--config", "--secure"]
 TOOL = ["--run-id", *ZENOH]
 # every subcommand and its optional flags, as the README and the tests use them
 FLAGS = {
@@ -38,9 +38,10 @@ FLAGS = {
     "experiment": ["--runs", "--out", "--duration", "--robots", "--jobs", "--inprocess",
                    "--resume", "--no-figures", "--quiet"],
     "plot": ["--out", "--gif"],
+    "certs": ["--host", "--days", "--force"],
 }
 MODULES = {
-    "cli", "children", "endpoints", "distributed", "inprocess", "tools",
+    "cli", "children", "endpoints", "distributed", "inprocess", "tools", "certs",
     "experiments", "experiments.catalog", "experiments.planning", "experiments.scheduler",
     "experiments.runner", "experiments.folders", "experiments.stats", "experiments.report",
     "experiments.driver",
