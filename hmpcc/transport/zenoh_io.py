@@ -7,7 +7,8 @@ and two robots never have a link to each other.  The link lease is ~1 s (zenoh's
 10 s): a process that hangs without closing its socket (SIGSTOP, a frozen host) loses its
 liveliness tokens ~1 s later.  A process that dies (kill -9) loses them at once, when the kernel
 closes its socket.  The lease a session *announces* is what its peer uses to time it out, so
-every process sets it.
+every process sets it.  ``secure_dir`` (``--secure DIR``) turns on the secure fleet mode of
+`hmpcc.transport.secure`: tls/ links only, mutual TLS, access control in the session that listens.
 
 Pitfalls in zenoh 1.10 (measured, see tests/test_zenoh_io.py and benchmarks/bench_zenoh.py):
 
