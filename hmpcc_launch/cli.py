@@ -14,6 +14,7 @@ from math import inf
 from pathlib import Path
 
 from hmpcc.contract.scenario import ScenarioError, load_scenario, resolve, with_overrides
+from hmpcc_launch.view.cli import add_mcap_argument, add_view_parsers, finish_mcap
 
 DEFAULT_SCENARIO = "default"
 
@@ -66,6 +67,7 @@ def cmd_run(args) -> int:
         args.duration = None
     scenario = build_scenario(args)
     out = Path(args.out) if args.out else _default_out(scenario)
+    args.record_plans = args.record_plans or args.mcap
     if args.inprocess:
         from hmpcc_launch.inprocess import run_inprocess
 
@@ -77,6 +79,7 @@ def cmd_run(args) -> int:
         summary = run_distributed(scenario, out, args)
         if summary is None:
             return 1
+    finish_mcap(args, out)
     if args.json:
         print(json.dumps(summary))
     else:
@@ -101,6 +104,7 @@ def add_run_parser(sub) -> None:
                    help="also write plans.csv and predictions.csv")
     p.add_argument("--quiet", action="store_true", help="no progress display")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    add_mcap_argument(p)
     p.set_defaults(func=cmd_run)
     try:
         from hmpcc_launch.distributed import add_distributed_run_args
@@ -128,6 +132,7 @@ def make_parser() -> argparse.ArgumentParser:
         pass
     else:
         add_experiment_parsers(sub)
+    add_view_parsers(sub)
     return parser
 
 

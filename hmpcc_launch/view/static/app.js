@@ -1,0 +1,435 @@
+// HMPCC view: draws the frames of /api on a 2-D canvas (no WebGL: it renders headless too).
+// Live: long-polls /api/frame?after=SEQ, so it always draws the newest frame and skips the rest.
+// Replay: fetches /api/frame?step=K for the step the clock (play, speed, scrubber) points at.
+"use strict";
+
+const HUMAN = "#6a3d9a", OBSTACLE = "#595959", BOUNDARY = "#111111";
+const CONTACT = "#e00000", INTRUSION = "#ff8c00";
+const TRAIL = 60; // steps of trail kept per robot
+
+const S = {
+  info: null, map: null, mapVersion: -1, heat: null, frame: null, shown: null,
+  points: [], events: [], trails: new Map(), robotsSeen: new Map(),
+  frozen: false, playing: true, speed: 1, clock: 0, lastTick: 0, fetching: false,
+  pendingSeek: null,
+};
+const $ = (id) => document.getElementById(id);
+const sleep = (ms) => new Promise((r) => setTimeout(r, ms));
+const on = (id) => $(id).checked;
+
+async function getJSON(url) {
+  const r = await fetch(url, { cache: "no-store" });
+  if (!r.ok) throw new Error(`${url}: ${r.status}`);
+  return r.json();
+}
+
+// -- map and heat map ---------------------------------------------------------------------
+
+function buildHeat(map) {
+  const d = map.density, bytes = atob(d.data);
+  const c = document.createElement("canvas");
+  c.width = d.nx; c.height = d.ny;
+  const g = c.getContext("2d"), img = g.createImageData(d.nx, d.ny);
+  const lo = [247, 252, 245], hi = [0, 109, 44]; // light to dark green
+  for (let i = 0; i < bytes.length; i++) {
+    const v = bytes.charCodeAt(i);
+    if (v === 255) { img.data[4 * i + 3] = 0; continue; } // outside the free space
+    const f = Math.sqrt(v / 254);
+    for (let k = 0; k < 3; k++) img.data[4 * i + k] = Math.round(lo[k] + f * (hi[k] - lo[k]));
+    img.data[4 * i + 3] = Math.round(40 + 120 * f);
+  }
+  g.putImageData(img, 0, 0);
+  return c;
+}
+
+async function loadMap() {
+  for (;;) {
+    try {
+      const m = await getJSON("/api/map");
+      if (m) { S.map = m; S.mapVersion = m.version ?? 0; S.heat = buildHeat(m); return; }
+    } catch (e) { /* the server may be starting */ }
+    setStatus("waiting for the run's map…");
+    await sleep(500);
+  }
+}
+
+// -- drawing --------------------------------------------------------------------------------
+
+function transform(W, H) {
+  const [x0, y0, x1, y1] = S.map.bounds, m = 14;
+  const scale = Math.min((W - 2 * m) / (x1 - x0), (H - 2 * m) / (y1 - y0));
+  return { scale, ox: (W - scale * (x1 - x0)) / 2 - scale * x0,
+           oy: (H + scale * (y1 - y0)) / 2 + scale * y0 };
+}
+
+function path(g, T, pts, close) {
+  g.beginPath();
+  pts.forEach(([x, y], i) => {
+    const px = T.ox + T.scale * x, py = T.oy - T.scale * y;
+    if (i) g.lineTo(px, py); else g.moveTo(px, py);
+  });
+  if (close) g.closePath();
+}
+
+function disk(g, T, x, y, r) {
+  g.beginPath();
+  g.arc(T.ox + T.scale * x, T.oy - T.scale * y, r, 0, 2 * Math.PI);
+}
+
+function alpha(hex, a) {
+  const n = parseInt(hex.slice(1), 16);
+  return `rgba(${n >> 16},${(n >> 8) & 255},${n & 255},${a})`;
+}
+
+function drawStatic(g, T) {
+  const m = S.map;
+  path(g, T, m.boundary, true);
+  g.fillStyle = "#ffffff"; g.fill();
+  if (on("t-density")) {
+    const [x0, y0, x1, y1] = m.bounds;
+    g.imageSmoothingEnabled = true;
+    g.drawImage(S.heat, T.ox + T.scale * x0, T.oy - T.scale * y1,
+                T.scale * (x1 - x0), T.scale * (y1 - y0));
+  }
+}
+
+function drawObstacles(g, T) {
+  const m = S.map;
+  g.fillStyle = OBSTACLE;
+  for (const poly of m.obstacles) { path(g, T, poly, true); g.fill(); }
+  for (const [x, y, r] of m.circles) { disk(g, T, x, y, r * T.scale); g.fill(); }
+  path(g, T, m.boundary, true);
+  g.strokeStyle = BOUNDARY; g.lineWidth = 2; g.stroke();
+}
+
+function drawCells(g, T, f) {
+  for (const r of f.robots) {
+    if (on("t-cells") && r.cell.length) {
+      g.beginPath();
+      for (const ring of r.cell) {
+        ring.forEach(([x, y], i) => {
+          const px = T.ox + T.scale * x, py = T.oy - T.scale * y;
+          if (i) g.lineTo(px, py); else g.moveTo(px, py);
+        });
+        g.closePath();
+      }
+      g.fillStyle = alpha(r.c, 0.13); g.fill("evenodd");
+      g.strokeStyle = alpha(r.c, 0.75); g.lineWidth = 1; g.stroke();
+    }
+    if (on("t-range")) {
+      disk(g, T, r.x, r.y, S.map.sensing_range * T.scale);
+      g.setLineDash([4, 4]); g.strokeStyle = alpha(r.c, 0.6); g.lineWidth = 1; g.stroke();
+      g.setLineDash([]);
+    }
+  }
+}
+
+function drawPredictions(g, T, f) {
+  if (!on("t-preds")) return;
+  for (const p of f.preds) {
+    const n = p.m.length;
+    p.m.forEach(([x, y], j) => {
+      const [a, b, ang] = p.e[j];
+      g.beginPath();
+      g.ellipse(T.ox + T.scale * x, T.oy - T.scale * y, Math.max(a * T.scale, 0.5),
+                Math.max(b * T.scale, 0.5), -ang, 0, 2 * Math.PI);
+      g.strokeStyle = alpha(HUMAN, 0.75 - 0.55 * j / Math.max(n - 1, 1)); g.lineWidth = 1;
+      g.stroke();
+      disk(g, T, x, y, 1.5); g.fillStyle = alpha(HUMAN, 0.6); g.fill();
+    });
+  }
+}
+
+function drawPlansAndTrails(g, T, f) {
+  for (const r of f.robots) {
+    const trail = S.trails.get(r.id);
+    if (on("t-trails") && trail && trail.length > 1) {
+      path(g, T, trail, false);
+      g.strokeStyle = alpha(r.c, 0.45); g.lineWidth = 1.2; g.stroke();
+    }
+    if (on("t-plans") && r.plan.length) {
+      path(g, T, [[r.x, r.y], ...r.plan], false);
+      g.strokeStyle = r.c; g.lineWidth = 2; g.stroke();
+      const [ex, ey] = r.plan[r.plan.length - 1];
+      disk(g, T, ex, ey, 2.5); g.fillStyle = r.c; g.fill();
+    }
+  }
+}
+
+function drawMarks(g, T, f) {
+  for (const r of f.robots) {
+    if (!r.intr.length) continue;
+    disk(g, T, r.x, r.y, S.map.safety_distance * T.scale);
+    g.strokeStyle = INTRUSION; g.lineWidth = 2.5; g.stroke();
+  }
+  g.strokeStyle = CONTACT; g.lineWidth = 3;
+  for (const e of S.events) {
+    if (e.kind !== "contact" || e.step > f.step || e.x === null) continue;
+    const px = T.ox + T.scale * e.x, py = T.oy - T.scale * e.y, k = 7;
+    g.beginPath(); g.moveTo(px - k, py - k); g.lineTo(px + k, py + k);
+    g.moveTo(px + k, py - k); g.lineTo(px - k, py + k); g.stroke();
+  }
+}
+
+function drawAgents(g, T, f) {
+  const labels = on("t-labels");
+  g.font = "11px system-ui, sans-serif";
+  const hr = Math.max(S.map.human_radius * T.scale, 4);
+  for (const h of f.humans) {
+    disk(g, T, h.x, h.y, hr); g.fillStyle = HUMAN; g.fill();
+    g.strokeStyle = "#fff"; g.lineWidth = 1.5; g.stroke();
+  }
+  const rr = Math.max(S.map.robot_radius * T.scale, 6);
+  for (const r of f.robots) {
+    const px = T.ox + T.scale * r.x, py = T.oy - T.scale * r.y;
+    if (S.map.heading) { // a nose outside the disk, so the disk's centre keeps its colour
+      const c = Math.cos(r.th), s = Math.sin(r.th);
+      g.beginPath();
+      g.moveTo(px + (rr + 7) * c, py - (rr + 7) * s);
+      g.lineTo(px + rr * c - 4 * s, py - rr * s - 4 * c);
+      g.lineTo(px + rr * c + 4 * s, py - rr * s + 4 * c);
+      g.closePath(); g.fillStyle = "#222"; g.fill();
+    }
+    disk(g, T, r.x, r.y, rr); g.fillStyle = r.c; g.fill();
+    g.strokeStyle = "#fff"; g.lineWidth = 2; g.stroke();
+  }
+  if (!labels) return;
+  g.fillStyle = "#111";
+  for (const r of f.robots) g.fillText(String(r.id), T.ox + T.scale * r.x + rr + 2,
+                                       T.oy - T.scale * r.y - rr - 1);
+  g.fillStyle = HUMAN;
+  for (const h of f.humans) g.fillText(`h${h.id}`, T.ox + T.scale * h.x + hr + 2,
+                                       T.oy - T.scale * h.y + hr + 9);
+}
+
+function draw() {
+  const c = $("scene"), f = S.frame;
+  if (!S.map || !f) return;
+  const dpr = window.devicePixelRatio || 1, W = c.clientWidth, H = c.clientHeight;
+  if (c.width !== Math.round(W * dpr) || c.height !== Math.round(H * dpr)) {
+    c.width = Math.round(W * dpr); c.height = Math.round(H * dpr);
+  }
+  const g = c.getContext("2d");
+  g.setTransform(dpr, 0, 0, dpr, 0, 0);
+  g.fillStyle = "#f4f4f4"; g.fillRect(0, 0, W, H);
+  const T = transform(W, H);
+  drawStatic(g, T);
+  drawCells(g, T, f);
+  drawObstacles(g, T);
+  drawPredictions(g, T, f);
+  drawPlansAndTrails(g, T, f);
+  drawMarks(g, T, f);
+  drawAgents(g, T, f);
+  g.fillStyle = "#111"; g.font = "13px system-ui, sans-serif";
+  g.fillText(`t = ${f.t.toFixed(1)} s   step ${f.step}`, 10, 18);
+  const rect = c.getBoundingClientRect();
+  S.shown = { step: f.step, t: f.t, scale: T.scale, ox: T.ox + rect.left, oy: T.oy + rect.top,
+              dpr, robots: f.robots.length, humans: f.humans.length };
+  drawChart();
+}
+
+function drawChart() {
+  const c = $("chart"), dpr = window.devicePixelRatio || 1;
+  const W = c.clientWidth, H = c.clientHeight;
+  if (c.width !== Math.round(W * dpr)) { c.width = Math.round(W * dpr); c.height = Math.round(H * dpr); }
+  const g = c.getContext("2d");
+  g.setTransform(dpr, 0, 0, dpr, 0, 0);
+  g.clearRect(0, 0, W, H);
+  const pts = S.points.filter((p) => p[2] !== null);
+  if (pts.length < 1) return;
+  const t0 = pts[0][1], t1 = Math.max(pts[pts.length - 1][1], t0 + 1e-9);
+  const hs = pts.map((p) => p[2]), hmin = Math.min(...hs), hmax = Math.max(...hs);
+  const panes = [["H", 2, hmin, hmax, "#1f77b4", 4], ["E", 3, 0, 1, "#2ca02c", H / 2 + 4]];
+  g.font = "10px system-ui, sans-serif";
+  for (const [name, k, lo, hi, color, top] of panes) {
+    const h = H / 2 - 14, left = 30, w = W - left - 4;
+    const y = (v) => top + h - (h * (v - lo)) / Math.max(hi - lo, 1e-9);
+    g.strokeStyle = "#ccc"; g.strokeRect(left, top, w, h);
+    g.fillStyle = "#555";
+    g.fillText(name, 2, top + 10);
+    g.fillText(hi.toFixed(2), 2, top + 20); g.fillText(lo.toFixed(2), 2, top + h);
+    g.beginPath();
+    pts.forEach((p, i) => {
+      const x = left + (w * (p[1] - t0)) / (t1 - t0);
+      if (i) g.lineTo(x, y(p[k])); else g.moveTo(x, y(p[k]));
+    });
+    g.strokeStyle = color; g.lineWidth = 1.5; g.stroke();
+    for (const e of S.events) { // contacts and intrusions as ticks on the time axis
+      if (e.kind !== "contact" && e.kind !== "intrusion") continue;
+      const x = left + (w * (e.t - t0)) / (t1 - t0);
+      g.strokeStyle = e.kind === "contact" ? CONTACT : INTRUSION;
+      g.beginPath(); g.moveTo(x, top + h - 5); g.lineTo(x, top + h); g.stroke();
+    }
+    if (S.frame) {
+      const x = left + (w * (S.frame.t - t0)) / (t1 - t0);
+      g.strokeStyle = "#888"; g.beginPath(); g.moveTo(x, top); g.lineTo(x, top + h); g.stroke();
+    }
+  }
+  g.fillStyle = "#555"; g.fillText(`t [s]  ${t0.toFixed(0)} … ${t1.toFixed(1)}`, 30, H - 1);
+}
+
+// -- side panel ----------------------------------------------------------------------------
+
+function setStatus(text) { $("status").innerHTML = text; }
+
+function updatePanel() {
+  const f = S.frame, live = S.info.mode === "live";
+  let badge = live ? '<span class="badge live">LIVE</span>' : '<span class="badge replay">REPLAY</span>';
+  if (live && f && f.world_alive === false) badge = '<span class="badge ended">RUN ENDED</span>';
+  if (S.frozen) badge += '<span class="badge ended">PAUSED</span>';
+  const he = f && f.H !== null ? ` · H ${f.H.toFixed(3)} · E ${f.E.toFixed(3)}` : "";
+  setStatus(f ? `${badge} step ${f.step} · t ${f.t.toFixed(1)} s · ${f.robots.length} robots · `
+                + `${f.humans.length} humans${he}` : badge);
+  if (!f) return;
+  const now = new Set(f.robots.map((r) => r.id));
+  for (const r of f.robots) S.robotsSeen.set(r.id, r.c);
+  $("robots").innerHTML = [...S.robotsSeen.entries()].sort((a, b) => a[0] - b[0]).map(([id, c]) =>
+    `<div class="${now.has(id) ? "" : "gone"}"><span class="sw" style="background:${c}"></span>`
+    + `robot ${id}</div>`).join("");
+  const text = { join: "joined", leave: "left", contact: "contact with", intrusion: "inside D_s of" };
+  const shown = S.events.filter((e) => live || e.step <= f.step).slice(-40).reverse();
+  $("events").innerHTML = shown.length ? shown.map((e) =>
+    `<div>t ${e.t.toFixed(1)} s: robot ${e.robot} ${text[e.kind]} ${e.what}</div>`).join("")
+    : "none yet";
+}
+
+function showFrame(f) {
+  if (S.frame && f.step < S.frame.step) S.trails.clear(); // a seek back
+  for (const r of f.robots) {
+    const tr = S.trails.get(r.id) || [];
+    if (!tr.length || tr[tr.length - 1][0] !== r.x || tr[tr.length - 1][1] !== r.y) tr.push([r.x, r.y]);
+    if (tr.length > TRAIL) tr.shift();
+    S.trails.set(r.id, tr);
+  }
+  S.frame = f;
+  if (S.info.mode === "replay") $("scrub").value = f.step;
+  draw();
+  updatePanel();
+}
+
+// -- data loops ------------------------------------------------------------------------------
+
+async function seriesLoop() {
+  for (;;) {
+    try {
+      const s = await getJSON(`/api/series?points=${S.points.length}&events=${S.events.length}`);
+      S.points.push(...s.points); S.events.push(...s.events);
+      if (s.complete) { drawChart(); return; }
+    } catch (e) { /* retry */ }
+    await sleep(1000);
+  }
+}
+
+async function liveLoop() {
+  let seq = 0;
+  for (;;) {
+    if (S.frozen) { await sleep(100); continue; }
+    try {
+      const r = await getJSON(`/api/frame?after=${seq}&wait=2`);
+      if (r && !S.frozen) {
+        seq = r.seq;
+        if ((r.frame.map_version ?? 0) !== S.mapVersion) await loadMap();
+        showFrame(r.frame);
+      } else if (!S.frame) setStatus('<span class="badge live">LIVE</span> waiting for the run…');
+    } catch (e) {
+      setStatus('<span class="badge ended">VIEWER GONE</span> the view server stopped');
+      await sleep(1000);
+    }
+  }
+}
+
+async function fetchStep(step) {
+  S.fetching = true;
+  try {
+    const r = await getJSON(`/api/frame?step=${step}`);
+    if (r) showFrame(r.frame);
+  } finally { S.fetching = false; }
+}
+
+function replayTick(now) {
+  const dt = Math.min((now - S.lastTick) / 1000, 0.5);
+  S.lastTick = now;
+  if (S.playing && !S.frozen) {
+    S.clock = Math.min(S.clock + (dt * S.speed) / S.info.dt, S.info.last);
+    if (S.clock >= S.info.last) setPlaying(false);
+  }
+  const want = S.pendingSeek ?? Math.floor(S.clock);
+  if (!S.fetching && (!S.frame || want !== S.frame.step)) {
+    S.pendingSeek = null;
+    fetchStep(want).catch(() => setStatus("the view server stopped"));
+  }
+  requestAnimationFrame(replayTick);
+}
+
+function setPlaying(p) {
+  S.playing = p;
+  $("play").textContent = p ? "pause" : "play";
+  if (p && S.info.mode === "replay" && S.clock >= S.info.last) S.clock = S.info.first;
+  if (S.info.mode === "live") { S.frozen = !p; updatePanel(); }
+}
+
+function seek(step) {
+  S.clock = Math.max(S.info.first, Math.min(step, S.info.last));
+  S.pendingSeek = Math.floor(S.clock);
+}
+
+function setupControls() {
+  const replay = S.info.mode === "replay";
+  $("scrub").style.display = replay ? "" : "none";
+  $("speed").parentElement.style.display = replay ? "" : "none";
+  $("play").onclick = () => setPlaying(!S.playing);
+  $("speed").onchange = (e) => { S.speed = parseFloat(e.target.value); };
+  if (replay) {
+    $("scrub").min = S.info.first; $("scrub").max = S.info.last;
+    $("scrub").oninput = (e) => { setPlaying(false); seek(parseInt(e.target.value, 10)); };
+  }
+  for (const el of document.querySelectorAll("fieldset input[type=checkbox]")) {
+    el.onchange = () => draw();
+  }
+  window.addEventListener("resize", () => draw());
+  window.addEventListener("keydown", (e) => {
+    if (e.target.tagName === "SELECT") return;
+    if (e.key === " ") { setPlaying(!S.playing); e.preventDefault(); }
+    if (replay && (e.key === "ArrowRight" || e.key === "ArrowLeft")) {
+      setPlaying(false); seek((S.frame ? S.frame.step : 0) + (e.key === "ArrowRight" ? 1 : -1));
+    }
+  });
+}
+
+// What tests (and curious users, from the console) can ask the page.
+window.hmpccView = {
+  shown: () => S.shown,
+  frame: () => S.frame,
+  info: () => S.info,
+  freeze: () => { S.frozen = true; S.playing = false; return S.shown; },
+  seek: async (step) => {
+    setPlaying(false);
+    seek(step);
+    const target = Math.floor(S.clock);
+    for (let i = 0; i < 400; i++) {
+      if (S.shown && S.shown.step === target && S.pendingSeek === null && !S.fetching) break;
+      await sleep(25);
+    }
+    return S.shown;
+  },
+};
+
+async function boot() {
+  for (;;) {
+    try { S.info = await getJSON("/api/info"); break; } catch (e) { await sleep(500); }
+  }
+  $("title").textContent = S.info.title || `HMPCC · run ${S.info.run_id}`;
+  setupControls();
+  await loadMap();
+  if (S.info.mode === "live") {
+    if (S.map.title) $("title").textContent = S.map.title;
+    liveLoop();
+  } else {
+    S.clock = S.info.first;
+    S.lastTick = performance.now();
+    requestAnimationFrame(replayTick);
+  }
+  seriesLoop();
+}
+
+boot();
