@@ -17,13 +17,12 @@ from hmpcc.transport.zenoh_io import add_zenoh_args, config_from_args
 DEFAULT_PORT = 8765
 
 
-def _wait_for_signal() -> None:
-    """Block until Ctrl-C or SIGTERM."""
+def _stop_on_signal() -> threading.Event:
+    """An event set by Ctrl-C or SIGTERM."""
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *a: stop.set())
-    while not stop.wait(0.5):
-        pass
+    return stop
 
 
 def cmd_view(args) -> int:
@@ -65,8 +64,10 @@ def cmd_view(args) -> int:
             webbrowser.open(server.url)
         except webbrowser.Error:
             pass
+    stop = _stop_on_signal()
     try:
-        _wait_for_signal()
+        while not stop.wait(0.5):
+            pass
     finally:
         server.stop()
         source.close()
@@ -83,7 +84,7 @@ def cmd_record(args) -> int:
         return 2
     try:
         stats = record_live(Path(args.file), conf, args.run_id, duration=args.duration,
-                            wait=args.wait, announce=True)
+                            wait=args.wait, stop=_stop_on_signal(), announce=True)
     except (ImportError, TimeoutError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
