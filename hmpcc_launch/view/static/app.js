@@ -10,7 +10,7 @@ const TRAIL = 60; // steps of trail kept per robot
 const S = {
   info: null, map: null, mapVersion: -1, heat: null, frame: null, shown: null,
   points: [], events: [], trails: new Map(), robotsSeen: new Map(),
-  frozen: false, playing: true, speed: 1, clock: 0, lastTick: 0, fetching: false,
+  draws: 0, frozen: false, playing: true, speed: 1, clock: 0, lastTick: 0, fetching: false,
   pendingSeek: null,
 };
 const $ = (id) => document.getElementById(id);
@@ -222,6 +222,7 @@ function draw() {
   drawAgents(g, T, f);
   g.fillStyle = "#111"; g.font = "13px system-ui, sans-serif";
   g.fillText(`t = ${f.t.toFixed(1)} s   step ${f.step}`, 10, 18);
+  S.draws += 1;
   const rect = c.getBoundingClientRect();
   S.shown = { step: f.step, t: f.t, scale: T.scale, ox: T.ox + rect.left, oy: T.oy + rect.top,
               dpr, robots: f.robots.length, humans: f.humans.length };
@@ -401,6 +402,7 @@ window.hmpccView = {
   shown: () => S.shown,
   frame: () => S.frame,
   info: () => S.info,
+  draws: () => S.draws,
   freeze: () => { S.frozen = true; S.playing = false; return S.shown; },
   seek: async (step) => {
     setPlaying(false);
