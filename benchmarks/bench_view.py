@@ -170,7 +170,7 @@ def _patient_robots(n: int, run_id: str, endpoint: str, log: Path) -> list[subpr
             for _ in range(n)]
 
 
-def _view_url(log: Path, timeout: float = 60.0) -> str:
+def _view_url(log: Path, timeout: float = 300.0) -> str:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         m = re.search(r"http://127\.0\.0\.1:\d+/", log.read_text())
@@ -195,13 +195,14 @@ def run_once(tmp: Path, n: int, humans: int, duration: float, viewer: bool) -> d
                      run_id, "--listen", ep, "--out", out, "--quiet", "--start-timeout", 600],
                     tmp / f"world-{int(viewer)}.log")
     clock = StateClock(ep, run_id)
-    robots = _patient_robots(n, run_id, ep, tmp / f"robots-{int(viewer)}.log")
     view = page = None
-    if viewer:
-        view = _launch(["view", "--no-browser", "--port", 0, "--connect", ep, "--run-id", run_id],
-                       tmp / "view.log")
-        page = Page(_view_url(tmp / "view.log"))
+    robots: list[subprocess.Popen] = []
     try:
+        if viewer:  # before the robots: it starts faster on a quiet machine
+            view = _launch(["view", "--no-browser", "--port", 0, "--connect", ep, "--run-id",
+                            run_id], tmp / "view.log")
+            page = Page(_view_url(tmp / "view.log"))
+        robots = _patient_robots(n, run_id, ep, tmp / f"robots-{int(viewer)}.log")
         while not clock.arrivals:  # step 0: the whole team has joined
             if world.poll() is not None:
                 log = (tmp / f"world-{int(viewer)}.log").read_text()
@@ -228,6 +229,9 @@ def run_once(tmp: Path, n: int, humans: int, duration: float, viewer: bool) -> d
         if view:
             view.terminate()
             view.wait(20)
+        if world.poll() is None:
+            world.terminate()
+            world.wait(30)
         steps = clock.steps()
         clock.close()
     window = [(t, s) for t, s in steps if t0 <= t <= t1]

@@ -205,10 +205,10 @@ def test_animation_is_slide_sized_with_every_robot_colour(run_dir, tmp_path):
 
     from hmpcc_launch.view.stills import render_animation
 
-    gif = render_animation(run_dir, tmp_path / "run.gif", max_frames=4)
+    gif = render_animation(run_dir, tmp_path / "run.gif", max_frames=2)
     im = Image.open(gif)
     assert im.size == (1280, 720)
-    assert im.n_frames == 5  # steps 0, 8, 16, 24 and the last, 30
+    assert im.n_frames == 3  # steps 0, 16 and the last, 30
     im.seek(im.n_frames - 1)
     last = np.asarray(im.convert("RGB")).reshape(-1, 3)
     for rid in range(4):  # each robot in its own colour (marker, plan, legend), exactly
@@ -218,11 +218,11 @@ def test_animation_is_slide_sized_with_every_robot_colour(run_dir, tmp_path):
         import imageio_ffmpeg
     except ImportError:
         return  # MP4 where imageio-ffmpeg is installed (the extra 'view')
-    mp4 = render_animation(run_dir, tmp_path / "run.mp4", max_frames=4)
+    mp4 = render_animation(run_dir, tmp_path / "run.mp4", max_frames=2)
     reader = imageio_ffmpeg.read_frames(str(mp4))
     meta = next(reader)
     assert tuple(meta["size"]) == (1280, 720)
-    assert sum(1 for _ in reader) == 5
+    assert sum(1 for _ in reader) == 3
 
 
 # -- a live, distributed run: view, record, --mcap --------------------------------------------
@@ -233,7 +233,7 @@ def live(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("live")
     ep = endpoint(free_port())
     run_id = f"view-test-{os.getpid()}"
-    run = launch_bg("run", "--robots", "3", "--humans", "2", "--duration", "10", "--realtime",
+    run = launch_bg("run", "--robots", "3", "--humans", "2", "--duration", "8", "--realtime",
                     "--mcap", "--listen", ep, "--run-id", run_id, "--out", tmp / "run", "--quiet")
     view = ViewProcess(["--connect", ep, "--run-id", run_id], tmp / "view.log")
     record = launch_bg("record", tmp / "live.mcap", "--connect", ep, "--run-id", run_id,

@@ -6,6 +6,7 @@ on its parser and `finish_mcap(args, out)` once the run folder is written.
 
 from __future__ import annotations
 
+import os
 import signal
 import sys
 import threading
@@ -15,6 +16,7 @@ from pathlib import Path
 from hmpcc.transport.zenoh_io import add_zenoh_args, config_from_args
 
 DEFAULT_PORT = 8765
+NICE = 10
 
 
 def _stop_on_signal() -> threading.Event:
@@ -23,6 +25,15 @@ def _stop_on_signal() -> threading.Event:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *a: stop.set())
     return stop
+
+
+def _yield_cpu() -> None:
+    """A live viewer runs at a lower priority (nice +NICE): on a machine the run saturates,
+    the world and the robots get the CPU first and the viewer drops frames instead."""
+    try:
+        os.nice(NICE)
+    except OSError:
+        pass
 
 
 def cmd_view(args) -> int:
@@ -46,6 +57,7 @@ def cmd_view(args) -> int:
         except ValueError as e:
             print(f"error: {e}", file=sys.stderr)
             return 2
+        _yield_cpu()
         source = LiveSource(conf, args.run_id, max_fps=args.max_fps)
         source.start()
         endpoints = args.connect or ["the default endpoint"]
@@ -82,6 +94,7 @@ def cmd_record(args) -> int:
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    _yield_cpu()
     try:
         stats = record_live(Path(args.file), conf, args.run_id, duration=args.duration,
                             wait=args.wait, stop=_stop_on_signal(), announce=True)

@@ -1,9 +1,10 @@
 """The view's data from a live run: a Zenoh client that keeps only the latest of everything.
 
 Subscriptions: ``world/state`` and ``world/metrics`` (the frame and H, E), every robot's ``cmd``
-(plans and predictions), every robot's ``sense`` (the only place the obstacles travel: the map
-of ``world/map`` has boundary, density and R but no obstacles, so the viewer collects the
-obstacle pieces the robots sense, by their stable ids), and the world's liveliness token.
+(plans and predictions), the robots' ``sense`` now and then (the only place the obstacles
+travel: the map of ``world/map`` has boundary, density and R but no obstacles, so the viewer
+collects the obstacle pieces the robots sense, by their stable ids; see `SenseSampler`), and
+the world's liveliness token.
 Callbacks only store the payload bytes (one slot per key: newer data overwrites older); one
 worker thread decodes the latest at most ``max_fps`` times a second and builds the frame.  So a
 slow viewer drops frames and never slows the callbacks, and the world never waits for it
@@ -34,6 +35,8 @@ from hmpcc_launch.view.scene import (
 log = logging.getLogger("hmpcc.view")
 
 OBSTACLE_SCAN = 1.0  # [s] how often the sensed obstacles are looked at
+FULL_SCAN = 2.0  # [s] every robot's view is listened to this long once the team is there
+ROTATE = 0.5  # [s] then one robot's view at a time, each for this long, in turn
 MAX_POINTS = 100_000  # H, E points kept (10 h at 10 Hz... then the oldest go)
 MAX_EVENTS = 10_000
 STALE_STEPS = 3  # a plan older than this many steps is not drawn
@@ -99,6 +102,62 @@ class LiveObstacles:
         return pieces, circles
 
 
+class SenseSampler:
+    """Listens to the sensed views for their obstacles without doubling the world's traffic.
+
+    Every view goes from the world to its robot; a viewer subscribed to all of them makes the
+    world send each twice.  So: every robot's view for FULL_SCAN s once the team is there (the
+    obstacles near every robot at once), then one robot's view at a time, ROTATE s each, in
+    turn: the world sends a view to the viewer once per team size x ROTATE seconds.
+    """
+
+    def __init__(self, session, keys, sink: Latest):
+        self.session = session
+        self.keys = keys
+        self.sink = sink
+        self._sub = None
+        self._robot: int | None = None  # None: every robot
+        self._since = 0.0
+
+    def _on(self, sample) -> None:
+        rid = proto.parse_robot_id(str(sample.key_expr))
+        if rid is not None:
+            self.sink.put(rid, sample.payload.to_bytes())
+
+    def _listen(self, robot: int | None) -> None:
+        if self._sub is not None:
+            self._sub.undeclare()
+        key = f"{self.keys.prefix}/robot/*/sense" if robot is None else self.keys.sense(robot)
+        self._sub = self.session.declare_subscriber(key, self._on)
+        self._robot, self._since = robot, time.monotonic()
+
+    def update(self, robots) -> None:
+        """Move on if it is time; ``robots``: the ids in the latest world state."""
+        robots = sorted(int(r) for r in robots)
+        if not robots:
+            return
+        now = time.monotonic()
+        if self._sub is None:
+            self._listen(None)
+        elif self._robot is None and now - self._since > FULL_SCAN:
+            self._listen(robots[0])
+        elif self._robot is not None and now - self._since > ROTATE:
+            later = [r for r in robots if r > self._robot]
+            self._listen(later[0] if later else robots[0])
+
+    @property
+    def scanned(self) -> bool:
+        """True once every robot's view has been listened to for FULL_SCAN s."""
+        return self._robot is not None
+
+    def close(self) -> None:
+        """Stop listening (a later `update` starts over with a full scan)."""
+        if self._sub is not None:
+            self._sub.undeclare()
+            self._sub = None
+            self._robot = None
+
+
 class LiveSource:
     """A live run as the page sees it (see the module docstring); `start`, then serve."""
 
@@ -113,9 +172,11 @@ class LiveSource:
         self.state = Latest(self._wake)
         self.metrics = Latest(self._wake)
         self.cmds = Latest(self._wake)
-        self.senses = Latest(self._wake)
+        self.senses = Latest(threading.Event())  # views do not wake the worker
         self.obstacles = LiveObstacles()
         self.world_alive: bool | None = None
+        self.epoch = 0  # +1 when a new world appears on the same key space (a new run)
+        self._new_world = False
         self.connected = False
         self.spec = None
         self.builder: FrameBuilder | None = None
@@ -137,6 +198,7 @@ class LiveSource:
     def info(self) -> dict:
         return {"mode": self.mode, "run_id": self.keys.run, "connected": self.connected,
                 "world_alive": self.world_alive, "map_version": self.map_version,
+                "epoch": self.epoch,
                 "states_received": self.state.count, "frames_built": self.frames_built}
 
     def map_json(self) -> bytes | None:
@@ -190,17 +252,21 @@ class LiveSource:
             return on_sample
 
         def on_world(sample):
-            self.world_alive = str(sample.kind).endswith("PUT")
+            alive = str(sample.kind).endswith("PUT")
+            if alive and self.world_alive is False:
+                self._new_world = True  # the run ended and another began: start afresh
+            self.world_alive = alive
             self._wake.set()
 
         subs = [session.declare_subscriber(k.state, keep(self.state, False)),
                 session.declare_subscriber(k.metrics, keep(self.metrics, False)),
                 session.declare_subscriber(k.cmd_any, keep(self.cmds, True)),
-                session.declare_subscriber(f"{k.prefix}/robot/*/sense", keep(self.senses, True)),
                 session.liveliness().declare_subscriber(k.alive_world, on_world, history=True)]
+        self.sampler = SenseSampler(session, k, self.senses)
         try:
             self._work(session)
         finally:
+            self.sampler.close()
             for s in subs:
                 s.undeclare()
 
@@ -210,6 +276,8 @@ class LiveSource:
         while not self._stop.is_set():
             self._wake.wait(0.5)
             self._wake.clear()
+            if self._new_world:
+                self._reset()
             if self.spec is None and not self._fetch_map(session):
                 self._stop.wait(0.5)
                 continue
@@ -230,6 +298,22 @@ class LiveSource:
                 self._publish(proto.decode_world_state(payload))
             except proto.ProtocolError as e:
                 log.warning("dropped a world state: %s", e)
+
+    def _reset(self) -> None:
+        """Forget the previous run (map, obstacles, series) when a new world appears."""
+        self._new_world = False
+        self.spec = None
+        self.sampler.close()
+        self.obstacles = LiveObstacles()
+        for latest in (self.state, self.metrics, self.cmds, self.senses):
+            latest.data.clear()
+        self._commands.clear()
+        self.tracker = EventTracker()
+        with self._cond:
+            self.points.clear()
+            self.events.clear()
+            self._dropped_points = self._dropped_events = 0
+            self.epoch += 1
 
     def _fetch_map(self, session) -> bool:
         payload = get_one(session, self.keys.map, timeout=1.0)
@@ -268,6 +352,7 @@ class LiveSource:
         return out
 
     def _publish(self, ws: proto.WorldState) -> None:
+        self.sampler.update(ws.robot_ids.tolist())
         robots = Agents(ws.robot_ids, ws.robot_states[:, :2],
                         ws.robot_states[:, 2] if ws.robot_states.shape[1] > 2
                         else np.zeros(len(ws.robot_ids)))
@@ -294,6 +379,7 @@ class LiveSource:
         frame["E"] = _finite(metrics.E) if metrics is not None else None
         frame["map_version"] = self.map_version
         frame["world_alive"] = self.world_alive
+        frame["epoch"] = self.epoch
         body_frame = frame
         with self._cond:
             if metrics is not None and (not self.points or self.points[-1][0] < metrics.step):

@@ -20,14 +20,14 @@ import numpy as np
 
 from hmpcc.contract import protocol as proto
 from hmpcc.transport.zenoh_io import get_one, open_session
-from hmpcc_launch.view.live import Latest, LiveObstacles
+from hmpcc_launch.view.live import Latest, LiveObstacles, SenseSampler
 from hmpcc_launch.view.mcap_io import McapRecorder
 from hmpcc_launch.view.scene import Agents, Prediction, scene_map_from_spec
 
 log = logging.getLogger("hmpcc.record")
 
 LAG = 2  # steps a step waits for its commands before it is written
-SENSE_GRACE = 2.0  # [s] how long the first map waits for sensed obstacles
+SENSE_GRACE = 5.0  # [s] longest wait of the first map for the sensed obstacles
 
 
 def _connect(config, wait: float, stop: threading.Event):
@@ -47,12 +47,14 @@ class _Steps:
     def __init__(self):
         self.pending: dict[int, dict] = {}
         self.newest = -1
+        self.robots: list[int] = []  # in the newest state
 
     def add(self, kind: str, payload: bytes) -> None:
         try:
             if kind == "state":
                 msg = proto.decode_world_state(payload)
-                self.newest = max(self.newest, msg.step)
+                if msg.step > self.newest:
+                    self.newest, self.robots = msg.step, msg.robot_ids.tolist()
                 self.pending.setdefault(msg.step, {"cmds": {}})["state"] = msg
             elif kind == "metrics":
                 msg = proto.decode_metrics(payload)
@@ -108,24 +110,20 @@ def record_live(path: Path, config, run_id: str, duration: float = 0.0, wait: fl
     def queued(kind):
         return lambda sample: inbox.put((kind, sample.payload.to_bytes()))
 
-    def on_sense(sample):
-        rid = proto.parse_robot_id(str(sample.key_expr))
-        if rid is not None:
-            senses.put(rid, sample.payload.to_bytes())
-
     written = []
     with _connect(config, wait, stop) as session:
         subs = [session.declare_subscriber(keys.state, queued("state")),
                 session.declare_subscriber(keys.metrics, queued("metrics")),
                 session.declare_subscriber(keys.cmd_any, queued("cmd")),
-                session.declare_subscriber(f"{keys.prefix}/robot/*/sense", on_sense),
                 session.liveliness().declare_subscriber(keys.alive_world, on_world, history=True)]
+        sampler = SenseSampler(session, keys, senses)
         try:
             spec = _wait_for_map(session, keys, wait, stop)
             if announce:
                 print(f"recording run {run_id!r} into {path} (Ctrl-C to stop)", flush=True)
-            _record(path, spec, run_id, inbox, senses, world["gone"], stop, duration, written)
+            _record(path, spec, run_id, inbox, sampler, world["gone"], stop, duration, written)
         finally:
+            sampler.close()
             for s in subs:
                 s.undeclare()
     return {"steps": len(written), "first": written[0] if written else None,
@@ -144,25 +142,30 @@ def _wait_for_map(session, keys, wait: float, stop: threading.Event):
     raise TimeoutError(f"no world answered {keys.map} within {wait:.0f} s")
 
 
-def _record(path, spec, run_id, inbox, senses, world_gone, stop, duration, written) -> None:
+def _record(path, spec, run_id, inbox, sampler, world_gone, stop, duration, written) -> None:
     obstacles = LiveObstacles()
-    grace = time.monotonic() + SENSE_GRACE
-    while not senses.data and time.monotonic() < grace and not stop.is_set():
-        time.sleep(0.05)
-    obstacles.learn(senses.data)
     steps = _Steps()
     t_end = time.monotonic() + duration if duration > 0 else np.inf
     meta = {"run_id": run_id, "controller": spec.controller.get("kind", ""), "dt": spec.dt,
             "source": "launch.py record"}
-    last_scan = time.monotonic()
+    last_scan, first_state = time.monotonic(), None
     with McapRecorder(path, meta) as rec:
-        rec.set_map(scene_map_from_spec(spec, *obstacles.arrays()))
         while not stop.is_set() and time.monotonic() < t_end:
             ended = world_gone.is_set()
             _drain(inbox, steps, timeout=0.2)
-            if time.monotonic() - last_scan > 1.0:
-                last_scan = time.monotonic()
-                if obstacles.learn(senses.data):
+            sampler.update(steps.robots)
+            now = time.monotonic()
+            if first_state is None and steps.robots:
+                first_state = now
+            if rec.map is None:  # steps wait (buffered) for the obstacles of the first scan
+                if first_state is None or not (
+                        sampler.scanned or now - first_state > SENSE_GRACE or ended):
+                    continue
+                obstacles.learn(sampler.sink.data)
+                rec.set_map(scene_map_from_spec(spec, *obstacles.arrays()))
+            elif now - last_scan > 1.0:
+                last_scan = now
+                if obstacles.learn(sampler.sink.data):
                     t_now = max((e["state"].t for e in steps.pending.values() if "state" in e),
                                 default=0.0)
                     rec.set_map(scene_map_from_spec(spec, *obstacles.arrays()), t_now)
@@ -172,6 +175,9 @@ def _record(path, spec, run_id, inbox, senses, world_gone, stop, duration, writt
             if ended:  # the token went before this drain: everything sent has arrived
                 break
         _drain(inbox, steps, timeout=0.0)
+        if rec.map is None:
+            obstacles.learn(sampler.sink.data)
+            rec.set_map(scene_map_from_spec(spec, *obstacles.arrays()))
         for step, entry in steps.ready(everything=True):
             if _write(rec, step, entry):
                 written.append(step)

@@ -8,7 +8,8 @@ const CONTACT = "#e00000", INTRUSION = "#ff8c00";
 const TRAIL = 60; // steps of trail kept per robot
 
 const S = {
-  info: null, map: null, mapVersion: -1, heat: null, frame: null, shown: null,
+  info: null, map: null, mapVersion: -1, epoch: 0, heat: null, background: null,
+  backgroundKey: "", frame: null, shown: null,
   points: [], events: [], trails: new Map(), robotsSeen: new Map(),
   draws: 0, frozen: false, playing: true, speed: 1, clock: 0, lastTick: 0, fetching: false,
   pendingSeek: null,
@@ -81,16 +82,27 @@ function alpha(hex, a) {
   return `rgba(${n >> 16},${(n >> 8) & 255},${n & 255},${a})`;
 }
 
-function drawStatic(g, T) {
-  const m = S.map;
-  path(g, T, m.boundary, true);
-  g.fillStyle = "#ffffff"; g.fill();
-  if (on("t-density")) {
-    const [x0, y0, x1, y1] = m.bounds;
-    g.imageSmoothingEnabled = true;
-    g.drawImage(S.heat, T.ox + T.scale * x0, T.oy - T.scale * y1,
-                T.scale * (x1 - x0), T.scale * (y1 - y0));
+// The background (free space and heat map) is drawn once per size and kept: scaling the heat
+// map with smoothing is the costliest part of a frame for a software-rendered canvas.
+function drawStatic(g, T, W, H, dpr) {
+  const key = `${W}x${H}@${dpr}:${S.mapVersion}:${on("t-density")}`;
+  if (!S.background || S.backgroundKey !== key) {
+    const c = document.createElement("canvas");
+    c.width = Math.round(W * dpr); c.height = Math.round(H * dpr);
+    const b = c.getContext("2d"), m = S.map;
+    b.setTransform(dpr, 0, 0, dpr, 0, 0);
+    b.fillStyle = "#f4f4f4"; b.fillRect(0, 0, W, H);
+    path(b, T, m.boundary, true);
+    b.fillStyle = "#ffffff"; b.fill();
+    if (on("t-density")) {
+      const [x0, y0, x1, y1] = m.bounds;
+      b.imageSmoothingEnabled = true;
+      b.drawImage(S.heat, T.ox + T.scale * x0, T.oy - T.scale * y1,
+                  T.scale * (x1 - x0), T.scale * (y1 - y0));
+    }
+    S.background = c; S.backgroundKey = key;
   }
+  g.drawImage(S.background, 0, 0, W, H);
 }
 
 function drawObstacles(g, T) {
@@ -211,9 +223,8 @@ function draw() {
   }
   const g = c.getContext("2d");
   g.setTransform(dpr, 0, 0, dpr, 0, 0);
-  g.fillStyle = "#f4f4f4"; g.fillRect(0, 0, W, H);
   const T = transform(W, H);
-  drawStatic(g, T);
+  drawStatic(g, T, W, H, dpr);
   drawCells(g, T, f);
   drawObstacles(g, T);
   drawPredictions(g, T, f);
@@ -236,10 +247,13 @@ function drawChart() {
   const g = c.getContext("2d");
   g.setTransform(dpr, 0, 0, dpr, 0, 0);
   g.clearRect(0, 0, W, H);
-  const pts = S.points.filter((p) => p[2] !== null);
+  const every = Math.max(1, Math.ceil(S.points.length / 1500)); // at most ~1500 points drawn
+  const pts = S.points.filter((p, i) => p[2] !== null && (i % every === 0
+                                                          || i === S.points.length - 1));
   if (pts.length < 1) return;
   const t0 = pts[0][1], t1 = Math.max(pts[pts.length - 1][1], t0 + 1e-9);
-  const hs = pts.map((p) => p[2]), hmin = Math.min(...hs), hmax = Math.max(...hs);
+  let hmin = Infinity, hmax = -Infinity;
+  for (const p of pts) { hmin = Math.min(hmin, p[2]); hmax = Math.max(hmax, p[2]); }
   const panes = [["H", 2, hmin, hmax, "#1f77b4", 4], ["E", 3, 0, 1, "#2ca02c", H / 2 + 4]];
   g.font = "10px system-ui, sans-serif";
   for (const [name, k, lo, hi, color, top] of panes) {
@@ -329,6 +343,11 @@ async function liveLoop() {
       const r = await getJSON(`/api/frame?after=${seq}&wait=2`);
       if (r && !S.frozen) {
         seq = r.seq;
+        if ((r.frame.epoch ?? 0) !== S.epoch) { // a new run on the same key space
+          S.epoch = r.frame.epoch ?? 0;
+          S.points = []; S.events = []; S.trails.clear(); S.robotsSeen.clear(); S.frame = null;
+          S.mapVersion = -1;
+        }
         if ((r.frame.map_version ?? 0) !== S.mapVersion) await loadMap();
         showFrame(r.frame);
       } else if (!S.frame) setStatus('<span class="badge live">LIVE</span> waiting for the run…');
