@@ -6,6 +6,7 @@ on its parser and `finish_mcap(args, out)` once the run folder is written.
 
 from __future__ import annotations
 
+import argparse
 import os
 import signal
 import sys
@@ -137,10 +138,24 @@ def add_view_parsers(sub) -> None:
     r.set_defaults(func=cmd_record)
 
 
+class _McapFlag(argparse.Action):
+    """``--mcap``, refused at once (before the run) when the mcap package is missing."""
+
+    def __init__(self, option_strings, dest, **kw):
+        super().__init__(option_strings, dest, nargs=0, default=False, **kw)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        try:
+            import mcap  # noqa: F401
+        except ImportError:
+            parser.error("--mcap needs the 'mcap' package: pip install -e '.[view]'")
+        setattr(namespace, self.dest, True)
+
+
 def add_mcap_argument(run_parser) -> None:
     """`run --mcap`."""
     run_parser.add_argument(
-        "--mcap", action="store_true",
+        "--mcap", action=_McapFlag,
         help="also write run.mcap (Foxglove schemas; records plans and predictions too; "
              "needs the extra 'view': pip install -e '.[view]')")
 

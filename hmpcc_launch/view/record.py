@@ -174,7 +174,7 @@ def _record(path, spec, run_id, inbox, sampler, world_gone, stop, duration, writ
                     written.append(step)
             if ended:  # the token went before this drain: everything sent has arrived
                 break
-        _drain(inbox, steps, timeout=0.0)
+        _drain(inbox, steps, timeout=0.5)  # stragglers (the token may overtake the data)
         if rec.map is None:
             obstacles.learn(sampler.sink.data)
             rec.set_map(scene_map_from_spec(spec, *obstacles.arrays()))

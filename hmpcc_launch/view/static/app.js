@@ -9,7 +9,7 @@ const TRAIL = 60; // steps of trail kept per robot
 
 const S = {
   info: null, map: null, mapVersion: -1, epoch: 0, heat: null, background: null,
-  backgroundKey: "", frame: null, shown: null,
+  backgroundKey: "", legendKey: "", eventsKey: "", chartAt: 0, frame: null, shown: null,
   points: [], events: [], trails: new Map(), robotsSeen: new Map(),
   draws: 0, frozen: false, playing: true, speed: 1, clock: 0, lastTick: 0, fetching: false,
   pendingSeek: null,
@@ -237,7 +237,8 @@ function draw() {
   const rect = c.getBoundingClientRect();
   S.shown = { step: f.step, t: f.t, scale: T.scale, ox: T.ox + rect.left, oy: T.oy + rect.top,
               dpr, robots: f.robots.length, humans: f.humans.length };
-  drawChart();
+  const t = performance.now();
+  if (S.info.mode === "replay" || t - S.chartAt > 500) { S.chartAt = t; drawChart(); } // 2 Hz live
 }
 
 function drawChart() {
@@ -296,13 +297,23 @@ function updatePanel() {
   setStatus(f ? `${badge} step ${f.step} · t ${f.t.toFixed(1)} s · ${f.robots.length} robots · `
                 + `${f.humans.length} humans${he}` : badge);
   if (!f) return;
+  // the legend and the events change rarely: rebuild them only then (a layout per frame
+  // costs more than the canvas)
   const now = new Set(f.robots.map((r) => r.id));
   for (const r of f.robots) S.robotsSeen.set(r.id, r.c);
-  $("robots").innerHTML = [...S.robotsSeen.entries()].sort((a, b) => a[0] - b[0]).map(([id, c]) =>
-    `<div class="${now.has(id) ? "" : "gone"}"><span class="sw" style="background:${c}"></span>`
-    + `robot ${id}</div>`).join("");
-  const text = { join: "joined", leave: "left", contact: "contact with", intrusion: "inside D_s of" };
+  const ids = [...S.robotsSeen.keys()].sort((a, b) => a - b);
+  const legendKey = ids.map((id) => (now.has(id) ? id : -1 - id)).join(",");
+  if (legendKey !== S.legendKey) {
+    S.legendKey = legendKey;
+    $("robots").innerHTML = ids.map((id) => `<div class="${now.has(id) ? "" : "gone"}">`
+      + `<span class="sw" style="background:${S.robotsSeen.get(id)}"></span>robot ${id}</div>`)
+      .join("");
+  }
   const shown = S.events.filter((e) => live || e.step <= f.step).slice(-40).reverse();
+  const eventsKey = `${S.events.length}:${shown.length}`;
+  if (eventsKey === S.eventsKey) return;
+  S.eventsKey = eventsKey;
+  const text = { join: "joined", leave: "left", contact: "contact with", intrusion: "inside D_s of" };
   $("events").innerHTML = shown.length ? shown.map((e) =>
     `<div>t ${e.t.toFixed(1)} s: robot ${e.robot} ${text[e.kind]} ${e.what}</div>`).join("")
     : "none yet";
