@@ -23,6 +23,7 @@ from hmpcc_launch.distributed import DistributedOptions, run_distributed
 from hmpcc_launch.endpoints import ZenohFlags
 from hmpcc_launch.experiments.catalog import EXPERIMENTS
 from hmpcc_launch.experiments.driver import run_experiment
+from hmpcc_launch.view.cli import add_mcap_argument, add_view_parsers, finish_mcap
 
 DEFAULT_SCENARIO = "default"
 
@@ -91,21 +92,23 @@ def cmd_run(args) -> int:
                               humans=args.humans, duration=None if unbounded else args.duration,
                               controller=args.controller)
     out = Path(args.out) if args.out else _default_out(scenario)
+    record_plans = args.record_plans or args.mcap  # run.mcap carries the plans too
     if args.inprocess:
         # here, not at the top: the distributed runtime's launcher never loads the simulation
         from hmpcc_launch.inprocess import run_inprocess
 
-        summary = run_inprocess(scenario, out, record_plans=args.record_plans,
+        summary = run_inprocess(scenario, out, record_plans=record_plans,
                                 progress=not args.quiet)
     else:
         options = DistributedOptions(
             run_id=args.run_id, zenoh=_zenoh(args), realtime=args.realtime,
             world_only=args.world_only, start_timeout=args.start_timeout,
-            step_timeout=args.step_timeout, record_plans=args.record_plans, unbounded=unbounded,
+            step_timeout=args.step_timeout, record_plans=record_plans, unbounded=unbounded,
             quiet=args.quiet, verbose=args.verbose)
         summary = run_distributed(scenario, out, options)
         if summary is None:
             return 1
+    finish_mcap(args.mcap, out)
     if args.json:
         print(json.dumps(summary))
     else:
@@ -130,6 +133,7 @@ def add_run_parser(sub) -> None:
                    help="also write plans.csv and predictions.csv")
     p.add_argument("--quiet", action="store_true", help="no progress display")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    add_mcap_argument(p)
     p.set_defaults(func=cmd_run)
     # the distributed runtime's flags
     p.add_argument("--run-id", default="default", help="key space hmpcc/<run-id>/ (default "
@@ -307,6 +311,7 @@ def make_parser() -> argparse.ArgumentParser:
     add_tool_parsers(sub)
     add_experiment_parsers(sub)
     add_certs_parser(sub)
+    add_view_parsers(sub)
     return parser
 
 
