@@ -228,6 +228,7 @@ def test_plot_a_run_folder(small, tmp_path):
         _check_png(tmp_path / "f" / name, kind)
     with Image.open(tmp_path / "f" / "run.gif") as gif:
         assert gif.n_frames == 16  # steps 0..15
+        assert gif.size == (1280, 720)  # slide size (the view's animation, with its legend)
     paths = plot_run(out / "convex/n3/baseline/seed00")  # no plans: no snapshots
     made = sorted(p.name for p in (out / "convex/n3/baseline/seed00/figures").iterdir())
     assert made == sorted(p.name for p in paths) == ["metrics.png", "trajectories.png"]

@@ -12,11 +12,8 @@ FIGSIZE = {  # [in] width, height
     "snapshots": (20.0, 4.6),
     "trajectories": (6.0, 6.0),
     "metrics": (10.0, 4.0),
-    "gif": (5.0, 5.0),
 }
 DENSITY_GRID = 160  # density samples per axis of the background
-GIF_MAX_FRAMES = 75
-GIF_DPI = 72
 CONTROLLER_COLORS = {"hmpcc": "tab:blue", "baseline": "tab:orange", "hmpcc-static": "tab:green"}
 HUMAN_COLOR = "tab:purple"
 PLAN_COLOR = "tab:green"

@@ -3,7 +3,6 @@ metrics, an animated GIF, and `plot_run`, the figures of one run folder (`launch
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -11,9 +10,6 @@ import numpy as np
 
 from hmpcc_launch.plots.canvas import (
     CONTROLLER_COLORS,
-    FIGSIZE,
-    GIF_DPI,
-    GIF_MAX_FRAMES,
     figure,
     pyplot,
     save,
@@ -21,7 +17,6 @@ from hmpcc_launch.plots.canvas import (
 from hmpcc_launch.plots.drawing import (
     SNAPSHOT_TIMES,
     draw_environment,
-    draw_moment,
     draw_snapshot,
     draw_trajectories,
     snapshot_steps,
@@ -151,41 +146,10 @@ def run_title(run: RunData) -> str:
     return head
 
 
-def plot_gif(run: RunData, out: Path) -> Path:
-    """An animated GIF of the run (PillowWriter), at most GIF_MAX_FRAMES frames; with plans.csv
-    each frame is a snapshot (plans and predictions), else robots and humans with their trails."""
-    plt = pyplot()
-    from matplotlib.animation import FuncAnimation, PillowWriter
-
-    last = int(run.metrics["step"].max())
-    stride = max(1, math.ceil((last + 1) / GIF_MAX_FRAMES))
-    frames = list(range(0, last + 1, stride))
-    if frames[-1] != last:
-        frames.append(last)
-    # a fixed layout: constrained layout would be recomputed for every frame
-    fig = plt.figure(figsize=FIGSIZE["gif"], dpi=GIF_DPI)
-    ax = fig.add_axes((0.12, 0.1, 0.85, 0.82))
-    draw_environment(ax, run)  # once; only the moving parts are redrawn
-    moving: list = []
-
-    def draw(step):
-        for a in moving:
-            a.remove()
-        moving[:] = draw_moment(ax, run, step)
-        return moving
-
-    anim = FuncAnimation(fig, draw, frames=frames, blit=False, cache_frame_data=False)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    anim.save(
-        out, writer=PillowWriter(fps=max(1, round(1.0 / (run.scenario.dt * stride)))), dpi=GIF_DPI
-    )
-    plt.close(fig)
-    return out
-
-
 def plot_run(run_dir: Path, out_dir: Path | None = None, gif: bool = False) -> list[Path]:
     """The figures of one run folder into `out_dir` (default RUN_DIR/figures): trajectories,
-    metrics, snapshots (when plans.csv is present) and, with `gif`, run.gif."""
+    metrics, snapshots (when plans.csv is present) and, with `gif`, run.gif: the slide-size
+    animation of `hmpcc_launch.view.stills` (cells, plans, colours by robot id, a legend)."""
     run = load_run(run_dir)
     pyplot()
     out_dir = Path(out_dir) if out_dir is not None else Path(run_dir) / "figures"
@@ -197,5 +161,7 @@ def plot_run(run_dir: Path, out_dir: Path | None = None, gif: bool = False) -> l
     if run.plans is not None:
         paths.append(plot_snapshots(run, out_dir / "snapshots.png", title=run_title(run)))
     if gif:
-        paths.append(plot_gif(run, out_dir / "run.gif"))
+        from hmpcc_launch.view.stills import render_animation
+
+        paths.append(render_animation(run_dir, out_dir / "run.gif"))
     return paths

@@ -1,7 +1,7 @@
 """`launch.py view` and `launch.py record`, and the `--mcap` option of `launch.py run`.
 
 The launcher registers them with `add_view_parsers(sub)`; `run --mcap` calls `add_mcap_argument`
-on its parser and `finish_mcap(args, out)` once the run folder is written.
+on its parser and `finish_mcap(mcap, out)` once the run folder is written.
 """
 
 from __future__ import annotations

@@ -17,8 +17,9 @@ import numpy as np
 import shapely
 
 from hmpcc.contract.scenario import HumansConfig, Scenario
+from hmpcc.model.convex_set import ConvexSet
 from hmpcc.model.density import Density
-from hmpcc.model.geometry import ConvexSet, Environment, free_space, limited_voronoi_cells
+from hmpcc.model.geometry import Environment, free_space, limited_voronoi_cells
 from hmpcc_launch.view.palette import robot_color
 from world.metrics import SAFETY_TOLERANCE
 
