@@ -2,7 +2,9 @@
 
 Every parameter has exactly one default and one check, declared together on its field
 (`config`, with the parsers of `fields`).  `validate` parses a whole scenario and checks what
-involves several fields, `resolve` draws the random parts, `io` reads and writes TOML.
+involves several fields, `resolve` draws the random parts, `io` reads and writes TOML and
+applies the command line's overrides (``--set KEY=VALUE``), `plugins` names a user's own
+controller or predictor (``package.module:Name``).
 """
 
 from hmpcc.contract.scenario.config import (
@@ -32,11 +34,14 @@ from hmpcc.contract.scenario.io import (
     builtin_names,
     dump_scenario,
     load_scenario,
+    parse_setting,
     scenario_to_dict,
+    setting_text,
     with_overrides,
 )
+from hmpcc.contract.scenario.plugins import PluginError, import_reference, is_reference
 from hmpcc.contract.scenario.resolve import HUMAN_START_MARGIN, resolve
-from hmpcc.contract.scenario.validate import scenario_from_dict
+from hmpcc.contract.scenario.validate import check_plugins, scenario_from_dict
 
 __all__ = [
     "CONTROLLER_KINDS",
@@ -54,19 +59,25 @@ __all__ = [
     "DensityConfig",
     "EnvironmentConfig",
     "HumansConfig",
+    "PluginError",
     "Point",
     "Polygon",
     "RobotsConfig",
     "Scenario",
     "ScenarioError",
     "builtin_names",
+    "check_plugins",
     "controller_from_table",
     "default_input_bounds",
     "dump_scenario",
+    "import_reference",
+    "is_reference",
     "load_scenario",
+    "parse_setting",
     "resolve",
     "rng_for",
     "scenario_from_dict",
     "scenario_to_dict",
+    "setting_text",
     "with_overrides",
 ]

@@ -14,6 +14,7 @@ from hmpcc.contract.scenario.fields import (
     Point,
     Polygon,
     choice,
+    choice_or_reference,
     cov,
     inputs,
     integer,
@@ -109,7 +110,8 @@ class HumansConfig:
 
 @dataclass(frozen=True, slots=True)
 class ControllerConfig:
-    kind: str = setting("hmpcc", choice(CONTROLLER_KINDS))
+    # a built-in, or a user's "package.module:Name" built as Name(robot, spec) (docs/api.md)
+    kind: str = setting("hmpcc", choice_or_reference(CONTROLLER_KINDS))
     horizon: int = setting(10, integer(1))  # T
     alpha: float = setting(0.1, number(gt=0, lt=1))  # risk level of the human chance constraint
     safety_distance: float = setting(0.5, number(gt=0))  # D_s [m]
@@ -121,7 +123,8 @@ class ControllerConfig:
     sqp_iterations: int = setting(3, integer(1))
     sqp_tolerance: float = setting(1e-3, number(ge=0))  # [m] stop SQP when the plan moves less
     robot_avoidance: str = setting("bvc", choice(ROBOT_AVOIDANCE))
-    predictor: str = setting("constant_velocity", choice(PREDICTORS))
+    # a built-in, or a user's "package.module:Name" built as Name(controller, dt) (docs/api.md)
+    predictor: str = setting("constant_velocity", choice_or_reference(PREDICTORS))
     history: int = setting(5, integer(2))  # M, sensed positions used by the predictor
     human_cov0: float = setting(0.1, number(gt=0))  # [m^2] isotropic Sigma^0
     human_cov_growth: float = setting(0.1, number(ge=0))  # [m^2] isotropic Q added per step

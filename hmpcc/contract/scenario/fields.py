@@ -19,6 +19,7 @@ from dataclasses import MISSING, field, fields
 import numpy as np
 import shapely
 
+from hmpcc.contract.scenario.plugins import is_reference
 from hmpcc.model.tolerances import RELATIVE_EPS
 
 Point = tuple[float, float]
@@ -106,6 +107,20 @@ def choice(options: tuple[str, ...]):
         if not isinstance(v, str) or v not in options:
             names = ", ".join(repr(o) for o in options)
             raise Invalid(key, f"must be one of {names}, got {_show(v)}")
+        return v
+
+    return parse
+
+
+def choice_or_reference(options: tuple[str, ...]):
+    """One of `options`, or a user's ``package.module:Name`` (its spelling only: it is imported
+    where it runs, see `hmpcc.contract.scenario.plugins`)."""
+
+    def parse(key, v):
+        if not isinstance(v, str) or not (v in options or is_reference(v)):
+            names = ", ".join(repr(o) for o in options)
+            raise Invalid(key, f"must be one of {names} or a 'package.module:Name' of your own, "
+                               f"got {_show(v)}")
         return v
 
     return parse

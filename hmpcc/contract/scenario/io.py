@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import importlib.resources
+import json
 import os
 import re
 import tomllib
+from collections.abc import Sequence
 from pathlib import Path
 
 import tomli_w
@@ -84,6 +86,51 @@ def load_scenario(source: str | os.PathLike) -> Scenario:
     return scenario_from_dict(d, source=label)
 
 
+def parse_setting(text: str) -> tuple[str, object]:
+    """``KEY=VALUE`` of ``--set`` as (dotted key, value): the value read as a TOML value
+    (``0.01``, ``true``, ``[1, 2]``, ``"x"``), or else taken as a string (``static``,
+    ``examples.lloyd:LloydController``).  Raises `ScenarioError` for a malformed setting.
+
+    >>> parse_setting("controller.alpha=0.01"), parse_setting("controller.predictor=static")
+    (('controller.alpha', 0.01), ('controller.predictor', 'static'))
+    """
+    key, eq, raw = text.partition("=")
+    key = key.strip()
+    if not eq or not key or not all(_KEY_PART.fullmatch(p) for p in key.split(".")):
+        raise ScenarioError(
+            f"--set {text!r}: expected KEY=VALUE with a dotted scenario key, "
+            "e.g. controller.alpha=0.01"
+        )
+    try:
+        value = tomllib.loads(f"v = {raw.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw.strip()
+    return key, value
+
+
+_KEY_PART = re.compile(r"[A-Za-z_][A-Za-z0-9_-]*")
+
+
+def setting_text(key: str, value) -> str:
+    """``KEY=VALUE`` with the value written back (TOML for a single value, JSON for a list or
+    table, on one line): how a setting was understood."""
+    if isinstance(value, list | dict):
+        return f"{key}={json.dumps(value, default=str)}"
+    return f"{key}={tomli_w.dumps({'v': value}).strip()[4:]}"
+
+
+def _put(d: dict, key: str, value) -> None:
+    """Set dotted `key` of the TOML-shaped dict `d` to `value` (tables made as needed)."""
+    *tables, last = key.split(".")
+    for i, name in enumerate(tables):
+        sub = d.setdefault(name, {})
+        if not isinstance(sub, dict):
+            where = ".".join(tables[: i + 1])
+            raise ScenarioError(f"--set {key}: {where} is not a table, it has no key {last!r}")
+        d = sub
+    d[last] = value
+
+
 def with_overrides(
     s: Scenario,
     *,
@@ -93,32 +140,44 @@ def with_overrides(
     duration: float | None = None,
     controller: str | None = None,
     dynamics: str | None = None,
+    settings: Sequence[tuple[str, object]] = (),
 ) -> Scenario:
     """The command line's overrides applied to `s`, then resolved (None leaves a field alone).
 
-    The rule: overrides apply to `s` as it stands, then `resolve` draws whatever is still
-    random.  So pass the scenario as loaded (unresolved): a new `seed` then re-draws exactly
-    the parts the file leaves random, and keeps what the file writes out.  A resolved scenario
-    (a run's scenario.toml) has nothing random left, so a new seed changes only the human
-    motion and noise streams.  A changed `robots` or `humans` count drops an `initial` of the
+    `settings` are ``--set`` pairs (dotted key, value, see `parse_setting`), applied first, in
+    order; the named overrides then apply over them.  The rule: overrides apply to `s` as it
+    stands, then `resolve` draws whatever is still random.  So pass the scenario as loaded
+    (unresolved): a new `seed` then re-draws exactly the parts the file leaves random, and
+    keeps what the file writes out.  A resolved scenario (a run's scenario.toml) has nothing
+    random left, so a new seed changes only the human motion and noise streams.  A changed
+    `robots` or `humans` count (also by ``--set robots.count=…``) drops an `initial` of the
     wrong length, which is then drawn.  Explicit input bounds stay when `dynamics` changes
     (every model has 2 inputs).  Bad values raise `ScenarioError` naming the key, e.g.
-    ``robots.count``.
+    ``robots.count``, validated exactly as the file is.
     """
     d = plain(s)
+    for key, value in settings:
+        _put(d, key, value)
     if seed is not None:
         d["seed"] = seed
     if duration is not None:
         d["duration"] = duration
     if controller is not None:
-        d["controller"]["kind"] = controller
+        d.setdefault("controller", {})["kind"] = controller
     if dynamics is not None:
-        d["robots"]["dynamics"] = dynamics
+        d.setdefault("robots", {})["dynamics"] = dynamics
+    set_keys = {k for k, _ in settings}
     for key, count in (("robots", robots), ("humans", humans)):
-        if count is None:
+        if count is not None:
+            d.setdefault(key, {})["count"] = count
+        elif f"{key}.count" not in set_keys:
             continue
-        d[key]["count"] = count
-        initial = d[key].get("initial")
-        if initial is not None and len(initial) != count:
-            del d[key]["initial"]
-    return resolve(scenario_from_dict(d, source=f"scenario {s.name!r} with overrides"))
+        table = d[key] if isinstance(d.get(key), dict) else {}
+        initial = table.get("initial")
+        if f"{key}.initial" not in set_keys and isinstance(initial, list) \
+                and len(initial) != table.get("count"):
+            del table["initial"]
+    source = f"scenario {s.name!r} with overrides"
+    if settings:
+        source += " (" + ", ".join(f"--set {setting_text(k, v)}" for k, v in settings) + ")"
+    return resolve(scenario_from_dict(d, source=source))

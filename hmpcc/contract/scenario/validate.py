@@ -6,12 +6,16 @@ import numpy as np
 import shapely
 
 from hmpcc.contract.scenario.config import (
+    CONTROLLER_KINDS,
+    PREDICTORS,
+    ControllerConfig,
     Scenario,
     ScenarioError,
     check_controller,
     default_input_bounds,
 )
 from hmpcc.contract.scenario.fields import Invalid, table
+from hmpcc.contract.scenario.plugins import import_reference
 from hmpcc.contract.scenario.space import FreeSpace
 from hmpcc.model.dynamics import make_dynamics
 
@@ -93,3 +97,13 @@ def check_scenario(s: Scenario) -> None:
             )
         check_starts(f"{key}.initial", cfg.initial, space)
     check_controller("controller", s.controller)
+
+
+def check_plugins(c: ControllerConfig) -> None:
+    """Import the user's controller and predictor that `c` names (``package.module:Name``),
+    building nothing: a name that cannot be imported fails here, before a run starts, with the
+    `PluginError` (naming the key) that a robot process would raise."""
+    if c.kind not in CONTROLLER_KINDS:
+        import_reference(c.kind, "controller.kind")
+    if c.predictor not in PREDICTORS:
+        import_reference(c.predictor, "controller.predictor")
