@@ -1,7 +1,11 @@
 """A robot's brain: one `step(view) -> Command`, no I/O (the node does the transport).
 
 HMPCC: cell and its integrals → human prediction → SQP MPC on OSQP.  Baseline: the same cell,
-then the closed-form law of `agents.baseline`.  Both are built from the map (`RobotSpec`) alone.
+then the closed-form law of `agents.baseline`.  Both are built from the map (`RobotSpec`) alone,
+and so is a user's own controller, named ``package.module:Name`` in `controller.kind` and built
+as ``Name(robot, spec)`` (`make_controller`); a user's predictor, named in
+`controller.predictor`, is built as ``Name(controller, dt)`` (`make_predictor`).  The interface
+both must meet is in docs/api.md.
 """
 
 from __future__ import annotations
@@ -16,6 +20,13 @@ from agents.cell import CellModel
 from agents.mpc import HmpccMpc, safety
 from agents.prediction import HumanPredictor
 from hmpcc.contract.messages import Command, RobotSpec, SensedView, SolverStats
+from hmpcc.contract.scenario import (
+    CONTROLLER_KINDS,
+    PREDICTORS,
+    ControllerConfig,
+    PluginError,
+    import_reference,
+)
 from hmpcc.model.dynamics import make_dynamics
 from hmpcc.model.geometry import convex_halfplanes
 
@@ -47,22 +58,30 @@ class HmpccController(_Controller):
         self.mpc = HmpccMpc(self.dynamics, cfg, spec.dt, spec.u_min, spec.u_max, spec.v_max,
                             spec.radius, convex_halfplanes(spec.boundary))
         self._hull = self.mpc.model.boundary_normals, self.mpc.model.boundary_offsets
-        self.predictor = HumanPredictor.from_config(cfg, spec.dt)
+        # the built-in tracker keeps every walker's track (the safety score's hypotheses); it
+        # also predicts, unless the scenario names a predictor of the user's
+        self.tracker = HumanPredictor.from_config(cfg, spec.dt)
+        self.predictor = make_predictor(cfg, spec.dt) or self.tracker
 
-    def _threats(self, ids, obstacles) -> np.ndarray:
+    def _threats(self, ids, obstacles, means) -> np.ndarray:
         """Two hypotheses per walker for the MPC's safety score (2H, T + L, 2) [m], both
-        reflected off the walls: the predictor's velocity, and the latest sensed displacement
-        (which sees a turn or a bounce at once, where the predictor's windowed speed lags M
-        steps behind). The static predictor (the ablation) holds every walker still."""
+        reflected off the walls: the predictor's velocity (a user's predictor: its first
+        predicted step), and the latest sensed displacement (which sees a turn or a bounce at
+        once, where the predictor's windowed speed lags M steps behind). The static predictor
+        (the ablation) holds every walker still."""
         steps = self.cfg.horizon + safety.LOOK_AHEAD
         if not len(ids):
             return np.zeros((0, steps, 2))
         starts, vels = [], []
-        for hid in ids:
-            track = self.predictor.track(hid)
+        for h, hid in enumerate(ids):
+            track = self.tracker.track(hid)
             recent = (track[-1] - track[-2]) / self.spec.dt if len(track) > 1 else np.zeros(2)
             starts += [track[-1], track[-1]]
-            vels += [self.predictor.velocity(hid), recent]
+            if self.predictor is self.tracker:
+                predicted = self.tracker.velocity(hid)
+            else:
+                predicted = (means[h, 0] - track[-1]) / self.spec.dt
+            vels += [predicted, recent]
         if self.cfg.predictor == "static":
             vels = [np.zeros(2)] * len(starts)
         return safety.walker_paths(starts, vels, steps, self.spec.dt, self._hull, obstacles)
@@ -73,15 +92,19 @@ class HmpccController(_Controller):
         p = view.state[:2]
         cell = self.cells.compute(view)
         t1 = time.perf_counter()
-        self.predictor.observe(view.step, view.human_ids, view.humans)
+        self.tracker.observe(view.step, view.human_ids, view.humans)
         keep = _nearest_first(view.humans, p, cfg.max_humans)
         ids = view.human_ids[keep]
-        means, covs = self.predictor.predict(ids)
+        if self.predictor is self.tracker:
+            means, covs = self.predictor.predict(ids)
+        else:
+            self.predictor.observe(view.step, view.human_ids, view.humans)
+            means, covs = _checked_prediction(self.predictor.predict(ids), len(ids), cfg.horizon)
         t2 = time.perf_counter()
         near_n = _nearest_first(view.neighbors, p, cfg.max_neighbors)
         plan = self.mpc.solve(view.state, cell.centroid, cell.mass, view.obstacles, view.circles,
                               view.neighbors[near_n], means, covs,
-                              threats=self._threats(ids, view.obstacles))
+                              threats=self._threats(ids, view.obstacles, means))
         t3 = time.perf_counter()
         if plan.fallback:
             self.log.warning("step %d: fallback (%s)", view.step, plan.status)
@@ -120,11 +143,53 @@ class BaselineController(_Controller):
                        prediction_covs=np.zeros((0, self.cfg.horizon, 2, 2)), stats=stats)
 
 
+_BUILT_IN = {"hmpcc": HmpccController, "baseline": BaselineController}
+assert set(_BUILT_IN) == set(CONTROLLER_KINDS)
+
+
+def controller_factory(kind: str):
+    """What builds the controller `kind` names: a built-in class, or the user's
+    ``package.module:Name`` imported (`PluginError` naming controller.kind if it cannot be)."""
+    if kind in _BUILT_IN:
+        return _BUILT_IN[kind]
+    return import_reference(kind, "controller.kind")
+
+
 def make_controller(robot: int, spec: RobotSpec):
-    """The controller named by the map's `controller.kind`."""
+    """The controller named by the map's `controller.kind`: a built-in, or a user's
+    ``package.module:Name`` called as ``Name(robot, spec)``; it must have ``step(view)``."""
     kind = spec.controller.kind
-    if kind == "hmpcc":
-        return HmpccController(robot, spec)
-    if kind == "baseline":
-        return BaselineController(robot, spec)
-    raise ValueError(f"controller.kind: unknown controller {kind!r}")
+    controller = controller_factory(kind)(robot, spec)
+    if not callable(getattr(controller, "step", None)):
+        raise PluginError(f"controller.kind: {kind}(robot, spec) gave a "
+                          f"{type(controller).__name__}, which has no step(view) method")
+    return controller
+
+
+def make_predictor(cfg: ControllerConfig, dt: float):
+    """A user's predictor, ``Name(controller, dt)`` for `controller.predictor` =
+    ``package.module:Name`` (dt [s]); None for a built-in predictor (`HumanPredictor`)."""
+    if cfg.predictor in PREDICTORS:
+        return None
+    predictor = import_reference(cfg.predictor, "controller.predictor")(cfg, dt)
+    for method in ("observe", "predict"):
+        if not callable(getattr(predictor, method, None)):
+            raise PluginError(f"controller.predictor: {cfg.predictor}(controller, dt) gave a "
+                              f"{type(predictor).__name__}, which has no {method} method")
+    return predictor
+
+
+def _checked_prediction(prediction, humans: int, horizon: int):
+    """A user's predictor's (means (H, T, 2) [m], covs (H, T, 2, 2) [m^2]) as float arrays, or
+    a `PluginError` saying which shape is wrong."""
+    try:
+        means, covs = (np.asarray(a, float) for a in prediction)
+    except (TypeError, ValueError):
+        raise PluginError("controller.predictor: predict(ids) must return (means, covs) "
+                          "arrays") from None
+    for name, a, shape in (("means", means, (humans, horizon, 2)),
+                           ("covs", covs, (humans, horizon, 2, 2))):
+        if a.shape != shape:
+            raise PluginError(f"controller.predictor: predict(ids) gave {name} of shape "
+                              f"{a.shape}, expected {shape} (humans, horizon, ...)")
+    return means, covs
