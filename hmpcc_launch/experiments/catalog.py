@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from hmpcc.contract.scenario import is_reference
+
 
 @dataclass(frozen=True, slots=True)
 class ExperimentSet:
@@ -41,12 +43,24 @@ SETS: dict[str, ExperimentSet] = {
 }
 EXPERIMENTS = (*SETS, "all")
 
-# controller label -> (controller.kind, other controller fields)
-CONTROLLERS: dict[str, tuple[str, dict]] = {
-    "hmpcc": ("hmpcc", {}),
-    "baseline": ("baseline", {}),
-    "hmpcc-static": ("hmpcc", {"predictor": "static"}),  # the ablation: no human prediction
+# controller label -> (controller.kind, the variant's `--set KEY=VALUE` settings)
+CONTROLLERS: dict[str, tuple[str, tuple[str, ...]]] = {
+    "hmpcc": ("hmpcc", ()),
+    "baseline": ("baseline", ()),
+    # the ablation: no human prediction (= `run … --set controller.predictor=static`)
+    "hmpcc-static": ("hmpcc", ("controller.predictor=static",)),
 }
+
+
+def controller_variant(label: str) -> tuple[str, tuple[str, ...]]:
+    """(controller.kind, --set settings) of a controller label: one of CONTROLLERS, or a
+    user's ``package.module:Name``, run as it is.  ValueError for anything else."""
+    if label in CONTROLLERS:
+        return CONTROLLERS[label]
+    if is_reference(label):
+        return label, ()
+    raise ValueError(f"--controllers: unknown controller {label!r}: choose from "
+                     f"{', '.join(CONTROLLERS)} or give your own package.module:Name")
 
 # The run whose plans are recorded for the Fig. 5 snapshots: (set, humans, controller, seed).
 SNAPSHOT_RUN = ("crowd", 3, "hmpcc", 0)

@@ -11,10 +11,11 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from hmpcc.contract.scenario import check_plugins
 from hmpcc.progress import Progress
 from hmpcc_launch.experiments.catalog import SETS
 from hmpcc_launch.experiments.folders import collect, prepare_run, write_meta
-from hmpcc_launch.experiments.planning import RunSpec, plan_runs
+from hmpcc_launch.experiments.planning import RunSpec, make_scenario, plan_runs
 from hmpcc_launch.experiments.report import write_manifest, write_results
 from hmpcc_launch.experiments.runner import RunTask, executor, run_task
 from hmpcc_launch.experiments.scheduler import run_tasks
@@ -71,7 +72,7 @@ def run_set(
     skipped = len(specs) - len(todo)
     if skipped:
         log.warning("%s: %d runs already done (--resume), %d to run", label, skipped, len(todo))
-    bar = Progress(len(specs), enabled=progress, label=f"{label}: runs")
+    bar = Progress(len(specs), enabled=progress, label=f"{label}: runs", unit="run")
     done = skipped
 
     def on_retry(i, outcome):
@@ -155,6 +156,8 @@ def run_experiment(
     runs: int = 10,
     duration: float | None = None,
     robots: Sequence[int] | None = None,
+    controllers: Sequence[str] | None = None,
+    settings: Sequence[tuple[str, object]] = (),
     jobs: int = 2,
     inprocess: bool = False,
     resume: bool = False,
@@ -164,11 +167,17 @@ def run_experiment(
 ) -> ExperimentResult:
     """Run experiment `name` into `out`, write results and figures (duration [s]).
 
-    Raises ValueError for a bad name, count or duration (before anything is written).
+    `controllers` replaces the sets' controllers (labels or a user's package.module:Name, each
+    with its own rows in the results), `settings` (``--set`` pairs) apply to every run.  Raises
+    ValueError (ScenarioError, PluginError) for a bad name, count, duration, setting or
+    controller, before anything is written.
     """
-    specs = plan_runs(name, runs, robots=robots, duration=duration)
+    specs = plan_runs(name, runs, robots=robots, duration=duration, controllers=controllers,
+                      settings=settings)
     if jobs < 1:
         raise ValueError(f"--jobs must be at least 1, got {jobs}")
+    for spec in {s.controller: s for s in specs}.values():  # one run per controller
+        check_plugins(make_scenario(spec).controller)
     out.mkdir(parents=True, exist_ok=True)
     named = _run_sets(out, specs, inprocess=inprocess, jobs=jobs, resume=resume,
                       progress=progress)

@@ -81,7 +81,10 @@ def _pct(v) -> str:
 
 
 def _pm(mean, std, digits=3) -> str:
-    return "-" if mean is None else f"{mean:.{digits}f} ± {std:.{digits}f}"
+    """mean ± std; the mean alone when the std is undefined (a single run)."""
+    if mean is None:
+        return "-"
+    return f"{mean:.{digits}f}" + ("" if std is None else f" ± {std:.{digits}f}")
 
 
 def _md_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> list[str]:
@@ -211,11 +214,13 @@ def _results_md(
         "# HMPCC experiments",
         "",
         f"`{command}` — {mode} runtime. E and H are the final values of each run, "
-        "mean ± sample std over runs. *success*: no contact with an obstacle, a human or "
-        "a robot and never outside the boundary; *safe*: success and never closer than "
-        "D_s − 1 mm to a human or an obstacle (docs/design.md §7). Minimum distances [m]: mean "
-        "over runs of each run's minimum (lowest in brackets). Controller step [ms]: median of "
-        "the runs' medians, largest p99.",
+        "mean ± sample std over runs (the mean alone for a single run). E: the share of the "
+        "density inside the robots' cells, 0..1, higher is better; H: the coverage cost [m²], "
+        "≤ 0, closer to 0 is better (docs/design.md §7). *success*: no contact with an "
+        "obstacle, a human or a robot and never outside the boundary; *safe*: success and "
+        "never closer than D_s − 1 mm to a human or an obstacle. Minimum distances [m]: mean "
+        "over runs of each run's minimum (lowest in brackets). Controller step [ms]: median "
+        "of the runs' medians, largest p99.",
         "",
     ]
     md += _set_sections(rows)

@@ -55,9 +55,9 @@ class SetTiming:
     run_wall: list[float] = field(default_factory=list)
 
 
-def _std(x: np.ndarray) -> float:
-    """Sample standard deviation (ddof = 1); 0 for a single value."""
-    return float(np.std(x, ddof=1)) if len(x) > 1 else 0.0
+def _std(x: np.ndarray) -> float | None:
+    """Sample standard deviation (ddof = 1); None (undefined) for a single value."""
+    return float(np.std(x, ddof=1)) if len(x) > 1 else None
 
 
 def _finite_mean(values) -> float | None:

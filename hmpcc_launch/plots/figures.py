@@ -93,7 +93,7 @@ def plot_vs_robots(rows: Sequence[dict], out: Path, title: str = "") -> Path:
             ax.errorbar(
                 n,
                 [r[f"{col}_mean"] for r in rs],
-                yerr=[r[f"{col}_std"] for r in rs],
+                yerr=[r[f"{col}_std"] or 0.0 for r in rs],  # None: a single run
                 marker="o",
                 capsize=4,
                 color=CONTROLLER_COLORS.get(ctrl),

@@ -24,12 +24,19 @@ def _dirs(records: Sequence[dict], set_name: str, config: str, controller: str) 
     ]
 
 
+def _controllers(records: Sequence[dict], known: Sequence[str]) -> list[str]:
+    """The controllers of `records`: those of `known` first, in its order, then a user's own."""
+    present = {r["controller"] for r in records}
+    return [c for c in known if c in present] + sorted(present - set(known))
+
+
 def _fig2(fig_dir: Path, records: Sequence[dict]) -> list[Path]:
     """Fig. 2: set A convergence, per controller."""
     convex = [r for r in records if r["set"] == "convex"]
     out = []
     for config in sorted({r["config"] for r in convex}):
-        groups = {c: _dirs(records, "convex", config, c) for c in ("hmpcc", "baseline")}
+        groups = {c: _dirs(records, "convex", config, c)
+                  for c in _controllers(convex, ("hmpcc", "baseline"))}
         n = convex[0]["robots"]
         out.append(
             plot_convergence(
@@ -92,7 +99,8 @@ def _fig5(fig_dir: Path, records: Sequence[dict]) -> list[Path]:
             )
     for config in sorted({r["config"] for r in crowd}, key=lambda c: int(c[1:])):
         groups = {
-            c: _dirs(records, "crowd", config, c) for c in ("hmpcc", "hmpcc-static", "baseline")
+            c: _dirs(records, "crowd", config, c)
+            for c in _controllers(crowd, ("hmpcc", "hmpcc-static", "baseline"))
         }
         out.append(
             plot_convergence(
