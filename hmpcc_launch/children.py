@@ -10,10 +10,12 @@ keep the order of the flags.
 from __future__ import annotations
 
 import os
+import shlex
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from hmpcc.contract.scenario import setting_text
 from hmpcc_launch.endpoints import ZenohFlags
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -25,14 +27,16 @@ RECORDED = ("python", "launch.py")  # how a recorded command starts (from the re
 
 
 def child_env() -> dict:
-    """The environment of a child: one numerical thread, more zenoh receive threads, ROOT
-    importable (docs/design.md §3)."""
+    """The environment of a child: one numerical thread, more zenoh receive threads, ROOT and
+    the working directory importable (docs/design.md §3)."""
     env = dict(os.environ)
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         env[var] = "1"
     env.setdefault("ZENOH_RUNTIME", ZENOH_RUNTIME)
-    env["PYTHONPATH"] = str(ROOT) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH")
-                                     else "")
+    # the children start in ROOT; the caller's working directory stays importable for them, so
+    # that a user's own controller (--controller package.module:Name) loads in every robot
+    paths = [str(ROOT), os.getcwd()] + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else [])
+    env["PYTHONPATH"] = os.pathsep.join(dict.fromkeys(paths))
     return env
 
 
@@ -82,14 +86,21 @@ def run_argv(scenario_file: Path, out: Path, *, run_id: str | None = None,
 
 
 def experiment_argv(name: str, runs: int, out: Path, *, duration: float | None,
-                    robots: Sequence[int] | None, inprocess: bool) -> list[str]:
+                    robots: Sequence[int] | None, inprocess: bool,
+                    controllers: Sequence[str] | None = None,
+                    settings: Sequence[tuple[str, object]] = ()) -> list[str]:
     """The recorded ``python launch.py experiment …`` that reproduces an experiment's results
-    (duration [s] written with repr, so that it reads back to the same float)."""
+    (duration [s] written with repr, so that it reads back to the same float; each ``--set``
+    as it was understood, quoted for a shell when it needs it)."""
     argv = [*RECORDED, "experiment", name, "--runs", str(runs), "--out", str(out)]
     if duration is not None:
         argv += ["--duration", repr(duration)]
     if robots is not None:
         argv += ["--robots", ",".join(map(str, robots))]
+    if controllers is not None:
+        argv += ["--controllers", ",".join(controllers)]
+    for key, value in settings:
+        argv += ["--set", shlex.quote(setting_text(key, value))]
     return argv + _switches(inprocess=inprocess)
 
 

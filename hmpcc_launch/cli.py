@@ -1,4 +1,5 @@
-"""`python launch.py …`: run, add, kill, list, echo, hz, router, experiment, plot.
+"""`python launch.py …` (or `hmpcc …`): run, add, kill, stop, list, echo, hz, router,
+experiment, plot.
 
 argparse lives here and only here: each subcommand's adapter turns the parsed flags into typed
 values and calls a function that takes them (as zenoh-python's examples do).
@@ -14,7 +15,17 @@ import time
 from math import inf
 from pathlib import Path
 
-from hmpcc.contract.scenario import ScenarioError, load_scenario, resolve, with_overrides
+from hmpcc.contract.scenario import (
+    CONTROLLER_KINDS,
+    PluginError,
+    ScenarioError,
+    check_plugins,
+    load_scenario,
+    parse_setting,
+    resolve,
+    with_overrides,
+)
+from hmpcc.contract.scenario.plugins import short_name
 from hmpcc.transport.zenoh_io import add_zenoh_args
 from hmpcc_launch import tools
 from hmpcc_launch.children import experiment_argv
@@ -22,6 +33,7 @@ from hmpcc_launch.distributed import DistributedOptions, run_distributed
 from hmpcc_launch.endpoints import ZenohFlags
 from hmpcc_launch.experiments.catalog import EXPERIMENTS
 from hmpcc_launch.experiments.driver import run_experiment
+from hmpcc_launch.summary import print_summary
 
 DEFAULT_SCENARIO = "default"
 
@@ -36,46 +48,30 @@ def _zenoh(args: argparse.Namespace) -> ZenohFlags:
 
 def _default_out(scenario) -> Path:
     stamp = time.strftime("%Y%m%d-%H%M%S")
-    return Path("runs") / f"{stamp}-{scenario.name}-{scenario.controller.kind}-s{scenario.seed}"
+    kind = short_name(scenario.controller.kind)  # a user's package.module:Name gives Name
+    return Path("runs") / f"{stamp}-{scenario.name}-{kind}-s{scenario.seed}"
+
+
+def _setting(text: str) -> tuple[str, object]:
+    """argparse type of ``--set KEY=VALUE``."""
+    try:
+        return parse_setting(text)
+    except ScenarioError as e:
+        raise argparse.ArgumentTypeError(str(e).removeprefix("--set ")) from None
 
 
 def build_scenario(source: str | None, *, seed: int | None = None, robots: int | None = None,
                    humans: int | None = None, duration: float | None = None,
-                   controller: str | None = None):
-    """The resolved scenario `source` (default DEFAULT_SCENARIO) with the overrides that are not
-    None (duration [s]); raises ScenarioError."""
+                   controller: str | None = None, settings=()):
+    """The resolved scenario `source` (default DEFAULT_SCENARIO) with the ``--set`` `settings`
+    ((key, value) pairs) and the overrides that are not None (duration [s]); the user's own
+    controller or predictor it names is imported here, so that a bad name fails before
+    anything starts.  Raises ScenarioError or PluginError, naming the key."""
     s = load_scenario(source or DEFAULT_SCENARIO)
     s = with_overrides(s, seed=seed, robots=robots, humans=humans, duration=duration,
-                       controller=controller)
+                       controller=controller, settings=settings)
+    check_plugins(s.controller)
     return resolve(s)
-
-
-def print_summary(summary: dict, out: Path | None, file=sys.stdout) -> None:
-    sv = summary["solver"]
-    fin = summary["final"]
-    md = summary["min_distances"]
-
-    def fmt(x):
-        return "-" if x is None else f"{x:.3f}"
-
-    lines = [
-        f"{summary['scenario']} · {summary['controller']} · seed {summary['seed']} · "
-        f"{summary['steps']} steps · {summary['robots']} robots · {summary['humans']} humans",
-        f"success {summary['success']}  safe {summary['safe']}  "
-        f"failures {len(summary['failures'])}",
-        f"final H {fmt(fin['H'])}  E {fmt(fin['E'])}",
-        f"min distance [m]: robot-human {fmt(md['robot_human'])}  robot-obstacle "
-        f"{fmt(md['robot_obstacle'])}  robot-robot {fmt(md['robot_robot'])}",
-        f"controller step [ms]: p50 {sv['step_ms_p50']:.2f}  p99 {sv['step_ms_p99']:.2f}  "
-        f"max {sv['step_ms_max']:.2f}  fallbacks {sv['fallbacks']}  "
-        f"escapes {sv.get('escapes', 0)}",
-    ]
-    if "wall_s" in summary:
-        lines.append(f"wall {summary['wall_s']:.1f} s "
-                     f"({summary.get('wall_ms_per_robot_step', 0):.2f} ms per robot-step)")
-    if out is not None:
-        lines.append(f"outputs in {out}")
-    print("\n".join(lines), file=file)
 
 
 def cmd_run(args) -> int:
@@ -84,7 +80,7 @@ def cmd_run(args) -> int:
         raise ScenarioError("--duration: an unbounded run needs the distributed runtime")
     scenario = build_scenario(args.scenario, seed=args.seed, robots=args.robots,
                               humans=args.humans, duration=None if unbounded else args.duration,
-                              controller=args.controller)
+                              controller=args.controller, settings=args.set or ())
     out = Path(args.out) if args.out else _default_out(scenario)
     if args.inprocess:
         # here, not at the top: the distributed runtime's launcher never loads the simulation
@@ -114,7 +110,12 @@ def add_run_parser(sub) -> None:
                                    "over Zenoh (default), or the same loop in one process.")
     p.add_argument("scenario", nargs="?", help="built-in name (default, convex, maze, crowd, "
                                                "turtlebot) or a path to a TOML file")
-    p.add_argument("--controller", choices=["hmpcc", "baseline"])
+    p.add_argument("--controller", metavar="NAME",
+                   help=f"{' or '.join(CONTROLLER_KINDS)}, or your own package.module:Name "
+                        "(a class or function built as Name(robot, spec), docs/api.md)")
+    p.add_argument("--set", action="append", type=_setting, metavar="KEY=VALUE",
+                   help="set any scenario field, e.g. controller.alpha=0.01 (repeatable; dotted "
+                        "TOML keys; the value is read as TOML, else as a string)")
     p.add_argument("--seed", type=int)
     p.add_argument("--robots", type=int, help="number of robots")
     p.add_argument("--humans", type=int, help="number of humans")
@@ -142,6 +143,13 @@ def add_run_parser(sub) -> None:
 # -- the live tools --------------------------------------------------------------------------
 
 
+def _add(args) -> int:
+    if args.at is not None and len(args.at) not in (2, 3):
+        print(f"error: --at takes X Y or X Y THETA, got {len(args.at)} numbers", file=sys.stderr)
+        return 2
+    return tools.add_robot(args.run_id, _zenoh(args), args.at, args.log, args.verbose)
+
+
 def add_tool_parsers(sub) -> None:
     def tool(name, help, func):
         p = sub.add_parser(name, help=help, description=help)
@@ -150,15 +158,17 @@ def add_tool_parsers(sub) -> None:
         p.set_defaults(func=func)
         return p
 
-    p = tool("add", "start a robot process that joins the live run",
-             lambda a: tools.add_robot(a.run_id, _zenoh(a), a.at, a.log, a.verbose))
+    p = tool("add", "start a robot process that joins the live run", _add)
     p.add_argument("--at", type=float, nargs="+", metavar="X Y [THETA]",
-                   help="start pose (default: the next scenario slot, or a free pose)")
-    p.add_argument("--log", help="the robot's log file (default: one in the temp folder)")
+                   help="start pose [m, m, rad] (default: the next scenario slot, or a free pose)")
+    p.add_argument("--log", help="keep the robot's log in this file (default: none kept; a "
+                                 "robot that fails to join has its reason printed)")
     p = tool("kill", "make robot ID leave the live run",
              lambda a: tools.kill_robot(a.run_id, _zenoh(a), a.id, a.hard))
-    p.add_argument("id", type=int)
+    p.add_argument("id", type=int, help="the robot's id (as `launch.py list` shows it)")
     p.add_argument("--hard", action="store_true", help="kill it abruptly (as a crash)")
+    tool("stop", "end the live run: the world writes its summary, every process exits",
+         lambda a: tools.stop_run(a.run_id, _zenoh(a)))
     tool("list", "the live world and robots, with each robot's last solve time",
          lambda a: tools.list_run(a.run_id, _zenoh(a)))
     p = tool("echo", "print the messages on KEYEXPR decoded, one line each",
@@ -169,7 +179,7 @@ def add_tool_parsers(sub) -> None:
     p.add_argument("--full", action="store_true", help="do not shorten long messages")
     p = tool("hz", "message rates on KEYEXPR, per key",
              lambda a: tools.hz(a.keyexpr, _zenoh(a), a.window, a.windows))
-    p.add_argument("keyexpr")
+    p.add_argument("keyexpr", help="absolute key expression, e.g. 'hmpcc/default/robot/*/cmd'")
     p.add_argument("--window", type=float, default=1.0, help="[s] averaging window")
     p.add_argument("--windows", type=int, default=0, help="stop after N windows")
     p = sub.add_parser("router", help="a Zenoh router for a fleet over several hosts",
@@ -191,6 +201,14 @@ def _counts(text: str) -> tuple[int, ...]:
     return out
 
 
+def _names(text: str) -> tuple[str, ...]:
+    """argparse type of a comma-separated list of controller names."""
+    names = tuple(x.strip() for x in text.split(",") if x.strip())
+    if not names:
+        raise argparse.ArgumentTypeError(f"expected names like hmpcc,baseline, got {text!r}")
+    return names
+
+
 def cmd_experiment(args) -> int:
     if args.name not in EXPERIMENTS:
         print(
@@ -201,7 +219,8 @@ def cmd_experiment(args) -> int:
     stamp = time.strftime("%Y%m%d-%H%M%S")
     out = Path(args.out) if args.out else Path("runs") / "experiments" / f"{args.name}-{stamp}"
     command = " ".join(experiment_argv(args.name, args.runs, out, duration=args.duration,
-                                       robots=args.robots, inprocess=args.inprocess))
+                                       robots=args.robots, inprocess=args.inprocess,
+                                       controllers=args.controllers, settings=args.set or ()))
     try:
         result = run_experiment(
             args.name,
@@ -209,6 +228,8 @@ def cmd_experiment(args) -> int:
             runs=args.runs,
             duration=args.duration,
             robots=args.robots,
+            controllers=args.controllers,
+            settings=args.set or (),
             jobs=args.jobs,
             inprocess=args.inprocess,
             resume=args.resume,
@@ -221,10 +242,10 @@ def cmd_experiment(args) -> int:
         return 2
     for t in result.timings:
         print(f"{t.name}: {t.runs} runs, {t.failed} failed, wall {t.wall_s:.1f} s", file=sys.stderr)
-    figs = result.figures
+    n = len(result.figures)
     print(
         f"results in {result.csv_path} and {result.md_path}"
-        + (f", {len(figs)} figures" if figs else ""),
+        + (f", {n} figure{'s' if n != 1 else ''} in {out / 'figures'}" if n else ""),
         file=sys.stderr,
     )
     return result.code
@@ -263,6 +284,16 @@ def add_experiment_parsers(sub) -> None:
     p.add_argument(
         "--robots", type=_counts, help="robot counts replacing the sets' (e.g. 3, or 4,6)"
     )
+    p.add_argument(
+        "--controllers",
+        type=_names,
+        metavar="LIST",
+        help="controllers replacing the sets' (e.g. hmpcc,examples.lloyd:LloydController): "
+        "hmpcc, baseline, hmpcc-static or your own package.module:Name, each with its rows",
+    )
+    p.add_argument("--set", action="append", type=_setting, metavar="KEY=VALUE",
+                   help="set a scenario field in every run, e.g. controller.horizon=8 "
+                        "(repeatable, as for run)")
     p.add_argument("--jobs", type=int, default=2, help="concurrent runs (default 2)")
     p.add_argument(
         "--inprocess",
@@ -292,9 +323,9 @@ def add_experiment_parsers(sub) -> None:
 # -- main ------------------------------------------------------------------------------------
 
 
-def make_parser() -> argparse.ArgumentParser:
+def make_parser(prog: str = "launch.py") -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="launch.py", description="HMPCC: human-aware model predictive coverage control, "
+        prog=prog, description="HMPCC: human-aware model predictive coverage control, "
                                       "one process per robot over Eclipse Zenoh.")
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more logging")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -305,12 +336,14 @@ def make_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    args = make_parser().parse_args(argv)
+    """The command line (`launch.py`, and the `hmpcc` console command); the exit code."""
+    called = Path(sys.argv[0]).name if argv is None else "launch.py"
+    args = make_parser("hmpcc" if called == "hmpcc" else "launch.py").parse_args(argv)
     level = logging.WARNING - 10 * args.verbose
     logging.basicConfig(level=level, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     try:
         return args.func(args)
-    except ScenarioError as e:
+    except (ScenarioError, PluginError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

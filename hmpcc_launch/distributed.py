@@ -2,16 +2,21 @@
 
 from __future__ import annotations
 
+import errno
 import json
+import shutil
 import signal
+import socket
 import subprocess
 import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from hmpcc.contract.protocol import DEFAULT_RUN
 from hmpcc.contract.scenario import Scenario, dump_scenario
-from hmpcc_launch.children import ROOT, child_env, robot_argv, world_argv
+from hmpcc.transport.zenoh_io import DEFAULT_ENDPOINT
+from hmpcc_launch.children import RECORDED, ROOT, child_env, robot_argv, world_argv
 from hmpcc_launch.endpoints import ZenohFlags
 
 
@@ -55,10 +60,68 @@ def _start_world(scenario_file: Path, out: Path, o: DistributedOptions, env: dic
     return subprocess.Popen(argv, cwd=ROOT, env=env)
 
 
+def _tcp_port_taken(endpoint: str) -> bool:
+    """Whether a ``tcp/HOST:PORT`` (or ``tls/…``) endpoint is already bound by a listener here
+    (False for other protocols, or when the check itself cannot bind for another reason)."""
+    proto, _, addr = endpoint.partition("/")
+    host, _, port = addr.rpartition(":")
+    if proto not in ("tcp", "tls") or not port.isdigit():
+        return False
+    host = host.strip("[]") or "0.0.0.0"
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    with socket.socket(family, socket.SOCK_STREAM) as sock:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as zenoh: TIME_WAIT is free
+        try:
+            sock.bind((host, int(port)))
+        except OSError as e:
+            return e.errno == errno.EADDRINUSE
+    return False
+
+
+def check_listen_endpoints(o: DistributedOptions) -> bool:
+    """Say what to do, and False, when an endpoint the world would listen on is taken."""
+    zenoh = o.zenoh
+    listen = list(zenoh.listen) or ([] if zenoh.connect or zenoh.config else [DEFAULT_ENDPOINT])
+    taken = [e for e in listen if _tcp_port_taken(e)]
+    if not taken:
+        return True
+    launch = " ".join(RECORDED)
+    tools = "" if not zenoh.listen else f" --connect {zenoh.clients_connect()[0]}"
+    tools += "" if o.run_id == DEFAULT_RUN else f" --run-id {o.run_id}"
+    print(f"error: {taken[0]} is already in use. Another run may be live there: see it with "
+          f"`{launch} list{tools}`, end it with `{launch} stop{tools}`. Or run this one beside "
+          f"it on its own endpoint and key space: `--listen tcp/127.0.0.1:PORT --run-id NAME` "
+          f"(the tools then take `--connect tcp/127.0.0.1:PORT --run-id NAME`).", file=sys.stderr)
+    return False
+
+
+def _say_world_only(scenario: Scenario, o: DistributedOptions) -> None:
+    """What a world started alone waits for, and the command that brings each robot."""
+    n = scenario.robots.count
+    endpoint = o.zenoh.clients_connect()[0]
+    flags = f" --connect {endpoint}" if endpoint != DEFAULT_ENDPOINT else ""
+    flags += "" if o.run_id == DEFAULT_RUN else f" --run-id {o.run_id}"
+    remote = "" if "127.0.0.1" in endpoint else (
+        ", here or on another host (with this host's address in --connect)")
+    print(f"world of run {o.run_id!r} waits for {n} robot{'s' if n != 1 else ''} (step 0 "
+          f"within {o.start_timeout:g} s): start each with `{' '.join(RECORDED)} add{flags}`"
+          f"{remote}.", file=sys.stderr, flush=True)
+
+
+def _remove_unstarted(out: Path, created: bool) -> None:
+    """A run that never reached step 0 leaves no folder holding only its scenario.toml."""
+    if created and not (out / "states.csv").exists():
+        shutil.rmtree(out, ignore_errors=True)
+
+
 def run_distributed(scenario: Scenario, out: Path, options: DistributedOptions) -> dict | None:
-    """Spawn the world and the robots, wait for the end, stop every child; the summary."""
+    """Spawn the world and the robots, wait for the end, stop every child; the summary (None
+    when the run failed, after saying why on stderr)."""
     o = options
     out = Path(out)
+    if not check_listen_endpoints(o):
+        return None
+    created = not out.exists()
     out.mkdir(parents=True, exist_ok=True)
     scenario_file = out / "scenario.toml"
     dump_scenario(scenario, scenario_file)
@@ -70,7 +133,9 @@ def run_distributed(scenario: Scenario, out: Path, options: DistributedOptions) 
     robot_zenoh = ZenohFlags(connect=tuple(o.zenoh.clients_connect()), config=o.zenoh.config)
     code = None
     try:
-        if not o.world_only:
+        if o.world_only:
+            _say_world_only(scenario, o)
+        else:
             time.sleep(0.3)  # let the world bind its endpoint first (robots retry anyway)
             for _ in range(scenario.robots.count):
                 argv = robot_argv(o.run_id, robot_zenoh, realtime=o.realtime, verbose=o.verbose)
@@ -90,6 +155,9 @@ def run_distributed(scenario: Scenario, out: Path, options: DistributedOptions) 
                 pass
         _stop(robots, signal.SIGTERM, 3.0)
     if code != 0 or not (out / "summary.json").exists():
-        print(f"error: the world process ended with code {code}", file=sys.stderr)
+        why = {3: " before step 0: not every robot joined in time, or it was stopped"}
+        print(f"error: the world process ended with code {code}{why.get(code, '')}",
+              file=sys.stderr)
+        _remove_unstarted(out, created)
         return None
     return json.loads((out / "summary.json").read_text())

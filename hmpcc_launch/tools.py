@@ -1,4 +1,5 @@
-"""The launcher's live tools: add, kill, list, echo, hz, router (client sessions, one router).
+"""The launcher's live tools: add, kill, stop, list, echo, hz, router (client sessions, one
+router).
 
 Every tool is a client of the world (or of a router) at the default endpoint unless told
 otherwise, and says so clearly when nothing answers instead of hanging.  Each takes parsed
@@ -39,7 +40,8 @@ def _client(flags: ZenohFlags):
 def add_robot(run_id: str, flags: ZenohFlags, at: Sequence[float] | None, log: str | None,
               verbose: int) -> int:
     """Start a robot process that joins the live run at pose `at` (x [m], y [m][, theta [rad]],
-    default the scenario's next slot); it logs to `log` (default a file in the temp folder)."""
+    default the scenario's next slot); it logs to the file `log` if given (else to a nameless
+    temporary file, gone with it).  A robot that fails to join has its reason printed."""
     keys = proto.keys(run_id)
     with _client(flags) as s:  # say so at once when there is no run to join
         if not wait_alive(s, keys.alive_world, timeout=3.0):
@@ -50,21 +52,33 @@ def add_robot(run_id: str, flags: ZenohFlags, at: Sequence[float] | None, log: s
     cmd = robot_argv(run_id, robot_flags, at=at, announce=True, verbose=verbose)
     # The robot outlives this command: its own process group, stdin closed, stdout only for the
     # id, its log in a file (holding our stderr open would keep a caller waiting for EOF).
-    log_path = log or os.path.join(tempfile.gettempdir(),
-                                   f"hmpcc-{run_id}-robot-{time.time_ns()}.log")
-    with open(log_path, "ab") as log_file:
+    log_file = open(log, "ab") if log else tempfile.TemporaryFile()
+    with log_file:
         p = subprocess.Popen(cmd, cwd=ROOT, env=child_env(), stdin=subprocess.DEVNULL,
                              stdout=subprocess.PIPE, stderr=log_file, text=True,
                              start_new_session=True)
-    line = p.stdout.readline().strip()  # "joined robot <id> pid <pid>", or EOF on failure
-    p.stdout.close()
-    if not line.startswith("joined robot"):
-        code = p.wait()
-        print(f"error: the robot did not join (exit code {code}); its log: {log_path}",
-              file=sys.stderr)
-        return 1
-    print(f"{line} log {log_path}")
+        line = p.stdout.readline().strip()  # "joined robot <id> pid <pid>", or EOF on failure
+        p.stdout.close()
+        if not line.startswith("joined robot"):
+            code = p.wait()
+            log_file.flush()
+            log_file.seek(0)
+            reason = _failure_reason(log_file.read().decode(errors="replace"))
+            where = f"; its log: {log}" if log else ""
+            print(f"error: the robot did not join (exit code {code}): {reason}{where}",
+                  file=sys.stderr)
+            return 1
+    print(f"{line}" + (f" log {log}" if log else ""))
     return 0
+
+
+def _failure_reason(log_text: str) -> str:
+    """The reason a robot gave for ending (its ``robot: …`` line), else its last log line."""
+    lines = [x.strip() for x in log_text.splitlines() if x.strip()]
+    said = [x.removeprefix("robot: ") for x in lines if x.startswith("robot: ")]
+    if said:
+        return said[-1]
+    return lines[-1] if lines else "it said nothing (run `add -v --log FILE` for its log)"
 
 
 def kill_robot(run_id: str, flags: ZenohFlags, robot: int, hard: bool) -> int:
@@ -83,6 +97,43 @@ def kill_robot(run_id: str, flags: ZenohFlags, robot: int, hard: bool) -> int:
                 return 0
             time.sleep(0.1)
     print(f"error: robot {robot} did not leave within 10 s", file=sys.stderr)
+    return 1
+
+
+def stop_run(run_id: str, flags: ZenohFlags, timeout: float = 60.0) -> int:
+    """Ask the world of run `run_id` to end the run: it writes its summary, withdraws its
+    token, and every robot stops when that token goes; wait up to `timeout` [s] for it."""
+    keys = proto.keys(run_id)
+    last = {}
+
+    def on_metrics(sample):
+        try:
+            last["step"] = proto.decode_metrics(sample.payload.to_bytes()).step
+        except proto.ProtocolError:
+            pass
+
+    with _client(flags) as s:
+        if not wait_alive(s, keys.alive_world, timeout=3.0):
+            print(f"error: no world alive in run {run_id!r} at {flags.tool_connect()}",
+                  file=sys.stderr)
+            return 1
+        sub = s.declare_subscriber(keys.metrics, on_metrics)
+        s.put(keys.world_control, proto.encode(proto.Control(op="stop")))
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if not alive_keys(s, keys.alive_world, timeout=0.5):
+                sub.undeclare()
+                if "step" in last:
+                    print(f"run {run_id!r} stopped at step {last['step']}: the world wrote its "
+                          "summary and left; its robots stop with it")
+                else:  # no step seen while stopping: it may have been waiting for step 0
+                    print(f"run {run_id!r} stopped: the world left (one still waiting for its "
+                          "robots writes no summary); its robots stop with it")
+                return 0
+            time.sleep(0.1)
+        sub.undeclare()
+    print(f"error: the world of run {run_id!r} did not end within {timeout:.0f} s",
+          file=sys.stderr)
     return 1
 
 

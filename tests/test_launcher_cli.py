@@ -26,21 +26,23 @@ ZENOH = ["--connect", "--listen", "--config"]
 TOOL = ["--run-id", *ZENOH]
 # every subcommand and its optional flags, as the README and the tests use them
 FLAGS = {
-    "run": ["--controller", "--seed", "--robots", "--humans", "--duration", "--out", "--inprocess",
+    "run": ["--controller", "--set", "--seed", "--robots", "--humans", "--duration", "--out", "--inprocess",
             "--record-plans", "--quiet", "--json", "--run-id", "--realtime", "--world-only",
             "--start-timeout", "--step-timeout", *ZENOH],
     "add": [*TOOL, "--at", "--log"],
     "kill": [*TOOL, "--hard"],
+    "stop": TOOL,
     "list": TOOL,
     "echo": [*TOOL, "--count", "--timeout", "--full"],
     "hz": [*TOOL, "--window", "--windows"],
     "router": ZENOH,
-    "experiment": ["--runs", "--out", "--duration", "--robots", "--jobs", "--inprocess",
+    "experiment": ["--runs", "--out", "--duration", "--robots", "--controllers", "--set",
+                   "--jobs", "--inprocess",
                    "--resume", "--no-figures", "--quiet"],
     "plot": ["--out", "--gif"],
 }
 MODULES = {
-    "cli", "children", "endpoints", "distributed", "inprocess", "tools",
+    "cli", "children", "endpoints", "distributed", "inprocess", "summary", "tools",
     "experiments", "experiments.catalog", "experiments.planning", "experiments.scheduler",
     "experiments.runner", "experiments.folders", "experiments.stats", "experiments.report",
     "experiments.driver",

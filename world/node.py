@@ -29,6 +29,9 @@ from world.sim import Simulation
 log = logging.getLogger("hmpcc.world")
 
 JOIN_TOKEN_TIMEOUT = 15.0  # [s] a reserved id is released if its liveliness token never shows
+# how a robot left (summary.json robots_left): the op it was sent; "lost" when it went unasked
+# (its process ended or was killed, or its link dropped)
+LEFT_HOW = {"leave": "left", "crash": "killed"}
 
 
 @dataclass(slots=True)
@@ -64,6 +67,7 @@ class WorldNode:
         self.pending: dict[int, _Pending] = {}
         self.last_solve_ms: dict[int, float] = {}
         self.left: list[dict] = []
+        self.asked: dict[int, str] = {}  # robot -> the last op it was sent ("leave", "crash")
         self.stop_requested = threading.Event()
         self.late = 0
         self.stopped_for_silence = 0
@@ -97,6 +101,16 @@ class WorldNode:
         if c.op == "stop":
             self.stop_requested.set()
         self.events.put(("control", c))
+
+    def _on_robot_control(self, sample: zenoh.Sample) -> None:
+        """What the tools asked a robot (`launch.py kill`), so robots_left can say how it went."""
+        try:
+            c = proto.decode_control(sample.payload.to_bytes())
+        except proto.ProtocolError:
+            return  # the robot itself counts it
+        rid = proto.parse_robot_id(str(sample.key_expr))
+        if rid is not None and c.op in LEFT_HOW:
+            self.events.put(("asked", (rid, c.op)))
 
     def _on_map(self, query: zenoh.Query) -> None:
         query.reply(self.keys.map, self.spec_bytes)
@@ -157,8 +171,12 @@ class WorldNode:
                         and value < self.scenario.robots.count:
                     self.free_slots.insert(0, value)  # a slot robot gone before step 0: free again
                 elif removed:
-                    self.left.append({"robot": value, "step": self.sim.step})
+                    how = LEFT_HOW.get(self.asked.pop(value, ""), "lost")
+                    self.left.append({"robot": value, "step": self.sim.step, "how": how})
+        elif kind == "asked":
+            self.asked[value[0]] = value[1]
         elif kind == "control" and value.op == "kill" and value.robot is not None:
+            self.asked[value.robot] = "leave"
             self.session.put(self.keys.robot_control(value.robot),
                              proto.encode(proto.Control(op="leave", robot=value.robot)))
 
@@ -237,6 +255,7 @@ class WorldNode:
                 s.declare_queryable(k.join, self._on_join), \
                 s.declare_subscriber(k.cmd_any, self._on_cmd), \
                 s.declare_subscriber(k.world_control, self._on_control), \
+                s.declare_subscriber(f"{k.prefix}/robot/*/control", self._on_robot_control), \
                 s.liveliness().declare_subscriber(k.alive_robot_any, self._on_alive, history=True):
             if not self._wait_for_team():
                 log.error("step 0 never came: %d of %d robots joined within %.0f s",

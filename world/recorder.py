@@ -35,6 +35,7 @@ class RunRecorder:
         self.step_ms: list[float] = []
         self.per_robot: dict[int, dict] = {}
         self.missed = 0
+        self.took_part: set[int] = set()  # robots present at some recorded step
         self.last_metrics: dict = {}
         self.out = Path(out) if out is not None else None
         self._files = []
@@ -63,6 +64,7 @@ class RunRecorder:
         """Record the current state (states.csv, metrics.csv); returns the metrics row."""
         sim = self.sim
         ids, states = sim.robot_arrays()
+        self.took_part.update(int(r) for r in ids)
         xy = states[:, :2]
         cov = self.coverage(xy)
         dmin = self.safety.check(sim.step, ids, xy, sim.crowd.ids, sim.crowd.xy)
@@ -124,7 +126,8 @@ class RunRecorder:
             "controller": s.controller.kind,
             "seed": s.seed,
             "steps": self.sim.step,
-            "robots": s.robots.count,
+            "robots": len(self.took_part),  # that took part (joined ones included)
+            "scenario_robots": s.robots.count,  # the scenario's team at step 0
             "humans": s.humans.count,
             "dynamics": s.robots.dynamics,
             "success": self.safety.success,
@@ -145,6 +148,8 @@ class RunRecorder:
         }
         if extra:
             summary.update(extra)
+        if "wall_ms_per_robot_step" in summary and not self.step_ms:
+            summary["wall_ms_per_robot_step"] = None  # no robot-step to divide by
         return summary
 
     def finish(self, extra: dict | None = None) -> dict:

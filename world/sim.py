@@ -79,7 +79,8 @@ class Simulation:
         if at is not None:
             state = self.dynamics.initial_state(at)
             if not self._pose_is_free(state[:2], clearance):
-                raise ValueError(f"pose {list(at)} is not free (obstacle, boundary or occupied)")
+                pose = [float(x) for x in at]
+                raise ValueError(f"pose {pose} is not free (obstacle, boundary or occupied)")
             return state
         minx, miny, maxx, maxy = self.env.free.bounds
         for _ in range(10_000):
