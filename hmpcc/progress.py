@@ -21,19 +21,20 @@ LOG_EVERY = 5.0  # [s] between lines when stderr is not a terminal
 
 class Progress:
     def __init__(self, total: int | None, enabled: bool = True, label: str = "step",
-                 stream=None, unit: str = "step"):
+                 stream=None, unit: str = "step", clock=time.monotonic):
         self.total = int(total) if total else None  # None: unbounded
         self.enabled = enabled
         self.label = label
         self.unit = unit  # what is counted, for the rate
+        self.clock = clock  # [s], monotonic
         self.stream = stream if stream is not None else sys.stderr
         self.tty = self.stream.isatty()
         self._start: tuple[float, int] | None = None  # (time, done) at the first update
-        self._last = -1.0
+        self._last: float | None = None  # when a line was last written
         self._shown = False
 
     def line(self, done: int, now: float, note: str = "") -> str:
-        """The progress line after `done` steps at `now` (time.monotonic())."""
+        """The progress line after `done` steps at `now` [s] (of `clock`)."""
         if self._start is None:
             self._start = (now, done)
         t0, done0 = self._start
@@ -54,10 +55,11 @@ class Progress:
     def update(self, done: int, note: str = "") -> None:
         if not self.enabled:
             return
-        now = time.monotonic()
+        now = self.clock()
         finished = self.total is not None and done >= self.total
         line = self.line(done, now, note)  # also starts the clock at the first update
-        if not finished and now - self._last < (TTY_EVERY if self.tty else LOG_EVERY):
+        every = TTY_EVERY if self.tty else LOG_EVERY
+        if not finished and self._last is not None and now - self._last < every:
             return
         self._last = now
         self.stream.write(("\r" + line + "\x1b[K") if self.tty else line + "\n")

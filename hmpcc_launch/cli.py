@@ -242,13 +242,16 @@ def cmd_experiment(args) -> int:
         return 2
     for t in result.timings:
         print(f"{t.name}: {t.runs} runs, {t.failed} failed, wall {t.wall_s:.1f} s", file=sys.stderr)
-    n = len(result.figures)
-    print(
-        f"results in {result.csv_path} and {result.md_path}"
-        + (f", {n} figure{'s' if n != 1 else ''} in {out / 'figures'}" if n else ""),
-        file=sys.stderr,
-    )
+    print(results_line(result.csv_path, result.md_path, result.figures), file=sys.stderr)
     return result.code
+
+
+def results_line(csv_path: Path, md_path: Path, figures) -> str:
+    """Where an experiment wrote its results and how many figures."""
+    n = len(figures)
+    where = f" in {Path(figures[0]).parent}" if n else ""
+    return f"results in {csv_path} and {md_path}" + (
+        f", {n} figure{'s' if n != 1 else ''}{where}" if n else "")
 
 
 def cmd_plot(args) -> int:

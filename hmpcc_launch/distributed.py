@@ -95,10 +95,29 @@ def check_listen_endpoints(o: DistributedOptions) -> bool:
     return False
 
 
-def _say_world_only(scenario: Scenario, o: DistributedOptions) -> None:
-    """What a world started alone waits for, and the command that brings each robot."""
+def _wait_listening(world: subprocess.Popen, endpoint: str, timeout: float = 30.0) -> None:
+    """Return once a ``tcp/HOST:PORT`` endpoint accepts connections (at once for another
+    protocol), the world has exited, or `timeout` [s] has passed."""
+    proto, _, addr = endpoint.partition("/")
+    host, _, port = addr.rpartition(":")
+    if proto != "tcp" or not port.isdigit():
+        return
+    deadline = time.monotonic() + timeout
+    while world.poll() is None and time.monotonic() < deadline:
+        try:
+            with socket.create_connection((host.strip("[]"), int(port)), timeout=0.5):
+                return
+        except OSError:
+            time.sleep(0.1)
+
+
+def _say_world_only(scenario: Scenario, o: DistributedOptions, world) -> None:
+    """Once the world listens: what it waits for, and the command that brings each robot."""
     n = scenario.robots.count
     endpoint = o.zenoh.clients_connect()[0]
+    _wait_listening(world, endpoint)
+    if world.poll() is not None:
+        return  # it failed to start and says why itself
     flags = f" --connect {endpoint}" if endpoint != DEFAULT_ENDPOINT else ""
     flags += "" if o.run_id == DEFAULT_RUN else f" --run-id {o.run_id}"
     remote = "" if "127.0.0.1" in endpoint else (
@@ -109,9 +128,16 @@ def _say_world_only(scenario: Scenario, o: DistributedOptions) -> None:
 
 
 def _remove_unstarted(out: Path, created: bool) -> None:
-    """A run that never reached step 0 leaves no folder holding only its scenario.toml."""
-    if created and not (out / "states.csv").exists():
-        shutil.rmtree(out, ignore_errors=True)
+    """A run that never reached step 0 (states.csv holds no row, the world writes step 0 at
+    once) leaves no folder holding only its scenario.toml and empty files."""
+    states = out / "states.csv"
+    if not created or (out / "summary.json").exists():
+        return
+    if states.exists():
+        with open(states) as f:
+            if len(f.readlines(4096)) > 1:
+                return
+    shutil.rmtree(out, ignore_errors=True)
 
 
 def run_distributed(scenario: Scenario, out: Path, options: DistributedOptions) -> dict | None:
@@ -134,7 +160,7 @@ def run_distributed(scenario: Scenario, out: Path, options: DistributedOptions) 
     code = None
     try:
         if o.world_only:
-            _say_world_only(scenario, o)
+            _say_world_only(scenario, o, world)
         else:
             time.sleep(0.3)  # let the world bind its endpoint first (robots retry anyway)
             for _ in range(scenario.robots.count):

@@ -26,9 +26,9 @@ ZENOH = ["--connect", "--listen", "--config"]
 TOOL = ["--run-id", *ZENOH]
 # every subcommand and its optional flags, as the README and the tests use them
 FLAGS = {
-    "run": ["--controller", "--set", "--seed", "--robots", "--humans", "--duration", "--out", "--inprocess",
-            "--record-plans", "--quiet", "--json", "--run-id", "--realtime", "--world-only",
-            "--start-timeout", "--step-timeout", *ZENOH],
+    "run": ["--controller", "--set", "--seed", "--robots", "--humans", "--duration", "--out",
+            "--inprocess", "--record-plans", "--quiet", "--json", "--run-id", "--realtime",
+            "--world-only", "--start-timeout", "--step-timeout", *ZENOH],
     "add": [*TOOL, "--at", "--log"],
     "kill": [*TOOL, "--hard"],
     "stop": TOOL,

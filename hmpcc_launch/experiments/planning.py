@@ -31,6 +31,17 @@ class RunSpec:
         return Path(self.set, self.config, folder, f"seed{self.seed:02d}")
 
 
+# what every run of an experiment sets itself, so a --set of it would be lost (and the flag to use)
+_EXPERIMENT_KEYS = {
+    "seed": " (seeds 0..runs-1: use --runs)",
+    "duration": " (use --duration)",
+    "robots.count": " (use --robots)",
+    "humans.count": " (the set's human counts)",
+    "robots.dynamics": " (the set's dynamics)",
+    "controller.kind": " (use --controllers)",
+}
+
+
 def plan_runs(
     name: str,
     runs: int,
@@ -55,6 +66,10 @@ def plan_runs(
         raise ValueError(f"--robots must be positive counts, got {list(robots)}")
     if duration is not None and not (duration > 0 and math.isfinite(duration)):
         raise ValueError(f"--duration must be a positive number of seconds, got {duration}")
+    for key, _ in settings:
+        if key in _EXPERIMENT_KEYS:
+            raise ValueError(f"--set {key}: an experiment sets it for each run"
+                             f"{_EXPERIMENT_KEYS[key]}")
     for label in controllers or ():
         controller_variant(label)
     if controllers is not None and not controllers:

@@ -112,11 +112,19 @@ _KEY_PART = re.compile(r"[A-Za-z_][A-Za-z0-9_-]*")
 
 
 def setting_text(key: str, value) -> str:
-    """``KEY=VALUE`` with the value written back (TOML for a single value, JSON for a list or
-    table, on one line): how a setting was understood."""
-    if isinstance(value, list | dict):
-        return f"{key}={json.dumps(value, default=str)}"
-    return f"{key}={tomli_w.dumps({'v': value}).strip()[4:]}"
+    """``KEY=VALUE`` with the value written back as a one-line TOML value (inline tables and
+    arrays): how a setting was understood; `parse_setting` reads it back to the same pair."""
+    return f"{key}={_inline_toml(value)}"
+
+
+def _inline_toml(v) -> str:
+    if isinstance(v, dict):
+        items = (f"{k if _KEY_PART.fullmatch(k) else json.dumps(k)} = {_inline_toml(x)}"
+                 for k, x in v.items())
+        return "{ " + ", ".join(items) + " }" if v else "{}"
+    if isinstance(v, list | tuple):
+        return "[" + ", ".join(_inline_toml(x) for x in v) + "]"
+    return tomli_w.dumps({"v": v}).strip()[4:]
 
 
 def _put(d: dict, key: str, value) -> None:
@@ -162,21 +170,24 @@ def with_overrides(
         d["seed"] = seed
     if duration is not None:
         d["duration"] = duration
+    def table(name: str) -> dict:  # a --set that made it no table is reported by validation
+        t = d.setdefault(name, {})
+        return t if isinstance(t, dict) else {}
+
     if controller is not None:
-        d.setdefault("controller", {})["kind"] = controller
+        table("controller")["kind"] = controller
     if dynamics is not None:
-        d.setdefault("robots", {})["dynamics"] = dynamics
+        table("robots")["dynamics"] = dynamics
     set_keys = {k for k, _ in settings}
     for key, count in (("robots", robots), ("humans", humans)):
         if count is not None:
-            d.setdefault(key, {})["count"] = count
+            table(key)["count"] = count
         elif f"{key}.count" not in set_keys:
             continue
-        table = d[key] if isinstance(d.get(key), dict) else {}
-        initial = table.get("initial")
+        initial = table(key).get("initial")
         if f"{key}.initial" not in set_keys and isinstance(initial, list) \
-                and len(initial) != table.get("count"):
-            del table["initial"]
+                and len(initial) != table(key).get("count"):
+            del table(key)["initial"]
     source = f"scenario {s.name!r} with overrides"
     if settings:
         source += " (" + ", ".join(f"--set {setting_text(k, v)}" for k, v in settings) + ")"
