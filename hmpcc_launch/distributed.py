@@ -122,9 +122,14 @@ def _say_world_only(scenario: Scenario, o: DistributedOptions, world) -> None:
     flags += "" if o.run_id == DEFAULT_RUN else f" --run-id {o.run_id}"
     remote = "" if "127.0.0.1" in endpoint else (
         ", here or on another host (with this host's address in --connect)")
+    add = f"`{' '.join(RECORDED)} add{flags}`"
+    if n == 0:
+        print(f"world of run {o.run_id!r} runs with no robot of its own: bring robots with "
+              f"{add}{remote}.", file=sys.stderr, flush=True)
+        return
     print(f"world of run {o.run_id!r} waits for {n} robot{'s' if n != 1 else ''} (step 0 "
-          f"within {o.start_timeout:g} s): start each with `{' '.join(RECORDED)} add{flags}`"
-          f"{remote}.", file=sys.stderr, flush=True)
+          f"within {o.start_timeout:g} s): start each with {add}{remote}.", file=sys.stderr,
+          flush=True)
 
 
 def _remove_unstarted(out: Path, created: bool) -> None:

@@ -260,7 +260,13 @@ def router(flags: ZenohFlags) -> int:
     stop = threading.Event()
     signal.signal(signal.SIGINT, lambda *a: stop.set())
     signal.signal(signal.SIGTERM, lambda *a: stop.set())
-    with open_session(conf) as s:
+    try:
+        session = open_session(conf)
+    except ConnectionError as e:
+        print(f"error: {e} — is another router (or a run) already listening there? Choose "
+              "another endpoint with --listen tcp/0.0.0.0:PORT", file=sys.stderr)
+        return 1
+    with session as s:
         print(f"router {s.info.zid()} on {listen} "
               f"({socket.gethostname()}, pid {os.getpid()}); Ctrl-C to stop", flush=True)
         stop.wait()
