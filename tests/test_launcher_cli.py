@@ -26,22 +26,24 @@ ZENOH = ["--connect", "--listen", "--config", "--secure"]
 TOOL = ["--run-id", *ZENOH]
 # every subcommand and its optional flags, as the README and the tests use them
 FLAGS = {
-    "run": ["--controller", "--seed", "--robots", "--humans", "--duration", "--out", "--inprocess",
-            "--record-plans", "--quiet", "--json", "--run-id", "--realtime", "--world-only",
-            "--start-timeout", "--step-timeout", *ZENOH],
+    "run": ["--controller", "--set", "--seed", "--robots", "--humans", "--duration", "--out",
+            "--inprocess", "--record-plans", "--quiet", "--json", "--run-id", "--realtime",
+            "--world-only", "--start-timeout", "--step-timeout", *ZENOH],
     "add": [*TOOL, "--at", "--log"],
     "kill": [*TOOL, "--hard"],
+    "stop": TOOL,
     "list": TOOL,
     "echo": [*TOOL, "--count", "--timeout", "--full"],
     "hz": [*TOOL, "--window", "--windows"],
     "router": ZENOH,
-    "experiment": ["--runs", "--out", "--duration", "--robots", "--jobs", "--inprocess",
+    "experiment": ["--runs", "--out", "--duration", "--robots", "--controllers", "--set",
+                   "--jobs", "--inprocess",
                    "--resume", "--no-figures", "--quiet"],
     "plot": ["--out", "--gif"],
     "certs": ["--host", "--days", "--force"],
 }
 MODULES = {
-    "cli", "children", "endpoints", "distributed", "inprocess", "tools", "certs",
+    "cli", "children", "endpoints", "distributed", "inprocess", "summary", "tools", "certs",
     "experiments", "experiments.catalog", "experiments.planning", "experiments.scheduler",
     "experiments.runner", "experiments.folders", "experiments.stats", "experiments.report",
     "experiments.driver",
