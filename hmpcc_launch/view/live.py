@@ -330,7 +330,7 @@ class LiveSource:
 
     def _rebuild_map(self) -> None:
         pieces, circles = self.obstacles.arrays()
-        kind = self.spec.controller.get("kind", "")
+        kind = self.spec.controller.kind
         m = scene_map_from_spec(self.spec, pieces, circles, title=f"run {self.keys.run} · {kind}")
         self.builder = FrameBuilder(m)
         self.map_version += 1

@@ -146,7 +146,7 @@ def _record(path, spec, run_id, inbox, sampler, world_gone, stop, duration, writ
     obstacles = LiveObstacles()
     steps = _Steps()
     t_end = time.monotonic() + duration if duration > 0 else np.inf
-    meta = {"run_id": run_id, "controller": spec.controller.get("kind", ""), "dt": spec.dt,
+    meta = {"run_id": run_id, "controller": spec.controller.kind, "dt": spec.dt,
             "source": "launch.py record"}
     last_scan, first_state = time.monotonic(), None
     with McapRecorder(path, meta) as rec:

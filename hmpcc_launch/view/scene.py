@@ -130,7 +130,7 @@ def scene_map_from_spec(spec, pieces=(), circles=None, title: str = "") -> Scene
         sensing_range=float(spec.sensing_range),
         robot_radius=float(spec.radius),
         human_radius=HumansConfig().radius,
-        safety_distance=float(spec.controller.get("safety_distance", 0.5)),
+        safety_distance=float(spec.controller.safety_distance),
         dt=float(spec.dt),
         title=title,
         heading=spec.dynamics == "unicycle",
