@@ -28,7 +28,7 @@ TOOL = ["--run-id", *ZENOH]
 FLAGS = {
     "run": ["--controller", "--set", "--seed", "--robots", "--humans", "--duration", "--out",
             "--inprocess", "--record-plans", "--quiet", "--json", "--run-id", "--realtime",
-            "--world-only", "--start-timeout", "--step-timeout", *ZENOH],
+            "--world-only", "--start-timeout", "--step-timeout", "--mcap", *ZENOH],
     "add": [*TOOL, "--at", "--log"],
     "kill": [*TOOL, "--hard"],
     "stop": TOOL,
@@ -41,6 +41,8 @@ FLAGS = {
                    "--resume", "--no-figures", "--quiet"],
     "plot": ["--out", "--gif"],
     "certs": ["--host", "--days", "--force"],
+    "view": ["--port", "--run-id", "--no-browser", "--max-fps", *ZENOH],
+    "record": ["--run-id", "--duration", "--wait", *ZENOH],
 }
 MODULES = {
     "cli", "children", "endpoints", "distributed", "inprocess", "summary", "tools", "certs",
@@ -48,6 +50,8 @@ MODULES = {
     "experiments.runner", "experiments.folders", "experiments.stats", "experiments.report",
     "experiments.driver",
     "plots", "plots.canvas", "plots.rundata", "plots.drawing", "plots.figures", "plots.paper",
+    "view", "view.cli", "view.live", "view.mcap_io", "view.palette", "view.record", "view.replay",
+    "view.runfolder", "view.scene", "view.schemas", "view.server", "view.stills",
 }
 
 
