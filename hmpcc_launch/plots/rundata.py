@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import csv
 import json
-import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -15,23 +13,15 @@ from hmpcc.contract.scenario import Scenario, ScenarioError, load_scenario
 from hmpcc.model.density import Density
 from hmpcc.model.geometry import Environment
 from hmpcc_launch.plots.canvas import DENSITY_GRID, PlotError
+from hmpcc_launch.view.runfolder import RunFolderError, read_columns
 
 
 def read_csv(path: Path) -> dict[str, np.ndarray]:
     """A CSV file as columns: float arrays (empty cells NaN), or str arrays if not numeric."""
-    with open(path, newline="") as f:
-        rows = list(csv.reader(f))
-    if not rows:
-        raise PlotError(f"{path}: empty file")
-    header, body = rows[0], rows[1:]
-    cols = list(zip(*body, strict=True)) if body else [()] * len(header)
-    out = {}
-    for name, col in zip(header, cols, strict=True):
-        try:
-            out[name] = np.array([float(v) if v else math.nan for v in col], float)
-        except ValueError:
-            out[name] = np.array(col, dtype=str)
-    return out
+    try:
+        return read_columns(path)
+    except RunFolderError as e:
+        raise PlotError(str(e)) from None
 
 
 def _tracks(states: dict[str, np.ndarray], kind: str) -> dict[int, np.ndarray]:
