@@ -1,4 +1,11 @@
-"""`launch.py run` without --inprocess: the world process and one OS process per robot."""
+"""`launch.py run` without --inprocess: the world process and one OS process per robot.
+
+No orphans (docs/design.md §8): SIGTERM and SIGHUP stop the run as Ctrl-C does (the world ends
+the run and writes its summary, then the robots are stopped, then the launcher exits), and the
+children get SIGTERM from the kernel when the launcher dies, even by SIGKILL
+(`children.die_with_parent`).  A world that dies leaves its run folder cut to whole steps with a
+summary marked ``"complete": false`` (`salvage.salvage_run`).
+"""
 
 from __future__ import annotations
 
@@ -16,8 +23,19 @@ from pathlib import Path
 from hmpcc.contract.protocol import DEFAULT_RUN
 from hmpcc.contract.scenario import Scenario, dump_scenario
 from hmpcc.transport.zenoh_io import DEFAULT_ENDPOINT
-from hmpcc_launch.children import RECORDED, ROOT, child_env, robot_argv, world_argv
+from hmpcc_launch.children import (
+    RECORDED,
+    ROOT,
+    child_env,
+    die_with_parent,
+    robot_argv,
+    world_argv,
+)
 from hmpcc_launch.endpoints import ZenohFlags
+from hmpcc_launch.salvage import salvage_run
+
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+ROBOT_GRACE = 3.0  # [s] robots told to stop (SIGTERM) are killed after this
 
 
 @dataclass(frozen=True, slots=True)
@@ -57,7 +75,33 @@ def _start_world(scenario_file: Path, out: Path, o: DistributedOptions, env: dic
                       step_timeout=o.step_timeout, zenoh=o.zenoh, realtime=o.realtime,
                       record_plans=o.record_plans, unbounded=o.unbounded, quiet=o.quiet,
                       verbose=o.verbose)
-    return subprocess.Popen(argv, cwd=ROOT, env=env)
+    return subprocess.Popen(argv, cwd=ROOT, env=env, preexec_fn=die_with_parent())
+
+
+class _StopHandlers:
+    """While the run lasts, SIGTERM and SIGHUP raise KeyboardInterrupt as Ctrl-C does, once: a
+    second signal during the shutdown is noted, not raised (the shutdown then goes on)."""
+
+    def __enter__(self):
+        self.raised = False
+        self.old = {sig: signal.signal(sig, self._on_signal) for sig in STOP_SIGNALS}
+        return self
+
+    def _on_signal(self, signum, frame):
+        if not self.raised:
+            self.raised = True
+            raise KeyboardInterrupt
+
+    def __exit__(self, *exc):
+        for sig, handler in self.old.items():
+            signal.signal(sig, handler)
+        return False
+
+
+def _describe(code: int | None) -> str:
+    if code is not None and code < 0:
+        return f"the world process was killed by {signal.Signals(-code).name}"
+    return f"the world process ended with code {code}"
 
 
 def _tcp_port_taken(endpoint: str) -> bool:
@@ -159,36 +203,44 @@ def run_distributed(scenario: Scenario, out: Path, options: DistributedOptions) 
     if (out / "summary.json").exists():
         (out / "summary.json").unlink()
     env = child_env()
-    world = _start_world(scenario_file, out, o, env)
     robots: list[subprocess.Popen] = []
     robot_zenoh = o.zenoh.for_clients()  # with --secure each robot shows the robot certificate
     code = None
-    try:
-        if o.world_only:
-            _say_world_only(scenario, o, world)
-        else:
-            time.sleep(0.3)  # let the world bind its endpoint first (robots retry anyway)
-            for _ in range(scenario.robots.count):
-                argv = robot_argv(o.run_id, robot_zenoh, realtime=o.realtime, verbose=o.verbose)
-                robots.append(subprocess.Popen(argv, cwd=ROOT, env=env))
-        code = world.wait()
-    except KeyboardInterrupt:
-        _stop([world], signal.SIGINT, 15.0)
-        code = world.returncode
-    finally:
-        _stop([world], signal.SIGTERM, 15.0)
-        # robots stop by themselves when the world's token goes; be firm after 5 s
-        deadline = time.monotonic() + 5.0
-        for p in robots:
-            try:
-                p.wait(max(0.0, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                pass
-        _stop(robots, signal.SIGTERM, 3.0)
-    if code != 0 or not (out / "summary.json").exists():
-        why = {3: " before step 0: not every robot joined in time, or it was stopped"}
-        print(f"error: the world process ended with code {code}{why.get(code, '')}",
-              file=sys.stderr)
+    with _StopHandlers() as handlers:
+        world = None
+        try:
+            world = _start_world(scenario_file, out, o, env)
+            if o.world_only:
+                _say_world_only(scenario, o, world)
+            else:
+                time.sleep(0.3)  # let the world bind its endpoint first (robots retry anyway)
+                for _ in range(scenario.robots.count):
+                    argv = robot_argv(o.run_id, robot_zenoh, realtime=o.realtime,
+                                      verbose=o.verbose)
+                    robots.append(subprocess.Popen(argv, cwd=ROOT, env=env,
+                                                   preexec_fn=die_with_parent()))
+            code = world.wait()
+        except KeyboardInterrupt:
+            handlers.raised = True  # from here on a signal does not interrupt the shutdown
+            if world is not None:
+                _stop([world], signal.SIGINT, 15.0)
+                code = world.returncode
+        finally:
+            handlers.raised = True
+            if world is not None:
+                _stop([world], signal.SIGTERM, 15.0)
+                code = world.returncode
+            # the world is gone: the robots would stop by themselves; do not wait for it
+            _stop(robots, signal.SIGTERM, ROBOT_GRACE)
+    if code == 3 and not (out / "summary.json").exists():
+        print(f"error: {_describe(code)} before step 0: not every robot joined in time, or it "
+              "was stopped", file=sys.stderr)
         _remove_unstarted(out, created)
         return None
-    return json.loads((out / "summary.json").read_text())
+    if not (out / "summary.json").exists():
+        salvage_run(out, scenario, _describe(code), "realtime" if o.realtime else "lockstep")
+    summary = json.loads((out / "summary.json").read_text())
+    if code != 0 or not summary.get("complete", False):
+        print(f"error: {_describe(code)}", file=sys.stderr)
+        return None
+    return summary
