@@ -31,7 +31,7 @@ def main(run_id: str, at, realtime: bool, join_timeout: float, announce: bool, z
             os.dup2(devnull, 1)
 
     try:
-        conf = config_from_args(zargs, "client", connect_timeout_ms=10000)
+        conf = config_from_args(zargs, "client", role="robot", connect_timeout_ms=10000)
         conf.insert_json5("connect/retry", json.dumps(RECONNECT))
         conf.insert_json5("transport/shared_memory/enabled", "false")  # as the world's
         with open_session(conf) as session:

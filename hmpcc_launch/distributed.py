@@ -9,16 +9,28 @@ summary marked ``"complete": false`` (`salvage.salvage_run`).
 
 from __future__ import annotations
 
+import errno
 import json
+import shutil
 import signal
+import socket
 import subprocess
 import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from hmpcc.contract.protocol import DEFAULT_RUN
 from hmpcc.contract.scenario import Scenario, dump_scenario
-from hmpcc_launch.children import ROOT, child_env, die_with_parent, robot_argv, world_argv
+from hmpcc.transport.zenoh_io import DEFAULT_ENDPOINT
+from hmpcc_launch.children import (
+    RECORDED,
+    ROOT,
+    child_env,
+    die_with_parent,
+    robot_argv,
+    world_argv,
+)
 from hmpcc_launch.endpoints import ZenohFlags
 from hmpcc_launch.salvage import salvage_run
 
@@ -92,10 +104,99 @@ def _describe(code: int | None) -> str:
     return f"the world process ended with code {code}"
 
 
+def _tcp_port_taken(endpoint: str) -> bool:
+    """Whether a ``tcp/HOST:PORT`` (or ``tls/…``) endpoint is already bound by a listener here
+    (False for other protocols, or when the check itself cannot bind for another reason)."""
+    proto, _, addr = endpoint.partition("/")
+    host, _, port = addr.rpartition(":")
+    if proto not in ("tcp", "tls") or not port.isdigit():
+        return False
+    host = host.strip("[]") or "0.0.0.0"
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    with socket.socket(family, socket.SOCK_STREAM) as sock:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as zenoh: TIME_WAIT is free
+        try:
+            sock.bind((host, int(port)))
+        except OSError as e:
+            return e.errno == errno.EADDRINUSE
+    return False
+
+
+def check_listen_endpoints(o: DistributedOptions) -> bool:
+    """Say what to do, and False, when an endpoint the world would listen on is taken."""
+    zenoh = o.zenoh
+    listen = list(zenoh.listen) or ([] if zenoh.connect or zenoh.config else [DEFAULT_ENDPOINT])
+    taken = [e for e in listen if _tcp_port_taken(e)]
+    if not taken:
+        return True
+    launch = " ".join(RECORDED)
+    tools = "" if not zenoh.listen else f" --connect {zenoh.clients_connect()[0]}"
+    tools += "" if o.run_id == DEFAULT_RUN else f" --run-id {o.run_id}"
+    print(f"error: {taken[0]} is already in use. Another run may be live there: see it with "
+          f"`{launch} list{tools}`, end it with `{launch} stop{tools}`. Or run this one beside "
+          f"it on its own endpoint and key space: `--listen tcp/127.0.0.1:PORT --run-id NAME` "
+          f"(the tools then take `--connect tcp/127.0.0.1:PORT --run-id NAME`).", file=sys.stderr)
+    return False
+
+
+def _wait_listening(world: subprocess.Popen, endpoint: str, timeout: float = 30.0) -> None:
+    """Return once a ``tcp/HOST:PORT`` endpoint accepts connections (at once for another
+    protocol), the world has exited, or `timeout` [s] has passed."""
+    proto, _, addr = endpoint.partition("/")
+    host, _, port = addr.rpartition(":")
+    if proto != "tcp" or not port.isdigit():
+        return
+    deadline = time.monotonic() + timeout
+    while world.poll() is None and time.monotonic() < deadline:
+        try:
+            with socket.create_connection((host.strip("[]"), int(port)), timeout=0.5):
+                return
+        except OSError:
+            time.sleep(0.1)
+
+
+def _say_world_only(scenario: Scenario, o: DistributedOptions, world) -> None:
+    """Once the world listens: what it waits for, and the command that brings each robot."""
+    n = scenario.robots.count
+    endpoint = o.zenoh.clients_connect()[0]
+    _wait_listening(world, endpoint)
+    if world.poll() is not None:
+        return  # it failed to start and says why itself
+    flags = f" --connect {endpoint}" if endpoint != DEFAULT_ENDPOINT else ""
+    flags += "" if o.run_id == DEFAULT_RUN else f" --run-id {o.run_id}"
+    remote = "" if "127.0.0.1" in endpoint else (
+        ", here or on another host (with this host's address in --connect)")
+    add = f"`{' '.join(RECORDED)} add{flags}`"
+    if n == 0:
+        print(f"world of run {o.run_id!r} runs with no robot of its own: bring robots with "
+              f"{add}{remote}.", file=sys.stderr, flush=True)
+        return
+    print(f"world of run {o.run_id!r} waits for {n} robot{'s' if n != 1 else ''} (step 0 "
+          f"within {o.start_timeout:g} s): start each with {add}{remote}.", file=sys.stderr,
+          flush=True)
+
+
+def _remove_unstarted(out: Path, created: bool) -> None:
+    """A run that never reached step 0 (states.csv holds no row, the world writes step 0 at
+    once) leaves no folder holding only its scenario.toml and empty files."""
+    states = out / "states.csv"
+    if not created or (out / "summary.json").exists():
+        return
+    if states.exists():
+        with open(states) as f:
+            if len(f.readlines(4096)) > 1:
+                return
+    shutil.rmtree(out, ignore_errors=True)
+
+
 def run_distributed(scenario: Scenario, out: Path, options: DistributedOptions) -> dict | None:
-    """Spawn the world and the robots, wait for the end, stop every child; the summary."""
+    """Spawn the world and the robots, wait for the end, stop every child; the summary (None
+    when the run failed, after saying why on stderr)."""
     o = options
     out = Path(out)
+    if not check_listen_endpoints(o):
+        return None
+    created = not out.exists()
     out.mkdir(parents=True, exist_ok=True)
     scenario_file = out / "scenario.toml"
     dump_scenario(scenario, scenario_file)
@@ -103,13 +204,15 @@ def run_distributed(scenario: Scenario, out: Path, options: DistributedOptions) 
         (out / "summary.json").unlink()
     env = child_env()
     robots: list[subprocess.Popen] = []
-    robot_zenoh = ZenohFlags(connect=tuple(o.zenoh.clients_connect()), config=o.zenoh.config)
+    robot_zenoh = o.zenoh.for_clients()  # with --secure each robot shows the robot certificate
     code = None
     with _StopHandlers() as handlers:
         world = None
         try:
             world = _start_world(scenario_file, out, o, env)
-            if not o.world_only:
+            if o.world_only:
+                _say_world_only(scenario, o, world)
+            else:
                 time.sleep(0.3)  # let the world bind its endpoint first (robots retry anyway)
                 for _ in range(scenario.robots.count):
                     argv = robot_argv(o.run_id, robot_zenoh, realtime=o.realtime,
@@ -129,6 +232,11 @@ def run_distributed(scenario: Scenario, out: Path, options: DistributedOptions) 
                 code = world.returncode
             # the world is gone: the robots would stop by themselves; do not wait for it
             _stop(robots, signal.SIGTERM, ROBOT_GRACE)
+    if code == 3 and not (out / "summary.json").exists():
+        print(f"error: {_describe(code)} before step 0: not every robot joined in time, or it "
+              "was stopped", file=sys.stderr)
+        _remove_unstarted(out, created)
+        return None
     if not (out / "summary.json").exists():
         salvage_run(out, scenario, _describe(code), "realtime" if o.realtime else "lockstep")
     summary = json.loads((out / "summary.json").read_text())

@@ -22,29 +22,36 @@ from hmpcc_launch.endpoints import ZenohFlags
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = ROOT / "hmpcc_launch"
-ZENOH = ["--connect", "--listen", "--config"]
+ZENOH = ["--connect", "--listen", "--config", "--secure"]
 TOOL = ["--run-id", *ZENOH]
 # every subcommand and its optional flags, as the README and the tests use them
 FLAGS = {
-    "run": ["--controller", "--seed", "--robots", "--humans", "--duration", "--out", "--inprocess",
-            "--record-plans", "--quiet", "--json", "--run-id", "--realtime", "--world-only",
-            "--start-timeout", "--step-timeout", *ZENOH],
+    "run": ["--controller", "--set", "--seed", "--robots", "--humans", "--duration", "--out",
+            "--inprocess", "--record-plans", "--quiet", "--json", "--run-id", "--realtime",
+            "--world-only", "--start-timeout", "--step-timeout", "--mcap", *ZENOH],
     "add": [*TOOL, "--at", "--log"],
     "kill": [*TOOL, "--hard"],
+    "stop": TOOL,
     "list": TOOL,
     "echo": [*TOOL, "--count", "--timeout", "--full"],
     "hz": [*TOOL, "--window", "--windows"],
     "router": ZENOH,
-    "experiment": ["--runs", "--out", "--duration", "--robots", "--jobs", "--inprocess",
+    "experiment": ["--runs", "--out", "--duration", "--robots", "--controllers", "--set",
+                   "--jobs", "--inprocess",
                    "--resume", "--no-figures", "--quiet"],
     "plot": ["--out", "--gif"],
+    "certs": ["--host", "--days", "--force"],
+    "view": ["--port", "--run-id", "--no-browser", "--max-fps", *ZENOH],
+    "record": ["--run-id", "--duration", "--wait", *ZENOH],
 }
 MODULES = {
-    "cli", "children", "endpoints", "distributed", "inprocess", "tools",
+    "cli", "children", "endpoints", "distributed", "inprocess", "summary", "tools", "certs",
     "experiments", "experiments.catalog", "experiments.planning", "experiments.scheduler",
     "experiments.runner", "experiments.folders", "experiments.stats", "experiments.report",
     "experiments.driver",
     "plots", "plots.canvas", "plots.rundata", "plots.drawing", "plots.figures", "plots.paper",
+    "view", "view.cli", "view.live", "view.mcap_io", "view.palette", "view.record", "view.replay",
+    "view.runfolder", "view.scene", "view.schemas", "view.server", "view.stills",
 }
 
 

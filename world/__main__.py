@@ -35,7 +35,7 @@ def main(source: str, out: str | None, run_id: str, realtime: bool, record_plans
         bar.update(step, f"H {row['H']:.3f}  E {row['E']:.3f}  robots {row['robots']}")
 
     try:
-        conf = config_from_args(zargs, "peer")
+        conf = config_from_args(zargs, "peer", role="world")
         # zenoh keeps every peer's shared-memory segment mapped for ever (eclipse-zenoh/zenoh
         # #2787, #1700): ~20 MB of RSS per robot process that ever joined; our messages are small
         conf.insert_json5("transport/shared_memory/enabled", "false")

@@ -35,6 +35,10 @@ from world.sim import Simulation
 
 log = logging.getLogger("hmpcc.world")
 
+# how a robot left (summary.json robots_left): the op it was sent; "lost" when it went unasked
+# (its process ended or was killed, or its link dropped); "missed_steps" when the world dropped it
+LEFT_HOW = {"leave": "left", "crash": "killed"}
+
 
 class WorldNode:
     """Serves one run.  `run()` returns the summary (also written to `out`).
@@ -68,6 +72,7 @@ class WorldNode:
         self.last_solve_ms: dict[int, float] = {}
         self.robot_drops: dict[int, dict] = {}  # each robot's own drops, from its commands
         self.left: list[dict] = []
+        self.asked: dict[int, str] = {}  # robot -> the last op it was sent ("leave", "crash")
         self.stop_requested = stop_requested if stop_requested is not None else threading.Event()
         self.late = 0
         self.stopped_for_silence = 0
@@ -112,6 +117,16 @@ class WorldNode:
             self.events.put(("kill", c.robot))
         else:
             self.drops.drop("control: not an op for the world", key)
+
+    def _robot_control_sample(self, sample: zenoh.Sample) -> None:
+        """What the tools asked a robot (`launch.py kill`), so robots_left can say how it went."""
+        try:
+            c = proto.decode_control(sample.payload.to_bytes())
+        except proto.ProtocolError:
+            return  # the robot itself counts it
+        rid = proto.parse_robot_id(str(sample.key_expr))
+        if rid is not None and c.op in LEFT_HOW:
+            self.events.put(("asked", (rid, c.op)))
 
     def on_join(self, payload) -> bytes:
         """The reply to a `world/join` query."""
@@ -203,8 +218,12 @@ class WorldNode:
                         and value < self.scenario.robots.count:
                     self.members.free_slot(value)  # a slot robot gone before step 0: free again
                 elif removed:
-                    self.left.append({"robot": value, "step": self.sim.step})
+                    how = LEFT_HOW.get(self.asked.pop(value, ""), "lost")
+                    self.left.append({"robot": value, "step": self.sim.step, "how": how})
+        elif kind == "asked":
+            self.asked[value[0]] = value[1]
         elif kind == "kill" and value is not None:
+            self.asked[value] = "leave"
             self.session.put(self.keys.robot_control(value),
                              proto.encode(proto.Control(op="leave", robot=value)))
 
@@ -298,6 +317,7 @@ class WorldNode:
                 s.declare_queryable(k.join, self._join_query), \
                 s.declare_subscriber(k.cmd_any, self._cmd_sample), \
                 s.declare_subscriber(k.world_control, self._control_sample), \
+                s.declare_subscriber(f"{k.prefix}/robot/*/control", self._robot_control_sample), \
                 s.liveliness().declare_subscriber(k.alive_robot_any, self._alive_sample,
                                                   history=True):
             if not self._wait_for_team():
