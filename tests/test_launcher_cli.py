@@ -46,6 +46,7 @@ FLAGS = {
 }
 MODULES = {
     "cli", "children", "endpoints", "distributed", "inprocess", "summary", "tools", "certs",
+    "salvage",
     "experiments", "experiments.catalog", "experiments.planning", "experiments.scheduler",
     "experiments.runner", "experiments.folders", "experiments.stats", "experiments.report",
     "experiments.driver",
