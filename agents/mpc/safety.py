@@ -23,10 +23,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from hmpcc.model.tolerances import DIRECTION_EPS
+
 LOOK_AHEAD = 15  # steps beyond the horizon in which a stopped robot must stay clear
 CLEARANCE_MARGIN = 0.1  # [m] beyond D_s, for the walkers' deviation from straight lines
 DIRECTIONS = 16  # evenly spaced escape directions tried besides the threat-relative ones
-MIN_DIRECTION = 1e-9  # [m] a shorter vector has no direction
 WALKER_RADIUS = 0.25  # [m] a person's assumed radius: where a walker turns at a wall
 
 
@@ -116,7 +117,7 @@ def _outward(piece, radius):
     """Unit outward normals (V, 2) and offsets (V,) of a CCW convex piece grown by radius."""
     v = np.asarray(piece, dtype=float).reshape(-1, 2)
     e = np.roll(v, -1, axis=0) - v
-    length = np.maximum(np.hypot(e[:, 0], e[:, 1]), MIN_DIRECTION)
+    length = np.maximum(np.hypot(e[:, 0], e[:, 1]), DIRECTION_EPS)
     n = np.column_stack([e[:, 1], -e[:, 0]]) / length[:, None]
     return n, np.einsum("ij,ij->i", n, v) + radius, False
 
@@ -154,7 +155,7 @@ def escape_directions(p0: np.ndarray, centres: np.ndarray) -> np.ndarray:
         vel = c[min(k + 1, len(c) - 1)] - c[max(k - 1, 0)]
         for v in (away, np.array([-vel[1], vel[0]]), np.array([vel[1], -vel[0]])):
             norm = float(np.hypot(*v))
-            if norm > MIN_DIRECTION:
+            if norm > DIRECTION_EPS:
                 dirs.append(v / norm)
     ang = 2.0 * np.pi * np.arange(DIRECTIONS) / DIRECTIONS
     dirs.extend(np.column_stack([np.cos(ang), np.sin(ang)]))
