@@ -5,7 +5,7 @@ Every decoder, the world's and a robot's handlers (called directly, as the Zenoh
 them; the world on a real loopback session), and the scenario loader.  An exception that
 escapes, or a property that fails, ends the run with its falsifying example and exit code 1.
 
-    python benchmarks/fuzz_nodes.py                  # 2000 examples per property (~10 min)
+    python benchmarks/fuzz_nodes.py                  # 10 000 examples per property (~6 min)
     python benchmarks/fuzz_nodes.py --examples 300   # a quick look
 """
 
@@ -109,5 +109,5 @@ def main(examples: int) -> int:
 
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--examples", type=int, default=2000, help="per property")
+    parser.add_argument("--examples", type=int, default=10_000, help="per property")
     sys.exit(main(parser.parse_args().examples))

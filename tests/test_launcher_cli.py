@@ -45,7 +45,8 @@ FLAGS = {
     "record": ["--run-id", "--duration", "--wait", *ZENOH],
 }
 MODULES = {
-    "cli", "children", "endpoints", "distributed", "inprocess", "summary", "tools", "certs",
+    "cli", "children", "endpoints", "distributed", "salvage", "inprocess", "summary", "tools",
+    "certs",
     "experiments", "experiments.catalog", "experiments.planning", "experiments.scheduler",
     "experiments.runner", "experiments.folders", "experiments.stats", "experiments.report",
     "experiments.driver",
