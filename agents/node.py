@@ -45,6 +45,9 @@ SILENT_TICKS = 10  # real time: this many ticks without a view is a fault (the w
 MAX_STEP_JUMP = 10_000  # a view this many steps past the last answered one is refused
 RESYNC_VIEWS = 2  # consecutive older views, one step apart, that reset the last answered step
 MAX_CONTROLLER_FAILURES = 3  # consecutive views the controller fails on before the robot quits
+# [m] a neighbour closer than this leaves no bisector to cut the cell with (GEOS fails on the
+# sliver; fuzzed); robots are never this close (each is a disk of radius > 0)
+MIN_NEIGHBOR_GAP = 1e-6
 REJOIN_GRACE = 1.5  # [s] after losing the world's token, how long to wait for it to come back
 
 
@@ -172,6 +175,9 @@ class RobotNode:
         arrays = (view.state, view.neighbors, view.humans, view.circles, *view.obstacles)
         if max((float(np.abs(a).max()) for a in arrays if a.size), default=0.0) > MAX_COORD:
             return "sense: a value beyond the coordinate limit"
+        if len(view.neighbors) and \
+                np.hypot(*(view.neighbors - view.state[:2]).T).min() < MIN_NEIGHBOR_GAP:
+            return "sense: a neighbour on the robot's own position"
         return _pieces_problem(view, self._good_pieces)
 
     def on_control(self, key: str, payload) -> None:

@@ -33,7 +33,7 @@ def points(draw, n_min=0, n_max=6, near=None) -> np.ndarray:
     rows = []
     for _ in range(n):
         if near is not None and draw(st.booleans()):
-            d = draw(st.sampled_from([0.0, 1e-12, 1e-6, 0.05, 0.3]))
+            d = draw(st.sampled_from([0.0, 1e-12, 1e-9, 1e-6, 1e-5, 1e-3, 0.05, 0.3]))
             rows.append([near[0] + d, near[1] - d])
         else:
             rows.append([draw(COORD), draw(COORD)])

@@ -167,6 +167,7 @@ def robot_views_property(robot, data) -> None:
     from agents.node import StepGate
 
     robot.gate = StepGate()  # each example starts afresh, so that views reach the controller
+    robot.failures = 0
     view = data.draw(views(robot.robot, robot.nx))
     robot.on_sense(KEYS.sense(robot.robot), proto.encode(view))
     taken = robot.views.take(0.0)
