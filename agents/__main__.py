@@ -33,7 +33,6 @@ def main(run_id: str, at, realtime: bool, join_timeout: float, announce: bool, z
     try:
         conf = config_from_args(zargs, "client", role="robot", connect_timeout_ms=10000)
         conf.insert_json5("connect/retry", json.dumps(RECONNECT))
-        conf.insert_json5("transport/shared_memory/enabled", "false")  # as the world's
         with open_session(conf) as session:
             if STOP.is_set():
                 return 0

@@ -1,10 +1,10 @@
 """The distributed runtime on loopback: Zenoh's share of a robot's round trip, lockstep wall time
-against the in-process loop, and the largest team that holds 10 Hz in real time.
+against the in-process loop, the largest team that holds 10 Hz in real time, lockstep at scale.
 
 Prints numbers, asserts nothing::
 
-    .venv/bin/python benchmarks/bench_distributed.py [--parts a b c] [--teams 5 10 15 20 25 30]
-        [--humans 10] [--duration 10] [--env convex] [--patient-robots] [--keep DIR]
+    .venv/bin/python benchmarks/bench_distributed.py [--parts a b c d] [--teams 10 20 30 40 50 60]
+        [--humans 20] [--duration 20] [--env hall] [--lockstep-robots 100] [--keep DIR]
 
 a. sense → cmd round trip beyond the controller's own time.  An outside client (this process)
    subscribes to ``hmpcc/<run>/robot/*/sense`` and ``…/cmd`` of a lockstep ``launch.py run`` and
@@ -15,14 +15,15 @@ a. sense → cmd round trip beyond the controller's own time.  An outside client
    Run with 1 robot (the transport alone) and with the scenario's team (robots share 2 cores).
 b. lockstep wall time per step of ``launch.py run`` against ``run_inprocess`` of the same
    scenario (and whether their states.csv are the same bytes).
-c. ``launch.py run convex --realtime --humans 10 --robots N`` for each N: summary.json's
-   ``late_commands`` (a robot's command older than the tick it applies to) and
-   ``stopped_for_silence`` (ticks a robot was stopped because its command was more than
-   ``late_ticks`` old); a team holds 10 Hz when both are 0 and no robot left.  With
-   ``--patient-robots`` the world starts alone and the bench starts robots that wait for step 0
-   however long the team takes to join: stock real-time robots give up 1 s after joining when
-   step 0 has not come (agents/node.py), which loses robots, or the whole start, from ~20 robots
-   up on 2 cores.
+c. ``launch.py run hall --realtime --humans 20 --robots N`` for each N: the seconds to step 0,
+   summary.json's ``late_commands`` as a share of ``robot_ticks`` (a robot-tick without a
+   command of that tick), ``stopped_for_silence`` (robot-ticks stopped because the robot's
+   command was missing or more than ``late_ticks`` old), robots that left, ``wall_s``, the
+   world's own work per tick (``world.tick_ms_p50/p99``), and, sampled from /proc while the run
+   lasts, the CPU time the robots and the world used per tick and the resident memory of a robot
+   process.  A team holds 10 Hz when late <= 1 % of robot-ticks, none is stopped, none left and
+   ``wall_s`` <= duration + 10 %.
+d. a lockstep run of ``--lockstep-robots`` robots on the same map to its end: wall time per step.
 
 Other processes on the machine change every number here; the load average is printed.
 """
@@ -252,106 +253,152 @@ def bench_lockstep_vs_inprocess(tmp: Path, duration: float) -> None:
     )
 
 
-# A robot process whose real-time silence check never fires (`agents.node.SILENT_TICKS`): with
-# --patient-robots, robots that joined early do not give up while the rest of the team joins
-# (agents/node.py starts its silence clock at join, before step 0 can come).
-_PATIENT_ROBOT = (
-    "import runpy, sys; import agents.node as n; n.SILENT_TICKS = 10**9; "
-    "sys.argv = ['agents', *sys.argv[1:]]; "
-    "runpy.run_module('agents', run_name='__main__', alter_sys=True)"
-)
+class ProcessSampler:
+    """CPU time and resident memory of a run's processes, from /proc, sampled every second.
+
+    The world and the robots are told apart by their command lines (``-m world`` / ``-m
+    agents``) and picked by the run id they carry; a process's CPU is utime + stime.
+    """
+
+    def __init__(self, run_id: str):
+        self.run_id = run_id.encode()
+        self.cpu: dict[int, float] = {}  # pid -> last seen CPU [s]
+        self.first: dict[int, float] = {}  # pid -> CPU [s] when first seen after `start`
+        self.kind: dict[int, str] = {}
+        self.rss: dict[int, int] = {}  # pid -> largest RSS [kB]
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def _scan(self) -> None:
+        tick = os.sysconf("SC_CLK_TCK")
+        for pid in filter(str.isdigit, os.listdir("/proc")):
+            try:
+                cmd = Path(f"/proc/{pid}/cmdline").read_bytes()
+                if self.run_id not in cmd:
+                    continue
+                kind = "world" if b"-m\0world" in cmd else "robot" if b"-m\0agents" in cmd else None
+                if kind is None:
+                    continue
+                stat = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+                status = Path(f"/proc/{pid}/status").read_text()
+            except OSError:
+                continue  # gone meanwhile
+            pid_i = int(pid)
+            cpu = (int(stat[11]) + int(stat[12])) / tick
+            self.kind[pid_i] = kind
+            self.first.setdefault(pid_i, cpu)
+            self.cpu[pid_i] = cpu
+            rss = int(status.split("VmRSS:")[1].split()[0]) if "VmRSS:" in status else 0
+            self.rss[pid_i] = max(self.rss.get(pid_i, 0), rss)
+
+    def _run(self) -> None:
+        while not self._stop.wait(1.0):
+            self._scan()
+
+    def start(self) -> None:
+        self.first.clear()
+        self._scan()
+        self.first = dict(self.cpu)
+        if not self._thread.is_alive():
+            self._thread.start()
+
+    def stop(self) -> None:
+        self._scan()
+        self._stop.set()
+
+    def cpu_s(self, kind: str) -> float:
+        """CPU [s] the processes of `kind` used since `start` (up to their last sample)."""
+        return sum(self.cpu[p] - self.first.get(p, self.cpu[p])
+                   for p in self.cpu if self.kind[p] == kind)
+
+    def rss_mb(self, kind: str) -> float:
+        """Median of the largest resident memory [MB] of each process of `kind`."""
+        import numpy as np
+
+        values = [r / 1024 for p, r in self.rss.items() if self.kind[p] == kind]
+        return float(np.median(values)) if values else 0.0
 
 
-def _patient_robots(n: int, run_id: str, endpoint: str, log: Path) -> list[subprocess.Popen]:
-    from hmpcc_launch.distributed import child_env
-
-    f = open(log, "w")  # handed to the children
-    return [
-        subprocess.Popen(
-            [sys.executable, "-c", _PATIENT_ROBOT, "--run-id", run_id, "--connect", endpoint],
-            cwd=ROOT,
-            env=child_env(),
-            stdin=subprocess.DEVNULL,
-            stdout=f,
-            stderr=subprocess.STDOUT,
-        )
-        for _ in range(n)
-    ]
+def _wait_for_step0(out: Path, proc: subprocess.Popen, timeout: float) -> bool:
+    """Whether the world wrote its step 0 (states.csv has a row) before exiting or `timeout`."""
+    deadline = time.monotonic() + timeout
+    states = out / "states.csv"
+    while time.monotonic() < deadline and proc.poll() is None:
+        try:
+            with open(states, "rb") as f:
+                if len(f.read(4096).splitlines()) > 1:
+                    return True
+        except OSError:
+            pass
+        time.sleep(0.1)
+    return False
 
 
-def bench_realtime_capacity(
-    tmp: Path, teams, humans: int, duration: float, env: str, patient: bool
-) -> None:
-    how = "world-only + patient robots" if patient else "launch.py run --realtime"
-    print(
-        f"\n(c) real time at 10 Hz: {env}, {humans} humans, {duration:.0f} s per team size ({how})"
-    )
-    print(
-        f"  {'robots':>6} {'exit':>4} {'ticks':>5} {'late':>6} {'late %':>7} {'stopped':>7} "
-        f"{'left':>4} {'wall s':>6} {'step p50 ms':>11} {'step p99 ms':>11}  holds 10 Hz"
-    )
+def bench_realtime_capacity(tmp: Path, teams, humans: int, duration: float, env: str) -> None:
+    print(f"\n(c) real time at 10 Hz: `launch.py run {env} --realtime --robots N --humans "
+          f"{humans} --duration {duration:g}`, one process per robot")
+    print(f"  {'robots':>6} {'exit':>4} {'start s':>7} {'ticks':>5} {'late %':>7} {'stopped':>7} "
+          f"{'left':>4} {'wall s':>6} {'tick p50/p99 ms':>15} {'robot CPU ms/tick':>17} "
+          f"{'world CPU ms/tick':>17} {'robot RSS MB':>12}  holds 10 Hz")
     for n in teams:
         port, out = _free_port(), tmp / f"c{n}"
-        t0 = time.perf_counter()
         run_id, ep = f"bench-c-{os.getpid()}-{n}", f"tcp/127.0.0.1:{port}"
-        p = _launch(
-            [
-                "run",
-                env,
-                "--robots",
-                n,
-                "--humans",
-                humans,
-                "--duration",
-                duration,
-                "--realtime",
-                "--run-id",
-                run_id,
-                "--listen",
-                ep,
-                "--out",
-                out,
-                "--quiet",
-                "--start-timeout",
-                300,
-                *(["--world-only"] if patient else []),
-            ],
-            tmp / f"c{n}.log",
-        )
-        robots = _patient_robots(n, run_id, ep, tmp / f"c{n}-robots.log") if patient else []
-        try:
-            code = p.wait(duration + 900)
-        finally:
-            for r in robots:
-                try:
-                    r.wait(10)
-                except subprocess.TimeoutExpired:
-                    r.kill()
-        total = time.perf_counter() - t0
-        if code != 0 or not (out / "summary.json").exists():
+        sampler = ProcessSampler(run_id)
+        t0 = time.perf_counter()
+        p = _launch(["run", env, "--robots", n, "--humans", humans, "--duration", duration,
+                     "--realtime", "--run-id", run_id, "--listen", ep, "--out", out, "--quiet",
+                     "--start-timeout", 300], tmp / f"c{n}.log")
+        started = _wait_for_step0(out, p, 400)
+        start_s = time.perf_counter() - t0
+        sampler.start()
+        code = p.wait(duration * 3 + 600)
+        sampler.stop()
+        if code != 0 or not started or not (out / "summary.json").exists():
             tail = (tmp / f"c{n}.log").read_text().strip().splitlines()[-2:]
-            print(f"  {n:>6} {code:>4}  failed after {total:.0f} s: {' | '.join(tail)}")
+            print(f"  {n:>6} {code:>4}  failed after {time.perf_counter() - t0:.0f} s: "
+                  f"{' | '.join(tail)}")
             continue
         d = json.loads((out / "summary.json").read_text())
         late, stopped, left = d["late_commands"], d["stopped_for_silence"], len(d["robots_left"])
-        ticks = d["steps"]
-        holds = late == 0 and stopped == 0 and left == 0
-        print(
-            f"  {n:>6} {code:>4} {ticks:>5} {late:>6} {100 * late / (n * ticks):>6.2f}% "
-            f"{stopped:>7} {left:>4} {d['wall_s']:>6.1f} {d['solver']['step_ms_p50']:>11.2f} "
-            f"{d['solver']['step_ms_p99']:>11.2f}  {'yes' if holds else 'no'}"
-        )
+        ticks, robot_ticks = d["steps"], max(d.get("robot_ticks", 0), 1)
+        w = d.get("world", {})
+        late_pct = 100 * late / robot_ticks
+        robot_cpu = 1e3 * sampler.cpu_s("robot") / robot_ticks
+        holds = late_pct <= 1.0 and stopped == 0 and left == 0 and d["wall_s"] <= 1.1 * duration
+        print(f"  {n:>6} {code:>4} {start_s:>7.1f} {ticks:>5} {late_pct:>6.2f}% {stopped:>7} "
+              f"{left:>4} {d['wall_s']:>6.1f} {w.get('tick_ms_p50', 0):>7.1f}/"
+              f"{w.get('tick_ms_p99', 0):<7.1f} {robot_cpu:>17.2f} "
+              f"{1e3 * sampler.cpu_s('world') / max(ticks, 1):>17.2f} "
+              f"{sampler.rss_mb('robot'):>12.0f}  {'yes' if holds else 'no'}", flush=True)
 
 
-def main(
-    parts, teams, humans: int, duration: float, env: str, keep: str | None, patient: bool
-) -> None:
+def bench_lockstep_scale(tmp: Path, robots: int, humans: int, duration: float, env: str) -> None:
+    print(f"\n(d) lockstep at scale: `launch.py run {env} --robots {robots} --humans {humans} "
+          f"--duration {duration:g}`")
+    port, out = _free_port(), tmp / f"d{robots}"
+    t0 = time.perf_counter()
+    p = _launch(["run", env, "--robots", robots, "--humans", humans, "--duration", duration,
+                 "--run-id", f"bench-d-{os.getpid()}", "--listen", f"tcp/127.0.0.1:{port}",
+                 "--out", out, "--quiet", "--start-timeout", 600], tmp / f"d{robots}.log")
+    code = p.wait(7200)
+    total = time.perf_counter() - t0
+    if code != 0 or not (out / "summary.json").exists():
+        print(f"  failed (exit {code}) after {total:.0f} s: "
+              f"{(tmp / f'd{robots}.log').read_text()[-300:]}")
+        return
+    d = json.loads((out / "summary.json").read_text())
+    print(f"  {d['robots']} robots, {d['steps']} steps to the end (complete {d['complete']}): "
+          f"{1e3 * d['wall_s'] / max(d['steps'], 1):.0f} ms wall per step, "
+          f"{d['wall_ms_per_robot_step']:.2f} ms per robot-step; whole launch {total:.0f} s; "
+          f"left {len(d['robots_left'])}, missed commands {d['solver']['missed_commands']}")
+
+
+def main(parts, teams, humans: int, duration: float, env: str, keep: str | None,
+         lockstep_robots: int) -> None:
     from importlib.metadata import version
 
-    print(
-        f"eclipse-zenoh {version('eclipse-zenoh')}, osqp {version('osqp')}, python "
-        f"{sys.version.split()[0]}; {_load()}"
-    )
+    print(f"eclipse-zenoh {version('eclipse-zenoh')}, osqp {version('osqp')}, python "
+          f"{sys.version.split()[0]}; {_load()}")
     tmp = Path(keep) if keep else Path(tempfile.mkdtemp(prefix="bench-distributed-"))
     tmp.mkdir(parents=True, exist_ok=True)
     if "a" in parts:
@@ -359,7 +406,9 @@ def main(
     if "b" in parts:
         bench_lockstep_vs_inprocess(tmp, duration)
     if "c" in parts:
-        bench_realtime_capacity(tmp, teams, humans, duration, env, patient)
+        bench_realtime_capacity(tmp, teams, humans, duration, env)
+    if "d" in parts:
+        bench_lockstep_scale(tmp, lockstep_robots, humans, min(duration, 5.0), env)
     print(f"\n{_load()}; outputs in {tmp}")
 
 
@@ -368,23 +417,15 @@ if __name__ == "__main__":
         os.environ.setdefault(var, "1")
     sys.path.insert(0, str(ROOT))
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--parts", nargs="+", default=["a", "b", "c"], choices=["a", "b", "c"])
-    parser.add_argument(
-        "--teams",
-        type=int,
-        nargs="+",
-        default=[5, 10, 15, 20, 25, 30],
-        help="(c) team sizes to try",
-    )
-    parser.add_argument("--humans", type=int, default=10, help="(c) humans")
-    parser.add_argument("--duration", type=float, default=10.0, help="[s] of every run")
-    parser.add_argument("--env", default="convex", help="(c) scenario (convex or crowd)")
+    parser.add_argument("--parts", nargs="+", default=["a", "b", "c"],
+                        choices=["a", "b", "c", "d"])
+    parser.add_argument("--teams", type=int, nargs="+", default=[10, 20, 30, 40, 50, 60],
+                        help="(c) team sizes to try")
+    parser.add_argument("--humans", type=int, default=20, help="(c, d) humans")
+    parser.add_argument("--duration", type=float, default=20.0,
+                        help="[s] of every run ((d): at most 5 s)")
+    parser.add_argument("--env", default="hall", help="(c, d) scenario")
+    parser.add_argument("--lockstep-robots", type=int, default=100, help="(d) team size")
     parser.add_argument("--keep", help="write the runs here (default: a temporary folder)")
-    parser.add_argument(
-        "--patient-robots",
-        action="store_true",
-        help="(c) start the world alone and robots that wait for step 0 however "
-        "long the team takes to join (see _PATIENT_ROBOT)",
-    )
     a = parser.parse_args()
-    main(a.parts, a.teams, a.humans, a.duration, a.env, a.keep, a.patient_robots)
+    main(a.parts, a.teams, a.humans, a.duration, a.env, a.keep, a.lockstep_robots)

@@ -25,7 +25,8 @@ def run_inprocess(scenario: Scenario, out: str | Path | None, *, record_plans: b
     rec.record_state()
     bar = Progress(scenario.steps, enabled=progress)
     for _ in range(scenario.steps):
-        commands = {rid: controllers[rid].step(sim.sense(rid)) for rid in sorted(sim.robots)}
+        views = sim.sense_all()
+        commands = {rid: controllers[rid].step(views[rid]) for rid in sorted(sim.robots)}
         rec.record_commands(sim.step, commands)
         sim.advance({rid: c.u for rid, c in commands.items()})
         row = rec.record_state()

@@ -217,6 +217,53 @@ def test_a_member_that_never_answers_is_dropped_after_missed_steps_and_told(tmp_
     assert summary["solver"]["missed_commands"] >= s.runtime.missed_steps == 3
 
 
+def test_a_real_time_member_that_never_commands_counts_late_and_stopped_from_step_0(tmp_path):
+    run_id, port, out = "mute", free_port(), tmp_path / "run"
+    s = crowd(1.0, robots=1, humans=0)
+    dump_scenario(s, tmp_path / "s.toml")
+    p = launch_bg(*run_args(run_id, port, out, tmp_path / "s.toml", "--realtime", "--world-only"))
+    got, stop = {"ops": []}, threading.Event()
+    t = threading.Thread(target=_impostor, args=(port, run_id, got, stop))
+    try:
+        assert wait_until(lambda: listening(port), 60)
+        t.start()
+        _, stderr = p.communicate(timeout=120)
+    finally:
+        stop.set()
+        t.join(30)
+        kill_all(run_pids(run_id))
+    assert p.returncode == 0, stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["steps"] == s.steps == 10 and summary["robot_ticks"] == 10
+    # every tick of the run, step 0 included, went without a command: late and stopped
+    assert summary["late_commands"] == summary["stopped_for_silence"] == 10
+
+
+def test_the_start_wait_says_who_is_in_and_ends_once_every_robot_that_joined_is_gone(tmp_path):
+    run_id, port, out = "gone", free_port(), tmp_path / "run"
+    s = crowd(5.0, robots=2, humans=0)
+    dump_scenario(s, tmp_path / "s.toml")
+    p = launch_bg("run", tmp_path / "s.toml", "--run-id", run_id, "--listen", endpoint(port),
+                  "--out", out, "--world-only", "--start-timeout", "600")
+    got, stop = {"ops": []}, threading.Event()
+    t = threading.Thread(target=_impostor, args=(port, run_id, got, stop))
+    try:
+        assert wait_until(lambda: listening(port), 60)
+        t.start()
+        assert wait_until(lambda: "robot" in got, 60)
+        time.sleep(2.5)  # one status line while the robot is in
+        stop.set()  # the only robot that joined dies before step 0
+        t.join(30)
+        _, stderr = p.communicate(timeout=120)  # far less than the start timeout
+    finally:
+        stop.set()
+        kill_all(run_pids(run_id))
+    assert p.returncode == 1
+    assert "waiting for step 0: 1 of 2 robots joined; slots 1 not asked for" in stderr
+    assert "every robot that had joined is gone" in stderr
+    assert not out.exists()  # a run that never started leaves no folder
+
+
 def test_joins_without_a_token_before_step_0_do_not_take_the_robots_slots(tmp_path):
     s = crowd(2.0, robots=2, humans=1)
     dump_scenario(s, tmp_path / "s.toml")

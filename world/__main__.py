@@ -31,19 +31,22 @@ def main(source: str, out: str | None, run_id: str, realtime: bool, record_plans
         return 2
     bar = Progress(scenario.steps if not unbounded else 0, enabled=not quiet)
 
+    def say(text: str) -> None:
+        print(f"world: {text}", file=sys.stderr, flush=True)
+
     def progress(step, steps, row):
-        bar.update(step, f"H {row['H']:.3f}  E {row['E']:.3f}  robots {row['robots']}")
+        if row:  # real time: the latest metrics row (the first may not be computed yet)
+            bar.update(step, f"H {row['H']:.3f}  E {row['E']:.3f}  robots {row['robots']}")
+        else:
+            bar.update(step, "")
 
     try:
         conf = config_from_args(zargs, "peer", role="world")
-        # zenoh keeps every peer's shared-memory segment mapped for ever (eclipse-zenoh/zenoh
-        # #2787, #1700): ~20 MB of RSS per robot process that ever joined; our messages are small
-        conf.insert_json5("transport/shared_memory/enabled", "false")
         with open_session(conf) as session:
             node = WorldNode(session, scenario, out, run_id, realtime=realtime,
                              record_plans=record_plans, start_timeout=start_timeout,
                              step_timeout=step_timeout, progress=progress, unbounded=unbounded,
-                             stop_requested=STOP)
+                             stop_requested=STOP, status=None if quiet else say)
             summary = node.run()
     except (ConnectionError, ValueError) as e:
         print(f"world: {e}", file=sys.stderr)

@@ -50,6 +50,7 @@ class Membership:
         self.started = False
         self.free_slots = list(range(self.count))  # sorted
         self.pending: dict[int, _Pending] = {}
+        self.had_members = False  # a robot joined (or reserved) at some point
 
     def reserve(self, req: proto.JoinRequest) -> tuple[int, np.ndarray]:
         """An id and a start state for a join request (ValueError: refused, Busy: for now)."""
@@ -69,6 +70,7 @@ class Membership:
                 rid = self.sim.new_robot_id()
             self.pending[rid] = _Pending(state, time.monotonic() + JOIN_TOKEN_TIMEOUT,
                                          req.host[:80])
+            self.had_members = True
             return rid, state
 
     def _slots_reserved(self) -> bool:
@@ -106,6 +108,11 @@ class Membership:
             self.sim.add_robot(rid, p.state)
             return True
 
+    def all_gone(self) -> bool:
+        """Before step 0: some robot had joined or reserved, and none is in or reserved now."""
+        with self.lock:
+            return self.had_members and not self.pending and not self.sim.robots
+
     def start_if_complete(self) -> bool:
         """Step 0 begins once every slot of the scenario is in the simulation."""
         with self.lock:
@@ -120,11 +127,22 @@ class Membership:
             parts = [f"{joined} of {self.count} robots joined"]
             reserved = sorted(r for r in self.pending if r < self.count)
             if reserved:
-                parts.append(f"slots {reserved} reserved, their liveliness token not seen yet")
-            never = [r for r in self.free_slots]
-            if never:
-                parts.append(f"slots {never} never asked for")
+                parts.append(f"slots {_ranges(reserved)} reserved, their liveliness token not "
+                             "seen yet")
+            if self.free_slots:
+                parts.append(f"slots {_ranges(self.free_slots)} not asked for")
             extra = sorted(r for r in self.sim.robots if r >= self.count)
             if extra:
-                parts.append(f"robots {extra} joined beyond the scenario's slots")
+                parts.append(f"robots {_ranges(extra)} joined beyond the scenario's slots")
             return "; ".join(parts)
+
+
+def _ranges(ids) -> str:
+    """Sorted ids as ranges: [0, 1, 2, 5] -> "0-2, 5"."""
+    runs: list[list[int]] = []
+    for i in ids:
+        if runs and i == runs[-1][1] + 1:
+            runs[-1][1] = i
+        else:
+            runs.append([i, i])
+    return ", ".join(f"{a}" if a == b else f"{a}-{b}" for a, b in runs)

@@ -38,20 +38,27 @@ log = logging.getLogger("hmpcc.world")
 # how a robot left (summary.json robots_left): the op it was sent; "lost" when it went unasked
 # (its process ended or was killed, or its link dropped); "missed_steps" when the world dropped it
 LEFT_HOW = {"leave": "left", "crash": "killed"}
+START_REPORT_EVERY = 2.0  # [s] how often the start wait says who is in
+START_GIVE_UP = 3.0  # [s] the start wait ends this long after every robot that had joined is gone
+
+
+def _percentile(values, q) -> float:
+    return float(np.percentile(values, q)) if len(values) else 0.0
 
 
 class WorldNode:
     """Serves one run.  `run()` returns the summary (also written to `out`).
 
     `stop_requested`: an event that ends the run when set (a signal handler installed before
-    the node existed may hold one already).
+    the node existed may hold one already).  `progress(step, steps, row)` after every step;
+    `status(text)` while step 0 waits.
     """
 
     def __init__(self, session: zenoh.Session, scenario: Scenario, out: str | Path | None,
                  run_id: str, *, realtime: bool = False, record_plans: bool = False,
                  start_timeout: float = 120.0, step_timeout: float = 60.0,
                  progress=None, unbounded: bool = False,
-                 stop_requested: threading.Event | None = None):
+                 stop_requested: threading.Event | None = None, status=None):
         self.session = session
         self.scenario = scenario
         self.keys = proto.keys(run_id)
@@ -59,12 +66,15 @@ class WorldNode:
         self.start_timeout = start_timeout
         self.step_timeout = step_timeout
         self.progress = progress
+        self.status = status  # status(text): what the start wait says (None: quiet)
+        self.start_failure = ""
         self.unbounded = unbounded  # run until stopped (Ctrl-C, `stop`), whatever the duration
         self.sim = Simulation(scenario)
         self.nu = self.sim.dynamics.nu
         self.spec = dataclasses.replace(self.sim.spec(), realtime=realtime)
         self.spec_bytes = proto.encode(self.spec)
-        self.rec = RunRecorder(out, self.sim, record_plans=record_plans)
+        self.rec = RunRecorder(out, self.sim, record_plans=record_plans,
+                               background_metrics=realtime, on_metrics=self._publish_metrics)
         self.drops = proto.DropCounter(log)
         self.events: queue.Queue = queue.Queue()
         self.members = Membership(self.sim, self.drops)
@@ -78,6 +88,7 @@ class WorldNode:
         self.stopped_for_silence = 0
         self.misses: dict[int, int] = {}  # lockstep: consecutive missed steps per robot
         self.latest: dict[int, Command] = {}  # real time: the newest command per robot
+        self.tick_ms: list[float] = []  # [ms] the world's own work of each tick (not its waits)
 
     # -- handlers of raw payloads (Zenoh threads): decode, check, hand over -------------------
 
@@ -246,32 +257,55 @@ class WorldNode:
                 return
 
     def _wait_for_team(self) -> bool:
-        """Step 0 waits until every scenario robot is in (False on timeout or stop)."""
-        deadline = time.monotonic() + self.start_timeout
-        while time.monotonic() < deadline and not self.stop_requested.is_set():
+        """Step 0 waits until every scenario robot is in (False on timeout or stop, or once
+        every robot that had joined is gone: the start can no longer complete by itself).
+
+        Every START_REPORT_EVERY s it says (`status`) how many robots it has and expects.
+        """
+        now = time.monotonic()
+        deadline = now + self.start_timeout
+        report = now + START_REPORT_EVERY
+        gone_since = None
+        while now < deadline and not self.stop_requested.is_set():
             self._drain(timeout=0.05)
             if self.members.start_if_complete():
                 return True
+            now = time.monotonic()
+            if self.members.all_gone():
+                gone_since = now if gone_since is None else gone_since
+                if now - gone_since >= START_GIVE_UP:
+                    self.start_failure = "every robot that had joined is gone"
+                    return False
+            else:
+                gone_since = None
+            if now >= report and self.status is not None:
+                self.status(f"waiting for step 0: {self.members.missing_slots()}")
+                report = now + START_REPORT_EVERY
+        self.start_failure = f"step 0 never came within {self.start_timeout:.0f} s"
         return False
 
     def _publish_views(self) -> None:
-        for rid in sorted(self.sim.robots):
-            self.session.put(self.keys.sense(rid), proto.encode(self.sim.sense(rid)))
+        for rid, view in self.sim.sense_all().items():
+            self.session.put(self.keys.sense(rid), proto.encode(view))
 
-    def _publish_state(self, row: dict) -> None:
+    def _publish_state(self) -> None:
         ids, states = self.sim.robot_arrays()
         c = self.sim.crowd
         self.session.put(self.keys.state, proto.encode(proto.WorldState(
             step=self.sim.step, t=self.sim.t, robot_ids=ids, robot_states=states,
             human_ids=c.ids, humans=c.xy, human_headings=c.heading,
             solve_ms=np.array([self.last_solve_ms.get(int(r), -1.0) for r in ids]))))
-        mon = self.rec.safety
-        fails = tuple(proto.FailureRecord(f.step, f.robot, f.kind, f.other) for f in mon.failures)
+
+    def _publish_metrics(self, row: dict, record) -> None:
+        """A metrics row, once written (real time: on the recorder's metrics thread)."""
+        run = record.safety
+        fails = tuple(proto.FailureRecord(f.step, f.robot, f.kind, f.other)
+                      for f in run["failures"])
         self.session.put(self.keys.metrics, proto.encode(proto.Metrics(
-            step=self.sim.step, t=self.sim.t, H=row["H"], E=row["E"], Hr=row["Hr"],
-            min_robot_robot=mon.min_robot_robot, min_robot_human=mon.min_robot_human,
-            min_robot_obstacle=mon.min_robot_obstacle, success=mon.success, safe=mon.safe,
-            failures=fails)))
+            step=record.step, t=record.t, H=row["H"], E=row["E"], Hr=row["Hr"],
+            min_robot_robot=run["min_robot_robot"], min_robot_human=run["min_robot_human"],
+            min_robot_obstacle=run["min_robot_obstacle"], success=run["success"],
+            safe=run["safe"], failures=fails)))
 
     def _lockstep_step(self) -> dict[int, Command]:
         """Publish views of the current step and wait for every live robot's command."""
@@ -324,8 +358,7 @@ class WorldNode:
                 if self.stop_requested.is_set():
                     log.warning("stopped before step 0")
                     return self.rec.finish(self._extra(0.0, 0))
-                log.error("step 0 never came within %.0f s: %s", self.start_timeout,
-                          self.members.missing_slots())
+                log.error("%s: %s", self.start_failure, self.members.missing_slots())
                 return None
             try:
                 summary = self._loop()
@@ -343,19 +376,24 @@ class WorldNode:
             "wall_s": wall,
             "wall_ms_per_robot_step": 1e3 * wall / max(robot_steps, 1),
             "robots_left": self.left,
+            "robot_ticks": robot_steps,
             "late_commands": self.late,
             "stopped_for_silence": self.stopped_for_silence,
             "dropped_messages": {"world": self.drops.counts,
                                  "robots": {str(r): dict(d)
                                             for r, d in sorted(self.robot_drops.items())}},
             "interrupted": self.stop_requested.is_set(),
+            "world": {"tick_ms_p50": _percentile(self.tick_ms, 50),
+                      "tick_ms_p99": _percentile(self.tick_ms, 99),
+                      "tick_ms_max": max(self.tick_ms, default=0.0),
+                      "metrics_waits": self.rec.metrics_waits},
         }
 
     def _loop(self) -> dict:
         wall0 = time.perf_counter()
         steps = None if self.unbounded else self.scenario.steps
+        self._publish_state()
         row = self.rec.record_state()
-        self._publish_state(row)
         tick0 = time.monotonic()
         robot_steps = 0
         while (steps is None or self.sim.step < steps) and not self.stop_requested.is_set():
@@ -363,18 +401,20 @@ class WorldNode:
                 commands = self._realtime_inputs(tick0)
             else:
                 commands = self._lockstep_step()
+            began = time.perf_counter()
             fresh = {r: c for r, c in commands.items() if c.step == self.sim.step}
             self.rec.record_commands(self.sim.step, fresh)
             robot_steps += len(self.sim.robots)
             self.sim.advance({r: c.u for r, c in commands.items() if r in self.sim.robots})
             self._drop_silent()
             self._drain()  # joins and deaths take effect between steps
+            if self.realtime:
+                self._publish_views()  # first: every ms here is a ms less for the robots
+            self._publish_state()
             row = self.rec.record_state()
-            self._publish_state(row)
+            self.tick_ms.append(1e3 * (time.perf_counter() - began))
             if self.progress is not None:
                 self.progress(self.sim.step, steps, row)
-            if self.realtime:
-                self._publish_views()
         return self.rec.finish(self._extra(time.perf_counter() - wall0, robot_steps))
 
     def _realtime_inputs(self, tick0: float) -> dict[int, Command]:
@@ -382,6 +422,9 @@ class WorldNode:
 
         A command answering the current step applies now; an older one is kept for at most
         `late_ticks` ticks, after which the robot is stopped (no command: the world's stop input).
+        Every robot-tick without a command of the current step counts as late, and every one
+        the robot is stopped for as stopped for silence, from step 0 on: a robot that never
+        commands counts at every tick.
         """
         latest = self.latest
         if self.sim.step == 0 and not latest:
@@ -396,12 +439,10 @@ class WorldNode:
         late_ticks = self.scenario.controller.late_ticks
         chosen = {}
         for r in list(self.sim.robots):
-            c = latest.get(r)
-            if c is None:
-                continue
-            if c.step < step:
+            c = latest.get(r)  # None: the robot has not commanded yet (it is stopped)
+            if c is None or c.step < step:
                 self.late += 1
-            if step - c.step > late_ticks:
+            if c is None or step - c.step > late_ticks:
                 self.stopped_for_silence += 1
                 continue
             chosen[r] = c

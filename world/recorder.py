@@ -8,6 +8,14 @@ write, unbuffered, as the step is recorded; so a world that is killed leaves fil
 whole step (or, rarely, inside the last one, which `launch.py run` then cuts off), and
 metrics.csv is never more than one step behind states.csv.  summary.json says ``"complete":
 true`` when the world wrote it at the end of the run.
+
+Real time (docs/design.md §10, "Scale"): the coverage integrals of a metrics row (a Voronoi
+partition of the team and its quadrature, most of the world's work per tick) are computed by a
+`CoverageWorker` thread instead, so that the tick only records the states and the minimum
+distances.  Its rows are the same numbers and are written in step order, after that step's
+states; metrics.csv trails states.csv by at most `METRICS_BACKLOG` steps (the tick waits for the
+worker beyond that, and counts the wait), so a world that dies still leaves both files on whole
+steps, which the launcher cuts to the same last step.
 """
 
 from __future__ import annotations
@@ -17,6 +25,9 @@ import io
 import json
 import math
 import os
+import queue
+import threading
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -54,11 +65,77 @@ class StepWriter:
         self._f.close()
 
 
-class RunRecorder:
-    """Records a run step by step; `finish` writes summary.json and returns the summary."""
+METRICS_BACKLOG = 10  # steps a background metrics row may trail its states (1 s at 10 Hz)
 
-    def __init__(self, out: str | Path | None, sim: Simulation, record_plans: bool = False):
+
+@dataclass(frozen=True, slots=True)
+class StateRecord:
+    """What a metrics row needs of one recorded step (taken on the tick, computed later)."""
+
+    step: int
+    t: float
+    xy: np.ndarray  # (N, 2) [m] robot positions
+    distances: dict  # this step's minimum distances [m] (inf if none)
+    safety: dict  # the run up to this step: success, safe, failures, min_robot_* [m]
+
+
+class CoverageWorker:
+    """A thread that turns `StateRecord`s into metrics rows, in order (`compute(record)`).
+
+    `put` waits only when `backlog` records are queued already, and says so; an exception in
+    `compute` stops the worker and is raised again by the next `put` or by `close`.
+    """
+
+    def __init__(self, compute, backlog: int = METRICS_BACKLOG):
+        self._compute = compute
+        self._queue: queue.Queue = queue.Queue(maxsize=backlog)
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, name="metrics", daemon=True)
+        self._thread.start()
+
+    def put(self, record: StateRecord) -> bool:
+        """Queue a record; True if the queue was full and this call waited."""
+        self._raise()
+        try:
+            self._queue.put_nowait(record)
+            return False
+        except queue.Full:
+            self._queue.put(record)
+            return True
+
+    def close(self) -> None:
+        """Compute every queued record, then stop the thread."""
+        if self._thread.is_alive():
+            self._queue.put(None)
+            self._thread.join()
+        self._raise()
+
+    def _raise(self) -> None:
+        if self._error is not None:
+            raise RuntimeError("the metrics worker failed") from self._error
+
+    def _run(self) -> None:
+        while (record := self._queue.get()) is not None:
+            if self._error is None:
+                try:
+                    self._compute(record)
+                except BaseException as e:  # kept for the main loop, which ends the run
+                    self._error = e
+
+
+class RunRecorder:
+    """Records a run step by step; `finish` writes summary.json and returns the summary.
+
+    `background_metrics`: compute the metrics rows on a `CoverageWorker` (real time);
+    `on_metrics(row, record)`: called with every metrics row once it is written (on the
+    worker's thread in the background).
+    """
+
+    def __init__(self, out: str | Path | None, sim: Simulation, record_plans: bool = False,
+                 background_metrics: bool = False, on_metrics=None):
         self.sim = sim
+        self.on_metrics = on_metrics
+        self.metrics_waits = 0  # ticks that waited for a full metrics backlog
         s = sim.scenario
         self.coverage = CoverageMetrics(sim.env, sim.density, s.robots.sensing_range)
         self.safety = SafetyMonitor(sim.env, s.robots.radius, s.humans.radius,
@@ -83,6 +160,7 @@ class RunRecorder:
                 self._predictions = self._open(
                     "predictions.csv", ["step", "robot", "human", "j", "x", "y", "sxx", "sxy",
                                         "syy"])
+        self._worker = CoverageWorker(self._metrics_row) if background_metrics else None
 
     def _open(self, name, header):
         w = StepWriter(self.out / name, header)
@@ -90,16 +168,19 @@ class RunRecorder:
         return w
 
     def record_state(self) -> dict:
-        """Record the current state (states.csv, metrics.csv); returns the metrics row."""
+        """Record the current state: its states.csv rows, and its metrics.csv row (at once, or
+        queued to the worker); returns the latest metrics row written (this step's, unless the
+        metrics are computed in the background)."""
         sim = self.sim
         ids, states = sim.robot_arrays()
         self.took_part.update(int(r) for r in ids)
-        xy = states[:, :2]
-        cov = self.coverage(xy)
+        xy = states[:, :2].copy()
         dmin = self.safety.check(sim.step, ids, xy, sim.crowd.ids, sim.crowd.xy)
-        row = {"step": sim.step, "t": sim.t, "H": cov.H, "E": cov.E, "Hr": cov.Hr,
-               "robots": len(ids), **{f"min_{k}": v for k, v in dmin.items()}}
-        self.last_metrics = row
+        mon = self.safety
+        record = StateRecord(sim.step, sim.t, xy, dmin, {
+            "success": mon.success, "safe": mon.safe, "failures": tuple(mon.failures),
+            "min_robot_robot": mon.min_robot_robot, "min_robot_human": mon.min_robot_human,
+            "min_robot_obstacle": mon.min_robot_obstacle})
         if self.out is not None:
             has_heading = sim.scenario.robots.dynamics == "unicycle"
             rows = []
@@ -111,10 +192,25 @@ class RunRecorder:
                 rows.append([sim.step, repr(sim.t), "human", int(hid),
                              repr(float(hxy[0])), repr(float(hxy[1])), repr(float(th))])
             self._states.writerows(rows)  # the states first: metrics never run ahead of them
-            self._metrics.writerow([sim.step, repr(sim.t), repr(cov.H), repr(cov.E), repr(cov.Hr),
-                                    len(ids)] + [repr(v) if math.isfinite(v) else ""
-                                                 for v in dmin.values()])
-        return row
+        if self._worker is None:
+            self._metrics_row(record)
+        elif self._worker.put(record):
+            self.metrics_waits += 1
+        return self.last_metrics
+
+    def _metrics_row(self, record: StateRecord) -> None:
+        """Compute and write the metrics row of one recorded step."""
+        cov = self.coverage(record.xy)
+        dmin = record.distances
+        row = {"step": record.step, "t": record.t, "H": cov.H, "E": cov.E, "Hr": cov.Hr,
+               "robots": len(record.xy), **{f"min_{k}": v for k, v in dmin.items()}}
+        if self.out is not None:
+            self._metrics.writerow([record.step, repr(record.t), repr(cov.H), repr(cov.E),
+                                    repr(cov.Hr), len(record.xy)]
+                                   + [repr(v) if math.isfinite(v) else "" for v in dmin.values()])
+        self.last_metrics = row
+        if self.on_metrics is not None:
+            self.on_metrics(row, record)
 
     def record_commands(self, step: int, commands: dict[int, Command]) -> None:
         """Solver statistics and (optionally) plans and predictions of one step's commands."""
@@ -192,6 +288,14 @@ class RunRecorder:
         end: ``interrupted`` says which); False when the world writes what it has after a
         failure (docs/design.md §8).
         """
+        extra = dict(extra or {})
+        if self._worker is not None:
+            worker, self._worker = self._worker, None
+            try:
+                worker.close()  # every queued row written: the final H and E are the last step's
+            except RuntimeError as e:
+                complete = False
+                extra.setdefault("error", f"{e}: {e.__cause__!r}")
         summary = {**self.summary(extra), "complete": complete}
         for f in self._files:
             f.close()

@@ -17,7 +17,7 @@ from hmpcc.model.density import Density
 from hmpcc.model.dynamics import make_dynamics
 from hmpcc.model.geometry import Environment
 from world.humans import HumanCrowd
-from world.sensing import sense
+from world.sensing import sense, sense_all
 
 log = logging.getLogger("hmpcc.world")
 
@@ -131,6 +131,12 @@ class Simulation:
         ids, states = self.robot_arrays()
         return sense(robot, self.step, self.t, ids, states, self.crowd.ids, self.crowd.xy,
                      self.env, self.scenario.robots.sensing_range)
+
+    def sense_all(self) -> dict[int, SensedView]:
+        """The views of every robot, by id (the same as `sense` of each, in one pass)."""
+        ids, states = self.robot_arrays()
+        return sense_all(self.step, self.t, ids, states, self.crowd.ids, self.crowd.xy,
+                         self.env, self.scenario.robots.sensing_range)
 
     def advance(self, inputs: dict[int, np.ndarray]) -> None:
         """Apply one input per robot (saturated; a missing one stops the robot), move humans."""

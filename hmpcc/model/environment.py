@@ -105,8 +105,12 @@ class Environment:
 
     def pieces_within(self, p: np.ndarray, radius: float) -> np.ndarray:
         """Ids (P,) int, ascending, of the pieces of `all_pieces` within `radius` [m] of p (2,)."""
-        d = self._all_set.distance(np.asarray(p, dtype=float).reshape(1, 2))[0]
-        return np.flatnonzero(d <= radius)
+        return np.flatnonzero(self.pieces_distance(np.asarray(p, dtype=float))[0] <= radius)
+
+    def pieces_distance(self, points: np.ndarray) -> np.ndarray:
+        """Distance (N, P) [m] from points (N, 2) to each piece of `all_pieces` (0 inside); each
+        row is the same whatever the other rows (elementwise arithmetic only)."""
+        return self._all_set.distance(np.asarray(points, dtype=float).reshape(-1, 2))
 
     def circles_within(self, p: np.ndarray, radius: float) -> np.ndarray:
         """Ids (C,) int, ascending, of the circles within `radius` [m] of p (2,) (edge distance)."""

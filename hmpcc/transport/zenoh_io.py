@@ -127,6 +127,10 @@ def session_config(
         "listen/endpoints": listen,  # explicit, so a peer never listens on tcp/[::]:0
         "scouting/multicast/enabled": False,
         "scouting/gossip/enabled": False,
+        # zenoh keeps every peer's shared-memory segment mapped for ever (eclipse-zenoh/zenoh
+        # #2787, #1700): ~20 MB of RSS in the world per robot process that ever joined; our
+        # messages are small, and a robot on another host cannot share memory anyway
+        "transport/shared_memory/enabled": False,
     }
     if lease_ms is not None:
         if type(lease_ms) is not int or lease_ms <= 0:
