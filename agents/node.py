@@ -49,6 +49,10 @@ MAX_CONTROLLER_FAILURES = 3  # consecutive views the controller fails on before 
 # sliver; fuzzed); robots are never this close (each is a disk of radius > 0)
 MIN_NEIGHBOR_GAP = 1e-6
 REJOIN_GRACE = 1.5  # [s] after losing the world's token, how long to wait for it to come back
+# [s] how often a robot waiting for a view wakes to look at its events (a signal, silence):
+# 0.1 s cost 3.2 ms of CPU per second per idle robot, 0.5 s 1.9 ms (measured), which 50 robots
+# on 2 cores feel; events of the run itself (leave, dropped, the world lost) wake it at once
+IDLE_WAKE = 0.5
 
 
 class LatestView:
@@ -303,7 +307,7 @@ def _serve(session: zenoh.Session, keys: proto.Keys, node: RobotNode, realtime: 
             session.liveliness().declare_subscriber(subs["alive_world"], on_world, history=True), \
             session.declare_publisher(keys.cmd(rid)) as publisher, \
             session.liveliness().declare_token(keys.alive_robot(rid)):
-        if not wait_alive(session, keys.alive_world, timeout=5.0):
+        if not wait_alive(session, keys.alive_world, timeout=15.0):
             rlog.error("the world is not alive: stopping")
             return "world"
         if announce is not None:
@@ -316,7 +320,7 @@ def _serve(session: zenoh.Session, keys: proto.Keys, node: RobotNode, realtime: 
                                ("world", node.world_lost)):
                 if event.is_set():
                     return why
-            view = node.views.take(timeout=0.1)
+            view = node.views.take(timeout=IDLE_WAKE)
             if view is None:
                 # silence counts only once the run has started: step 0 waits for the whole team
                 if realtime and node.gate.last is not None \

@@ -41,18 +41,30 @@ def _prctl():
 _PRCTL = _prctl()
 
 
-def die_with_parent(sig: int = signal.SIGTERM) -> Callable[[], None] | None:
+# Robots of `run` share this machine's cores with the world that serves them all: the world's
+# tick (physics, sensing for every robot) must not queue behind 50 robots' solves, or every
+# robot is late together (docs/design.md §3, "Scale").  A robot on a host of its own is not
+# niced.
+ROBOT_NICE = 5
+
+
+def die_with_parent(sig: int = signal.SIGTERM, nice: int = 0) -> Callable[[], None] | None:
     """A ``preexec_fn`` for `run`'s children: the child gets `sig` when the process that
-    started it dies, even by SIGKILL (Linux ``PR_SET_PDEATHSIG``); None where prctl is missing.
+    started it dies, even by SIGKILL (Linux ``PR_SET_PDEATHSIG``), and runs `nice` steps nicer;
+    None where prctl is missing (and `nice` is 0).
 
     SIGTERM, so that a world still writes its summary and a robot leaves cleanly.  Only for the
     children of ``launch.py run``: a robot brought by ``launch.py add`` lives on its own.
     """
-    if _PRCTL is None:
+    if _PRCTL is None and not nice:
         return None
     parent = os.getpid()
 
     def preexec() -> None:  # in the child, between fork and exec: no allocation-heavy work
+        if nice:
+            os.nice(nice)
+        if _PRCTL is None:
+            return
         _PRCTL(PR_SET_PDEATHSIG, int(sig), 0, 0, 0)
         if os.getppid() != parent:  # the parent died before prctl took effect
             os.kill(os.getpid(), sig)

@@ -117,7 +117,7 @@ def add_run_parser(sub) -> None:
                        description="Run a scenario: the world process and one process per robot "
                                    "over Zenoh (default), or the same loop in one process.")
     p.add_argument("scenario", nargs="?", help="built-in name (default, convex, maze, crowd, "
-                                               "turtlebot) or a path to a TOML file")
+                                               "turtlebot, hall) or a path to a TOML file")
     p.add_argument("--controller", metavar="NAME",
                    help=f"{' or '.join(CONTROLLER_KINDS)}, or your own package.module:Name "
                         "(a class or function built as Name(robot, spec), docs/api.md)")

@@ -25,6 +25,7 @@ from hmpcc.contract.scenario import Scenario, dump_scenario
 from hmpcc.transport.zenoh_io import DEFAULT_ENDPOINT
 from hmpcc_launch.children import (
     RECORDED,
+    ROBOT_NICE,
     ROOT,
     child_env,
     die_with_parent,
@@ -36,6 +37,7 @@ from hmpcc_launch.salvage import salvage_run
 
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 ROBOT_GRACE = 3.0  # [s] robots told to stop (SIGTERM) are killed after this
+POLL = 0.2  # [s] how often the launcher looks at its children while the run lasts
 
 
 @dataclass(frozen=True, slots=True)
@@ -189,6 +191,57 @@ def _remove_unstarted(out: Path, created: bool) -> None:
     shutil.rmtree(out, ignore_errors=True)
 
 
+class _Team:
+    """The robot processes of `run`.  Before step 0, a robot that ended with an error (it
+    could not join in time on a loaded machine, its session failed) is started again, up to
+    `count` times in all, since step 0 waits for the whole team."""
+
+    def __init__(self, argv: list[str], env: dict, count: int):
+        self.argv, self.env, self.count = argv, env, count
+        self.procs: list[subprocess.Popen] = []
+        self.restarts_left = count
+
+    def start(self) -> None:
+        self.procs += [self._spawn() for _ in range(self.count)]
+
+    def _spawn(self) -> subprocess.Popen:
+        return subprocess.Popen(self.argv, cwd=ROOT, env=self.env,
+                                preexec_fn=die_with_parent(nice=ROBOT_NICE))
+
+    def restart_failed(self) -> None:
+        for i, p in enumerate(self.procs):
+            code = p.poll()
+            if code is None or code == 0 or self.restarts_left == 0:
+                continue
+            self.restarts_left -= 1
+            print(f"warning: a robot process ended with code {code} before step 0; starting "
+                  "another", file=sys.stderr, flush=True)
+            self.procs[i] = self._spawn()
+
+
+def _started(out: Path) -> bool:
+    """Whether the world has recorded step 0 (states.csv holds a row)."""
+    try:
+        with open(out / "states.csv", "rb") as f:
+            return f.read(4096).count(b"\n") > 1
+    except OSError:
+        return False
+
+
+def _watch(world: subprocess.Popen, out: Path, team: _Team | None) -> int:
+    """Wait for the world to end; until step 0, replace robots that failed (`_Team`)."""
+    started = team is None
+    while True:
+        try:
+            return world.wait(POLL)
+        except subprocess.TimeoutExpired:
+            pass
+        if not started:
+            started = _started(out)
+            if not started:
+                team.restart_failed()
+
+
 def run_distributed(scenario: Scenario, out: Path, options: DistributedOptions) -> dict | None:
     """Spawn the world and the robots, wait for the end, stop every child; the summary (None
     when the run failed, after saying why on stderr)."""
@@ -214,12 +267,11 @@ def run_distributed(scenario: Scenario, out: Path, options: DistributedOptions) 
                 _say_world_only(scenario, o, world)
             else:
                 time.sleep(0.3)  # let the world bind its endpoint first (robots retry anyway)
-                for _ in range(scenario.robots.count):
-                    argv = robot_argv(o.run_id, robot_zenoh, realtime=o.realtime,
-                                      verbose=o.verbose)
-                    robots.append(subprocess.Popen(argv, cwd=ROOT, env=env,
-                                                   preexec_fn=die_with_parent()))
-            code = world.wait()
+                argv = robot_argv(o.run_id, robot_zenoh, realtime=o.realtime, verbose=o.verbose)
+                team = _Team(argv, env, scenario.robots.count)
+                robots = team.procs
+                team.start()
+            code = _watch(world, out, None if o.world_only else team)
         except KeyboardInterrupt:
             handlers.raised = True  # from here on a signal does not interrupt the shutdown
             if world is not None:

@@ -9,7 +9,7 @@ whole step (or, rarely, inside the last one, which `launch.py run` then cuts off
 metrics.csv is never more than one step behind states.csv.  summary.json says ``"complete":
 true`` when the world wrote it at the end of the run.
 
-Real time (docs/design.md §10, "Scale"): the coverage integrals of a metrics row (a Voronoi
+Real time (docs/design.md §3, "Scale"): the coverage integrals of a metrics row (a Voronoi
 partition of the team and its quadrature, most of the world's work per tick) are computed by a
 `CoverageWorker` thread instead, so that the tick only records the states and the minimum
 distances.  Its rows are the same numbers and are written in step order, after that step's
@@ -266,6 +266,7 @@ class RunRecorder:
                       "Hr": self.last_metrics.get("Hr")},
             "min_distances": self.safety.min_distances(),
             "solver": {
+                "step_ms_mean": float(np.mean(self.step_ms)) if self.step_ms else 0.0,
                 "step_ms_p50": _percentile(self.step_ms, 50),
                 "step_ms_p99": _percentile(self.step_ms, 99),
                 "step_ms_max": float(max(self.step_ms)) if self.step_ms else 0.0,

@@ -1,7 +1,7 @@
 """The world as every robot's sensor: what lies within range R of a robot, nothing more.
 
 `sense_all` builds the views of the whole team in one pass, for the cost of a tick at scale
-(docs/design.md §10, "Scale"): a k-d tree over robots and one over humans give each robot's
+(docs/design.md §3, "Scale"): a k-d tree over robots and one over humans give each robot's
 candidates, the obstacle pieces' distances come from one vectorized call for all robots, and
 each candidate is then kept by the same exact test as `sense` (``distance <= R``, computed the
 same way), so a view is the same bytes whichever function built it.
