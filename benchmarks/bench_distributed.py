@@ -340,8 +340,8 @@ def bench_realtime_capacity(tmp: Path, teams, humans: int, duration: float, env:
     print(f"  {'robots':>6} {'exit':>4} {'start s':>7} {'ticks':>5} {'late %':>7} {'stopped':>7} "
           f"{'left':>4} {'wall s':>6} {'tick p50/p99 ms':>15} {'robot CPU ms/tick':>17} "
           f"{'world CPU ms/tick':>17} {'robot RSS MB':>12}  holds 10 Hz")
-    for n in teams:
-        port, out = _free_port(), tmp / f"c{n}"
+    for i, n in enumerate(teams):
+        port, out = _free_port(), tmp / f"c{i}-{n}"
         run_id, ep = f"bench-c-{os.getpid()}-{n}", f"tcp/127.0.0.1:{port}"
         sampler = ProcessSampler(run_id)
         t0 = time.perf_counter()

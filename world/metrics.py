@@ -10,10 +10,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import shapely
 
 from hmpcc.contract.messages import Failure
 from hmpcc.model.density import Density
-from hmpcc.model.geometry import Environment, limited_voronoi_cells, voronoi_partition
+from hmpcc.model.geometry import Environment, disk_xy, voronoi_partition
+from hmpcc.model.polygons import polygonal
 from hmpcc.model.quadrature import batch_moments, moments
 
 # [m] a D_s intrusion is judged with the solver's tolerance (docs/design.md §7, §9)
@@ -43,7 +45,12 @@ class CoverageMetrics:
         if n == 0 or self.total_mass <= 0.0:
             return Coverage(H=0.0, E=0.0, Hr=0.0)
         cells = voronoi_partition(positions, self.env.free)
-        limited = limited_voronoi_cells(positions, self.r, self.env.free)
+        # V_i ∩ B(p_i, r): the limited cells from the partition itself, one vectorized
+        # intersection (3.5x cheaper for 50 robots than clipping each disk by its neighbours)
+        disks = shapely.polygons(positions[:, None, :] + disk_xy(np.zeros(2), self.r,
+                                                                  self.env.quad_segs))
+        limited = [polygonal(g) for g in
+                   shapely.intersection(np.asarray(cells, dtype=object), disks)]
         mass, first, second = batch_moments(list(cells) + list(limited), self.density)
         p2 = np.einsum("ij,ij->i", positions, positions)
         # ∫ ‖q − p‖² φ = ∫‖q‖²φ − 2 p·∫qφ + ‖p‖² ∫φ, per cell
