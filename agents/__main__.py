@@ -22,6 +22,7 @@ RECONNECT = {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_fact
 
 def main(run_id: str, at, realtime: bool, join_timeout: float, announce: bool, zargs) -> int:
     from agents.node import run_robot
+    from hmpcc.profiling import profiled
     from hmpcc.transport.zenoh_io import config_from_args, open_session
 
     def say_joined(rid: int) -> None:
@@ -36,8 +37,9 @@ def main(run_id: str, at, realtime: bool, join_timeout: float, announce: bool, z
         with open_session(conf) as session:
             if STOP.is_set():
                 return 0
-            return run_robot(session, run_id, at=at, realtime=realtime,
-                             join_timeout=join_timeout, announce=say_joined, stop=STOP)
+            with profiled("robot"):
+                return run_robot(session, run_id, at=at, realtime=realtime,
+                                 join_timeout=join_timeout, announce=say_joined, stop=STOP)
     except (ConnectionError, ValueError) as e:
         print(f"robot: {e}", file=sys.stderr)
         return 1

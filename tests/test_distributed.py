@@ -4,6 +4,7 @@ import ast
 import csv
 import json
 import os
+import pstats
 import signal
 import threading
 import time
@@ -52,8 +53,14 @@ def test_lockstep_run_equals_the_inprocess_run_byte_for_byte(tmp_path):
     s = small_crowd()
     dump_scenario(s, tmp_path / "s.toml")
     run_inprocess(s, tmp_path / "inproc", progress=False)
-    r = launch(*run_args("eq", free_port(), tmp_path / "dist", tmp_path / "s.toml"))
+    # profiled (HMPCC_PROFILE), which must change nothing but write one profile per process
+    env = {**os.environ, "HMPCC_PROFILE": str(tmp_path / "prof")}
+    r = launch(*run_args("eq", free_port(), tmp_path / "dist", tmp_path / "s.toml"), env=env)
     assert r.returncode == 0, r.stderr
+    profiles = sorted(p.name.split("-")[0] for p in (tmp_path / "prof").glob("*.prof"))
+    assert profiles == ["robot"] * s.robots.count + ["world"]
+    world_profile = next((tmp_path / "prof").glob("world-*.prof"))
+    assert any(f[2] == "run" for f in pstats.Stats(str(world_profile)).stats)
     a = (tmp_path / "inproc" / "states.csv").read_bytes()
     b = (tmp_path / "dist" / "states.csv").read_bytes()
     assert a == b

@@ -20,6 +20,7 @@ import sys  # noqa: E402
 def main(source: str, out: str | None, run_id: str, realtime: bool, record_plans: bool,
          unbounded: bool, start_timeout: float, step_timeout: float, quiet: bool, zargs) -> int:
     from hmpcc.contract.scenario import ScenarioError, load_scenario, resolve
+    from hmpcc.profiling import profiled
     from hmpcc.progress import Progress
     from hmpcc.transport.zenoh_io import config_from_args, open_session
     from world.node import WorldNode
@@ -47,7 +48,8 @@ def main(source: str, out: str | None, run_id: str, realtime: bool, record_plans
                              record_plans=record_plans, start_timeout=start_timeout,
                              step_timeout=step_timeout, progress=progress, unbounded=unbounded,
                              stop_requested=STOP, status=None if quiet else say)
-            summary = node.run()
+            with profiled("world"):
+                summary = node.run()
     except (ConnectionError, ValueError) as e:
         print(f"world: {e}", file=sys.stderr)
         return 1
