@@ -21,7 +21,7 @@ import pytest
 
 from hmpcc.contract import protocol as proto
 from hmpcc.contract.scenario import dump_scenario, load_scenario, resolve, with_overrides
-from hmpcc.transport.zenoh_io import open_session, session_config
+from hmpcc.transport.zenoh_io import get_one, open_session, session_config
 from hmpcc_launch.inprocess import run_inprocess
 from hmpcc_launch.salvage import salvage_run
 
@@ -275,6 +275,8 @@ def test_joins_without_a_token_before_step_0_do_not_take_the_robots_slots(tmp_pa
     try:
         assert wait_until(lambda: listening(port), 60)
         with client(port) as session:
+            # the port listens before the world's queryables are declared
+            assert wait_until(lambda: get_one(session, keys.map, timeout=1.0) is not None, 60)
             replies = []
             for _ in range(3):
                 for r in session.get(keys.join, payload=proto.encode(proto.JoinRequest()),

@@ -50,7 +50,9 @@ class Membership:
         self.started = False
         self.free_slots = list(range(self.count))  # sorted
         self.pending: dict[int, _Pending] = {}
-        self.had_members = False  # a robot joined (or reserved) at some point
+        # a robot entered at some point (its token came: a join that never declares one does
+        # not count, or a flood of such joins could end the start wait)
+        self.had_members = False
 
     def reserve(self, req: proto.JoinRequest) -> tuple[int, np.ndarray]:
         """An id and a start state for a join request (ValueError: refused, Busy: for now)."""
@@ -70,7 +72,6 @@ class Membership:
                 rid = self.sim.new_robot_id()
             self.pending[rid] = _Pending(state, time.monotonic() + JOIN_TOKEN_TIMEOUT,
                                          req.host[:80])
-            self.had_members = True
             return rid, state
 
     def _slots_reserved(self) -> bool:
@@ -106,10 +107,11 @@ class Membership:
             if p is None:
                 return False
             self.sim.add_robot(rid, p.state)
+            self.had_members = True
             return True
 
     def all_gone(self) -> bool:
-        """Before step 0: some robot had joined or reserved, and none is in or reserved now."""
+        """Before step 0: some robot had entered, and none is in or reserved now."""
         with self.lock:
             return self.had_members and not self.pending and not self.sim.robots
 
