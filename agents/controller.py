@@ -62,6 +62,16 @@ class HmpccController(_Controller):
         # also predicts, unless the scenario names a predictor of the user's
         self.tracker = HumanPredictor.from_config(cfg, spec.dt)
         self.predictor = make_predictor(cfg, spec.dt) or self.tracker
+        self._walls_key: tuple | None = None  # the sensed pieces of the cached walls
+        self._walls = None
+
+    def _walls_for(self, obstacles) -> safety.Walls | None:
+        """The walls the walkers turn at (boundary and sensed pieces), cached on the pieces."""
+        key = tuple(np.ascontiguousarray(v, dtype=float).tobytes() for v in obstacles)
+        if key != self._walls_key:
+            self._walls_key = key
+            self._walls = safety.walls_of(self._hull, tuple(obstacles))
+        return self._walls
 
     def _threats(self, ids, obstacles, means) -> np.ndarray:
         """Two hypotheses per walker for the MPC's safety score (2H, T + L, 2) [m], both
@@ -84,7 +94,8 @@ class HmpccController(_Controller):
             vels += [predicted, recent]
         if self.cfg.predictor == "static":
             vels = [np.zeros(2)] * len(starts)
-        return safety.walker_paths(starts, vels, steps, self.spec.dt, self._hull, obstacles)
+        return safety.walker_paths(starts, vels, steps, self.spec.dt,
+                                   walls=self._walls_for(obstacles))
 
     def step(self, view: SensedView) -> Command:
         t0 = time.perf_counter()

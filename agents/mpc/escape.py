@@ -67,9 +67,13 @@ def manoeuvres(model, safety_distance: float, x0, threats, feasible: Callable) -
                                   model.u_min, model.u_max, model.v_max)
     xs, us = model.stopped_rollout(x0)
     moves = [(us, xs)]
-    for u in inputs:
-        u = clean_inputs(model, x0, u)
-        moves.append((u, model.dynamics.rollout(x0, u, model.dt)))
+    if model.has_velocity:  # the velocity limits are met step by step, one sequence at a time
+        for u in inputs:
+            u = clean_inputs(model, x0, u)
+            moves.append((u, model.dynamics.rollout(x0, u, model.dt)))
+    elif len(inputs):  # clipped and rolled out all at once (the same numbers)
+        u = clean_inputs(model, x0, inputs)
+        moves.extend(zip(u, model.dynamics.rollout(x0, u, model.dt), strict=True))
     ok = feasible(np.stack([x for _, x in moves]))
     found = [m for m, good in zip(moves, ok, strict=True) if good]
     if not found:

@@ -21,6 +21,8 @@ Pure numpy, one row per candidate.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from hmpcc.model.tolerances import DIRECTION_EPS
@@ -48,62 +50,125 @@ def extrapolate(means: np.ndarray, look_ahead: int) -> np.ndarray:
     return np.concatenate([means, extra], axis=1)
 
 
+@dataclass(frozen=True, slots=True, eq=False)
+class Walls:
+    """The walls walkers turn at, grown by their radius, as one edge table.
+
+    normals (E, 2) unit, offsets (E,) [m]: s = n' p - off > 0 beyond a boundary edge, < 0 on
+    every edge of a piece inside it; sets: (first edge, end, inside_is_free) per wall set (the
+    boundary first, then each piece); inward (E,): the boundary's edges; padded (P, V): each
+    piece's edges (repeated to V). Build it with `walls_of` once per set of obstacles.
+    """
+
+    normals: np.ndarray
+    offsets: np.ndarray
+    sets: tuple[tuple[int, int, bool], ...]
+    inward: np.ndarray
+    padded: np.ndarray
+
+
+def walls_of(halfplanes=None, pieces=(), radius: float = WALKER_RADIUS) -> Walls | None:
+    """The `Walls` of the boundary ``halfplanes`` (A, b) and convex ``pieces`` (or None)."""
+    sets = [] if halfplanes is None else [_inward(*halfplanes, radius)]
+    sets += [_outward(piece, radius) for piece in pieces]
+    if not sets:
+        return None
+    sizes = [len(off) for _, off, _ in sets]
+    ends = np.cumsum(sizes).tolist()
+    bounds = tuple((end - k, end, free) for end, k, (_, _, free) in zip(ends, sizes, sets,
+                                                                        strict=True))
+    pieces_idx = [np.arange(a, b) for a, b, free in bounds if not free]
+    vmax = max((len(i) for i in pieces_idx), default=0)
+    padded = np.array([np.pad(i, (0, vmax - len(i)), mode="edge") for i in pieces_idx], int)
+    return Walls(
+        normals=np.concatenate([n for n, _, _ in sets]),
+        offsets=np.concatenate([off for _, off, _ in sets]),
+        sets=bounds,
+        inward=np.concatenate([np.full(k, free) for k, (_, _, free) in zip(sizes, sets,
+                                                                           strict=True)]),
+        padded=padded.reshape(len(pieces_idx), vmax),
+    )
+
+
 def walker_paths(starts, velocities, steps: int, dt: float, halfplanes=None, pieces=(),
-                 radius: float = WALKER_RADIUS) -> np.ndarray:
+                 radius: float = WALKER_RADIUS, walls: Walls | None = None) -> np.ndarray:
     """Centres (K, steps, 2) [m] at j = 1..steps of walkers going straight from starts (K, 2)
     [m] at velocities (K, 2) [m/s], reflected as billiard balls, ``radius`` off the walls: the
     boundary ``halfplanes`` = (A (W, 2), b (W,)), A p <= b inside, and the convex obstacle
-    ``pieces`` (CCW (V, 2) each). A walker who walks into a corner or onto a wall's end comes
-    back out of it, and a robot that waits there for the walker to pass is run over.
+    ``pieces`` (CCW (V, 2) each), or ``walls`` (`walls_of` them, cached by the caller). A
+    walker who walks into a corner or onto a wall's end comes back out of it, and a robot
+    that waits there for the walker to pass is run over.
     """
     p = np.array(starts, dtype=float).reshape(-1, 2)
     v = np.array(velocities, dtype=float).reshape(-1, 2)
-    walls = [] if halfplanes is None else [_inward(*halfplanes, radius)]
-    walls += [_outward(piece, radius) for piece in pieces]
-    out = np.empty((len(p), steps, 2))
-    if not walls:
+    if walls is None:
+        walls = walls_of(halfplanes, pieces, radius)
+    if walls is None:
         return p[:, None, :] + v[:, None, :] * dt * np.arange(1, steps + 1)[None, :, None]
-    # all edges at once, to find the (rare) steps where some walker meets a wall
-    normals = np.concatenate([n for n, _, _ in walls])
-    offsets = np.concatenate([off for _, off, _ in walls])
-    sizes = [len(off) for _, off, _ in walls]
-    starts_at = np.cumsum([0, *sizes[:-1]])
-    inward = np.concatenate([np.full(k, free) for k, (_, _, free) in zip(sizes, walls,
-                                                                        strict=True)])
-    pieces_idx = [np.arange(a, a + k) for a, k, (_, _, free) in zip(starts_at, sizes, walls,
-                                                                   strict=True) if not free]
-    vmax = max((len(i) for i in pieces_idx), default=0)
-    padded = np.array([np.pad(i, (0, vmax - len(i)), mode="edge") for i in pieces_idx], int)
-    # the straight paths first (the same sums as step by step); walls only from the first
-    # step at which some walker meets one
-    step = np.broadcast_to((v * dt)[:, None, :], (len(p), steps, 2))
-    out[:] = np.add.accumulate(np.concatenate([p[:, None], step], axis=1), axis=1)[:, 1:]
-    s = out @ normals.T - offsets  # (K, steps, E) [m] beyond each edge line
-    hit = (s[..., inward] > 0.0).any(axis=(0, 2))
-    if len(padded):
-        hit |= (s[..., padded] < 0.0).all(axis=3).any(axis=(0, 2))
-    if not hit.any():
+    # the straight paths first (the same sums as step by step); walls only for the walkers
+    # that meet one, from the first step at which some walker does
+    k = len(p)
+    step = np.broadcast_to((v * dt)[:, None, :], (k, steps, 2))
+    out = np.add.accumulate(np.concatenate([p[:, None], step], axis=1), axis=1)[:, 1:]
+    s = out @ walls.normals.T - walls.offsets  # (K, steps, E) [m] beyond each edge line
+    hit = _beyond(s.reshape(k * steps, -1), walls).reshape(k, steps)
+    rows = np.flatnonzero(hit.any(axis=1))
+    if not len(rows):
         return out
-    first = int(np.argmax(hit))
-    p = out[:, first - 1].copy() if first else p
-    for j in range(first, steps):
-        p = p + v * dt
+    j = int(np.argmax(hit[rows].any(axis=0)))  # the first step at which some walker hits
+    if k == 1:  # BLAS rounds a one-row product its own way: step by step, as it always was
+        p = out[:, j - 1] if j else p
+        for i in range(j, steps):
+            p = p + v * dt
+            _reflect(p, v, walls)
+            out[:, i] = p
+        return out
+    if len(rows) == 1:  # ... so a second (straight) walker comes along
+        rows = np.array([rows[0], 1 if rows[0] == 0 else 0])
+    v = v[rows]
+    # From one step with a walker beyond a wall to the next: reflect there, then straight on
+    # (the same sums as step by step) until the next such step.
+    while True:
+        p = out[rows, j]
         _reflect(p, v, walls)
-        out[:, j] = p
-    return out
+        out[rows, j] = p
+        if j == steps - 1:
+            return out
+        step = np.broadcast_to((v * dt)[:, None, :], (len(rows), steps - 1 - j, 2))
+        seg = np.add.accumulate(np.concatenate([p[:, None], step], axis=1), axis=1)[:, 1:]
+        out[rows, j + 1 :] = seg
+        ahead = _beyond(seg.reshape(-1, 2) @ walls.normals.T - walls.offsets, walls)
+        ahead = ahead.reshape(len(rows), -1).any(axis=0)
+        if not ahead.any():
+            return out
+        j += 1 + int(np.argmax(ahead))
 
 
-def _reflect(p: np.ndarray, v: np.ndarray, walls) -> None:
+def _beyond(s: np.ndarray, walls: Walls) -> np.ndarray:
+    """(N,) whether each of N points is beyond some wall, given s (N, E) = n' p - off."""
+    hit = (s[:, walls.inward] > 0.0).any(axis=1)
+    if len(walls.padded):
+        hit |= (s[:, walls.padded] < 0.0).all(axis=2).any(axis=1)
+    return hit
+
+
+def _reflect(p: np.ndarray, v: np.ndarray, walls: Walls) -> None:
     """Reflect, in place, the walkers (K, 2) that are beyond a wall, wall set by wall set."""
-    for n, off, inside_is_free in walls:
-        s = p @ n.T - off  # (K, E) [m] beyond each edge line (grown by the radius)
-        hit = (s > 0.0).any(axis=1) if inside_is_free else (s < 0.0).all(axis=1)
+    s = p @ walls.normals.T - walls.offsets  # (K, E) [m] beyond each edge line
+    if not _beyond(s, walls).any():
+        return
+    for a, b, inside_is_free in walls.sets:
+        n, sk = walls.normals[a:b], s[:, a:b]
+        hit = (sk > 0.0).any(axis=1) if inside_is_free else (sk < 0.0).all(axis=1)
+        if not hit.any():
+            continue
         for i in np.flatnonzero(hit).tolist():
-            e = int(np.argmax(s[i]))  # the edge crossed (the shallowest, for a piece)
-            depth = s[i, e] if inside_is_free else -s[i, e]
+            e = int(np.argmax(sk[i]))  # the edge crossed (the shallowest, for a piece)
+            depth = sk[i, e] if inside_is_free else -sk[i, e]
             sign = -1.0 if inside_is_free else 1.0
             p[i] += sign * 2.0 * depth * n[e]
             v[i] -= 2.0 * float(n[e] @ v[i]) * n[e]
+        s = p @ walls.normals.T - walls.offsets  # the walkers moved: the next sets see them
 
 
 def _inward(a, b, radius):

@@ -42,6 +42,14 @@ def _row(row) -> np.ndarray:
     return r
 
 
+def _with_start(x0: np.ndarray, rest: np.ndarray) -> np.ndarray:
+    """x0 (n,) as row 0 before the rows rest (..., T, n): (..., T+1, n)."""
+    out = np.empty((*rest.shape[:-2], rest.shape[-2] + 1, rest.shape[-1]))
+    out[..., 0, :] = x0
+    out[..., 1:, :] = rest
+    return out
+
+
 def condensed(a_k, b_k, e_k) -> tuple[np.ndarray, np.ndarray]:
     """Input-to-state map and free response of a time-varying linear model.
 
@@ -74,10 +82,11 @@ class SingleIntegrator:
         return np.asarray(x, dtype=float) + np.asarray(u, dtype=float) * dt
 
     def rollout(self, x0, us, dt: float) -> np.ndarray:
-        """States (T+1, 2) from x0 (2,) under inputs us (T, 2) [m/s]; row 0 is x0."""
+        """States (..., T+1, 2) from x0 (2,) under inputs us (..., T, 2) [m/s] (a batch of
+        input sequences: one rollout each, the same numbers as one by one); row 0 is x0."""
         x0 = np.asarray(x0, dtype=float)
-        steps = np.cumsum(np.asarray(us, dtype=float) * dt, axis=0)
-        return np.vstack([x0, x0 + steps])
+        steps = np.cumsum(np.asarray(us, dtype=float) * dt, axis=-2)
+        return _with_start(x0, x0 + steps)
 
     def stopped_rollout(self, x0, steps: int, dt: float, u_min=None, u_max=None):
         """States (T+1, 2) and inputs (T, 2) of the stopped input held for ``steps`` steps."""
@@ -129,11 +138,13 @@ class DoubleIntegrator:
         return np.concatenate([p + v * dt, v + u * dt], axis=-1)
 
     def rollout(self, x0, us, dt: float) -> np.ndarray:
-        """States (T+1, 4) from x0 (4,) under accelerations us (T, 2); row 0 is x0."""
+        """States (..., T+1, 4) from x0 (4,) under accelerations us (..., T, 2) (a batch: one
+        rollout each, the same numbers as one by one); row 0 is x0."""
         x0 = np.asarray(x0, dtype=float)
-        v = np.vstack([x0[2:4], x0[2:4] + np.cumsum(np.asarray(us, dtype=float) * dt, axis=0)])
-        p = np.vstack([x0[:2], x0[:2] + np.cumsum(v[:-1] * dt, axis=0)])
-        return np.hstack([p, v])
+        us = np.asarray(us, dtype=float)
+        v = _with_start(x0[2:4], x0[2:4] + np.cumsum(us * dt, axis=-2))
+        p = _with_start(x0[:2], x0[:2] + np.cumsum(v[..., :-1, :] * dt, axis=-2))
+        return np.concatenate([p, v], axis=-1)
 
     def stopped_rollout(self, x0, steps: int, dt: float, u_min=None, u_max=None):
         """States (T+1, 4) and accelerations (T, 2) of braking toward v = 0 for ``steps`` steps."""
@@ -216,15 +227,17 @@ class Unicycle:
         )
 
     def rollout(self, x0, us, dt: float) -> np.ndarray:
-        """States (T+1, 3) from x0 (3,) under inputs us (T, 2) [m/s, rad/s]; row 0 is x0."""
+        """States (..., T+1, 3) from x0 (3,) under inputs us (..., T, 2) [m/s, rad/s] (a batch:
+        one rollout each, the same numbers as one by one); row 0 is x0."""
         x0 = np.asarray(x0, dtype=float)
         us = np.asarray(us, dtype=float)
-        out = np.empty((len(us) + 1, 3))
-        out[0] = x0
-        out[1:, 2] = x0[2] + np.cumsum(us[:, 1] * dt)
-        th = out[:-1, 2]  # the heading each input acts at
-        out[1:, 0] = x0[0] + np.cumsum(us[:, 0] * np.cos(th) * dt)
-        out[1:, 1] = x0[1] + np.cumsum(us[:, 0] * np.sin(th) * dt)
+        out = np.empty((*us.shape[:-2], us.shape[-2] + 1, 3))
+        out[..., 0, :] = x0
+        out[..., 1:, 2] = x0[2] + np.cumsum(us[..., 1] * dt, axis=-1)
+        th = out[..., :-1, 2]  # the heading each input acts at
+        v = us[..., 0]
+        out[..., 1:, 0] = x0[0] + np.cumsum(v * np.cos(th) * dt, axis=-1)
+        out[..., 1:, 1] = x0[1] + np.cumsum(v * np.sin(th) * dt, axis=-1)
         return out
 
     def stopped_rollout(self, x0, steps: int, dt: float, u_min=None, u_max=None):
