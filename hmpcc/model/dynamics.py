@@ -254,14 +254,16 @@ class Unicycle:
         u = np.asarray(u, dtype=float)
         shape = np.broadcast_shapes(x.shape[:-1], u.shape[:-1])
         th, v = x[..., 2], u[..., 0]
-        vc, vs = v * np.cos(th) * dt, v * np.sin(th) * dt
+        cos, sin = np.cos(th), np.sin(th)
+        vc, vs = v * cos * dt, v * sin * dt
         a = np.zeros((*shape, 3, 3))
-        a[..., 0, 0] = a[..., 1, 1] = a[..., 2, 2] = 1.0
+        flat = a.reshape(-1, 9)  # a view: [0, 4, 8] the diagonal, 2 and 5 theta's column
+        flat[:, 0::4] = 1.0
         a[..., 0, 2] = -vs
         a[..., 1, 2] = vc
         b = np.zeros((*shape, 3, 2))
-        b[..., 0, 0] = np.cos(th) * dt
-        b[..., 1, 0] = np.sin(th) * dt
+        b[..., 0, 0] = cos * dt
+        b[..., 1, 0] = sin * dt
         b[..., 2, 1] = dt
         c = np.zeros((*shape, 3))  # f(x, u) - A x - B u, in closed form
         c[..., 0] = vs * th
