@@ -1,13 +1,15 @@
 """Speed of the whole controller step on `crowd`, against the irreducible work of the same step.
 
     .venv/bin/python benchmarks/bench_step.py [--seeds 3] [--duration 15] [--no-escape]
+    .venv/bin/python benchmarks/bench_step.py --scenario hall --seeds 1 --duration 5
 
-Runs the crowd scenario in one process (world and metrics included), times every HMPCC step
-per robot and its phases, then, on the same views of the same run, the floor: one limited cell
-with shapely (disk ∩ free space) and its mass and centroid, plus `sqp_iterations` warm OSQP
-solves of the robot's own QP (same size and pattern, already at its optimum).  Prints p50/p99
-and our step as a multiple of the floor, in wall time and in this process's CPU time (which
-other work on a shared machine does not inflate).  Numbers only, no assertions.
+Runs the crowd scenario (or another built-in, ``--scenario``) in one process (world and
+metrics included), times every HMPCC step per robot and its phases, then, on the same views of
+the same run, the floor: one limited cell with shapely (disk ∩ free space) and its mass and
+centroid, plus `sqp_iterations` warm OSQP solves of the robot's own QP (same size and pattern,
+already at its optimum).  Prints p50/p99 and our step as a multiple of the floor, in wall time
+and in this process's CPU time (which other work on a shared machine inflates less); the mean
+CPU time too (what a machine running many robots pays).  Numbers only, no assertions.
 """
 
 from __future__ import annotations
@@ -39,8 +41,8 @@ def pct(values, q):
     return float(np.percentile(values, q)) if len(values) else float("nan")
 
 
-def run(seed: int, duration: float):
-    s = with_overrides(load_scenario("crowd"), seed=seed, duration=duration)
+def run(scenario: str, seed: int, duration: float):
+    s = with_overrides(load_scenario(scenario), seed=seed, duration=duration)
     sim = Simulation(s)
     for rid in range(s.robots.count):
         sim.add_robot(rid, sim.slot_state(rid))
@@ -97,11 +99,11 @@ def floor(s, sim, ctrls, views):
     return tuple(map(np.array, cell_ms)), tuple(map(np.array, qp_ms))
 
 
-def main(seeds: int, duration: float) -> None:
+def main(scenario: str, seeds: int, duration: float) -> None:
     steps, all_phases, run_ms = {"wall": [], "cpu": [], "qp": [], "fallbacks": 0}, {}, []
     cell_f, qp_f = ([], []), ([], [])
     for seed in range(seeds):
-        s, sim, ctrls, stats, phases, views, per_robot_step = run(seed, duration)
+        s, sim, ctrls, stats, phases, views, per_robot_step = run(scenario, seed, duration)
         for k in ("wall", "cpu", "qp"):
             steps[k] += stats[k]
         steps["fallbacks"] += stats["fallbacks"]
@@ -114,8 +116,8 @@ def main(seeds: int, duration: float) -> None:
         run_ms.append(per_robot_step)
     n = len(steps["wall"])
     print(
-        f"crowd: {s.robots.count} unicycles, {s.humans.count} humans, {seeds} seeds x "
-        f"{s.steps} steps = {n} robot-steps"
+        f"{scenario}: {s.robots.count} {s.robots.dynamics}s, {s.humans.count} humans, "
+        f"{seeds} seeds x {s.steps} steps = {n} robot-steps"
     )
     ratios = []
     for i, clock in enumerate(("wall", "cpu")):
@@ -124,7 +126,7 @@ def main(seeds: int, duration: float) -> None:
         ratios.append((clock, pct(v, 50) / floor_p50))
         print(
             f"controller step [ms] {clock:4s}  p50 {pct(v, 50):6.2f}  p99 {pct(v, 99):6.2f}  "
-            f"max {v.max():6.2f}   (target p50 <= 2, p99 <= 6)"
+            f"max {v.max():6.2f}  mean {v.mean():6.2f}   (target p50 <= 2, p99 <= 6)"
         )
     print(
         f"whole in-process run  {np.mean([r[0] for r in run_ms]):6.2f} ms wall, "
@@ -163,6 +165,7 @@ if __name__ == "__main__":
     p = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
+    p.add_argument("--scenario", default="crowd", help="a built-in scenario (default crowd)")
     p.add_argument("--seeds", type=int, default=3)
     p.add_argument("--duration", type=float, default=15.0)
     p.add_argument(
@@ -175,4 +178,4 @@ if __name__ == "__main__":
         import agents.mpc.escape
 
         agents.mpc.escape.ENABLED = False
-    main(a.seeds, a.duration)
+    main(a.scenario, a.seeds, a.duration)

@@ -122,13 +122,14 @@ class Problem:
     neighbors: np.ndarray
     means: np.ndarray
     covs: np.ndarray
+    finite: bool = dataclasses.field(init=False)  # every number finite (checked once)
 
-    @property
-    def finite(self) -> bool:
+    def __post_init__(self):
         data = (self.x0, self.centroid, self.circles, self.neighbors, self.means, self.covs)
-        return all(np.isfinite(d).all() for d in (*data, *self.pieces)) and bool(
+        finite = all(np.isfinite(d).all() for d in (*data, *self.pieces)) and bool(
             np.isfinite(self.mass)
         )
+        object.__setattr__(self, "finite", finite)
 
     def key(self) -> tuple:
         """The bytes of everything the per-solve rows depend on (not the centroid or mass)."""

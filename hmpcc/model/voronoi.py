@@ -110,7 +110,7 @@ def limited_voronoi_cell(
         xy = _clip_bisectors(xy, p, q)
     if len(xy) < 3:
         return shapely.Polygon()
-    cell = shapely.Polygon(xy)
+    cell = shapely.polygons(xy)  # = shapely.Polygon(xy), without its Python checks
     if region is None or shapely.contains(region, cell):
         return cell
     return polygonal(shapely.intersection(region, cell))
