@@ -104,10 +104,14 @@ def _chance_rows(model, layout, values, ctx, x_bar, lin: _Linearization, a, lo) 
     reach = reachable_chance_rhs(ch, x_bar, ctx.p0, lin.free, lin.g_of, model)
     h, active = ch.count, ch.active
     vals = np.zeros((model.horizon, layout.n_hum, 3))
-    vals[:, :h, 0] = np.where(active, ch.g_x, 0.0)
-    vals[:, :h, 1] = np.where(active, ch.g_y, 0.0)
     coef = values.zeta * np.maximum(ch.inv_gn, values.w_cap)  # zeta's coefficient (capped price)
-    vals[:, :h, 2] = np.where(active, coef, 0.0)
+    if active.all():  # (as mostly: the same values without the masks)
+        vals[:, :h, 0], vals[:, :h, 1], vals[:, :h, 2] = ch.g_x, ch.g_y, coef
+        lo[layout.hum[:, :h]] = reach
+    else:
+        vals[:, :h, 0] = np.where(active, ch.g_x, 0.0)
+        vals[:, :h, 1] = np.where(active, ch.g_y, 0.0)
+        vals[:, :h, 2] = np.where(active, coef, 0.0)
+        lo[layout.hum[:, :h]] = np.where(active, reach, -np.inf)
     a[layout.pos_hum3] = vals
-    lo[layout.hum[:, :h]] = np.where(active, reach, -np.inf)
     return ch

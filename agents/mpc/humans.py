@@ -127,12 +127,14 @@ def chance_rows(px, py, h: HumanRows, p0) -> ChanceRows:
     mux, muy, i00, i01, i11, kappa = h.mu_x, h.mu_y, h.inv00, h.inv01, h.inv11, h.kappa
     dx, dy = px[:, None] - mux, py[:, None] - muy
     on_mean = dx * dx + dy * dy < DIRECTION_EPS**2
-    dx, dy = np.where(on_mean, h.fb_x, dx), np.where(on_mean, h.fb_y, dy)
+    if on_mean.any():
+        dx, dy = np.where(on_mean, h.fb_x, dx), np.where(on_mean, h.fb_y, dy)
     sd = i00 * dx * dx + 2.0 * i01 * dx * dy + i11 * dy * dy  # d_M^2 at the iterate
     inside = sd < kappa
-    grow = np.where(inside, np.sqrt(np.maximum(kappa, 0.0) / sd), 1.0)
-    dx, dy = dx * grow, dy * grow  # radial projection onto the ellipse when inside
-    sd = np.where(inside, kappa, sd)
+    if inside.any():  # (outside every ellipse, as mostly: the same numbers without these)
+        grow = np.where(inside, np.sqrt(np.maximum(kappa, 0.0) / sd), 1.0)
+        dx, dy = dx * grow, dy * grow  # radial projection onto the ellipse when inside
+        sd = np.where(inside, kappa, sd)
     gx, gy = 2.0 * (i00 * dx + i01 * dy), 2.0 * (i01 * dx + i11 * dy)  # grad d_M^2
     gn = np.maximum(np.hypot(gx, gy), GRADIENT_FLOOR)
     ghx, ghy = gx / gn, gy / gn
