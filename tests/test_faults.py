@@ -2,6 +2,7 @@
 
 No orphans and crash-safe run folders (signals to the launcher, SIGKILL of the launcher or of
 the world), robots that come back after SIGSTOP, silent members dropped after missed steps,
+robots killed before step 0 started again, mute real-time members counted, the start wait,
 tokenless joins before step 0, and a lockstep run under forged messages that equals the
 in-process run byte for byte.  Bounded waits only (a run that hangs fails the wait).
 """
@@ -262,6 +263,26 @@ def test_the_start_wait_says_who_is_in_and_ends_once_every_robot_that_joined_is_
     assert "waiting for step 0: 1 of 2 robots joined; slots 1 not asked for" in stderr
     assert "every robot that had joined is gone" in stderr
     assert not out.exists()  # a run that never started leaves no folder
+
+
+def test_a_robot_killed_before_step_0_is_started_again_by_the_launcher(tmp_path):
+    run_id, port, out = "respawn", free_port(), tmp_path / "run"
+    s = crowd(1.0, robots=2, humans=0)
+    dump_scenario(s, tmp_path / "s.toml")
+    p = launch_bg(*run_args(run_id, port, out, tmp_path / "s.toml"))
+    try:
+        # the first robot process, killed while it still imports (long before it can join)
+        assert wait_until(lambda: robot_pids(run_id), 60, every=0.01)
+        first = robot_pids(run_id)[0]
+        os.kill(first, signal.SIGKILL)
+        _, stderr = p.communicate(timeout=180)
+    finally:
+        kill_all(run_pids(run_id))
+    assert p.returncode == 0, stderr
+    assert "a robot process ended with code -9 before step 0; starting another" in stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["complete"] and summary["robots"] == 2 and summary["robots_left"] == []
+    assert summary["steps"] == s.steps
 
 
 def test_joins_without_a_token_before_step_0_do_not_take_the_robots_slots(tmp_path):
