@@ -50,8 +50,8 @@ MAX_CONTROLLER_FAILURES = 3  # consecutive views the controller fails on before 
 MIN_NEIGHBOR_GAP = 1e-6
 REJOIN_GRACE = 1.5  # [s] after losing the world's token, how long to wait for it to come back
 # [s] how often a robot waiting for a view wakes to look at its events (a signal, silence):
-# 0.1 s cost 3.2 ms of CPU per second per idle robot, 0.5 s 1.9 ms (measured), which 50 robots
-# on 2 cores feel; events of the run itself (leave, dropped, the world lost) wake it at once
+# 0.1 s cost 3.2 ms of CPU per second per idle robot, 0.5 s 1.9 ms (measured once), which 50
+# robots on 2 cores feel; events of the run itself (leave, dropped, the world lost) wake it at once
 IDLE_WAKE = 0.5
 
 

@@ -320,16 +320,13 @@ class ProcessSampler:
 
 
 def _wait_for_step0(out: Path, proc: subprocess.Popen, timeout: float) -> bool:
-    """Whether the world wrote its step 0 (states.csv has a row) before exiting or `timeout`."""
+    """Whether the world recorded its step 0 before exiting or `timeout` [s]."""
+    from hmpcc_launch.distributed import step0_recorded
+
     deadline = time.monotonic() + timeout
-    states = out / "states.csv"
     while time.monotonic() < deadline and proc.poll() is None:
-        try:
-            with open(states, "rb") as f:
-                if len(f.read(4096).splitlines()) > 1:
-                    return True
-        except OSError:
-            pass
+        if step0_recorded(out):
+            return True
         time.sleep(0.1)
     return False
 

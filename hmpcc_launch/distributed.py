@@ -178,17 +178,21 @@ def _say_world_only(scenario: Scenario, o: DistributedOptions, world) -> None:
           flush=True)
 
 
+def step0_recorded(out: Path) -> bool:
+    """Whether the world has recorded step 0 of the run in folder `out` (its states.csv holds
+    a row: the world writes step 0 as soon as the run starts)."""
+    try:
+        with open(out / "states.csv", "rb") as f:
+            return len(f.read(4096).splitlines()) > 1
+    except OSError:
+        return False
+
+
 def _remove_unstarted(out: Path, created: bool) -> None:
-    """A run that never reached step 0 (states.csv holds no row, the world writes step 0 at
-    once) leaves no folder holding only its scenario.toml and empty files."""
-    states = out / "states.csv"
-    if not created or (out / "summary.json").exists():
-        return
-    if states.exists():
-        with open(states) as f:
-            if len(f.readlines(4096)) > 1:
-                return
-    shutil.rmtree(out, ignore_errors=True)
+    """A run that never reached step 0 leaves no folder holding only its scenario.toml and
+    empty files."""
+    if created and not (out / "summary.json").exists() and not step0_recorded(out):
+        shutil.rmtree(out, ignore_errors=True)
 
 
 class _Team:
@@ -219,15 +223,6 @@ class _Team:
             self.procs[i] = self._spawn()
 
 
-def _started(out: Path) -> bool:
-    """Whether the world has recorded step 0 (states.csv holds a row)."""
-    try:
-        with open(out / "states.csv", "rb") as f:
-            return f.read(4096).count(b"\n") > 1
-    except OSError:
-        return False
-
-
 def _watch(world: subprocess.Popen, out: Path, team: _Team | None) -> int:
     """Wait for the world to end; until step 0, replace robots that failed (`_Team`)."""
     started = team is None
@@ -237,7 +232,7 @@ def _watch(world: subprocess.Popen, out: Path, team: _Team | None) -> int:
         except subprocess.TimeoutExpired:
             pass
         if not started:
-            started = _started(out)
+            started = step0_recorded(out)
             if not started:
                 team.restart_failed()
 

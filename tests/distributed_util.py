@@ -47,6 +47,12 @@ class Background:
     def poll(self):
         return self.proc.poll()
 
+    def stderr_so_far(self) -> str:
+        """What the process wrote to stderr until now (pread: the child's offset, which it
+        shares, stays where it is)."""
+        fd = self._err.fileno()
+        return os.pread(fd, os.fstat(fd).st_size, 0).decode(errors="replace")
+
     def communicate(self, timeout=None) -> tuple[str, str]:
         self.proc.wait(timeout)
         out = []

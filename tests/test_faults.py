@@ -9,6 +9,7 @@ in-process run byte for byte.  Bounded waits only (a run that hangs fails the wa
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import dataclasses
 import json
@@ -195,20 +196,30 @@ def _impostor(port, run_id, got: dict, stop: threading.Event):
         sub.undeclare()
 
 
+@contextlib.contextmanager
+def impostor(port, run_id):
+    """An `_impostor` on its own thread while the block lasts; yields (got, stop): set stop to
+    make it die earlier."""
+    got, stop = {"ops": []}, threading.Event()
+    t = threading.Thread(target=_impostor, args=(port, run_id, got, stop))
+    t.start()
+    try:
+        yield got, stop
+    finally:
+        stop.set()
+        t.join(30)
+
+
 def test_a_member_that_never_answers_is_dropped_after_missed_steps_and_told(tmp_path):
     run_id, port, out = "silent", free_port(), tmp_path / "run"
     s = crowd(10.0, robots=2, humans=0)
     dump_scenario(s, tmp_path / "s.toml")
     p = launch_bg(*run_args(run_id, port, out, tmp_path / "s.toml", "--step-timeout", "1"))
-    got, stop = {"ops": []}, threading.Event()
-    t = threading.Thread(target=_impostor, args=(port, run_id, got, stop))
     try:
         assert wait_for_step(port, run_id, 2, 120)
-        t.start()
-        _, stderr = p.communicate(timeout=300)
+        with impostor(port, run_id) as (got, _):
+            _, stderr = p.communicate(timeout=300)
     finally:
-        stop.set()
-        t.join(30)
         kill_all(run_pids(run_id))
     assert p.returncode == 0, stderr
     summary = json.loads((out / "summary.json").read_text())
@@ -223,15 +234,11 @@ def test_a_real_time_member_that_never_commands_counts_late_and_stopped_from_ste
     s = crowd(1.0, robots=1, humans=0)
     dump_scenario(s, tmp_path / "s.toml")
     p = launch_bg(*run_args(run_id, port, out, tmp_path / "s.toml", "--realtime", "--world-only"))
-    got, stop = {"ops": []}, threading.Event()
-    t = threading.Thread(target=_impostor, args=(port, run_id, got, stop))
     try:
         assert wait_until(lambda: listening(port), 60)
-        t.start()
-        _, stderr = p.communicate(timeout=120)
+        with impostor(port, run_id):
+            _, stderr = p.communicate(timeout=120)
     finally:
-        stop.set()
-        t.join(30)
         kill_all(run_pids(run_id))
     assert p.returncode == 0, stderr
     summary = json.loads((out / "summary.json").read_text())
@@ -246,22 +253,17 @@ def test_the_start_wait_says_who_is_in_and_ends_once_every_robot_that_joined_is_
     dump_scenario(s, tmp_path / "s.toml")
     p = launch_bg("run", tmp_path / "s.toml", "--run-id", run_id, "--listen", endpoint(port),
                   "--out", out, "--world-only", "--start-timeout", "600")
-    got, stop = {"ops": []}, threading.Event()
-    t = threading.Thread(target=_impostor, args=(port, run_id, got, stop))
+    joined = "waiting for step 0: 1 of 2 robots joined; slots 1 not asked for"
     try:
         assert wait_until(lambda: listening(port), 60)
-        t.start()
-        assert wait_until(lambda: "robot" in got, 60)
-        time.sleep(2.5)  # one status line while the robot is in
-        stop.set()  # the only robot that joined dies before step 0
-        t.join(30)
+        with impostor(port, run_id):
+            assert wait_until(lambda: joined in p.stderr_so_far(), 60)  # a status line
+        # the only robot that joined died before step 0
         _, stderr = p.communicate(timeout=120)  # far less than the start timeout
     finally:
-        stop.set()
         kill_all(run_pids(run_id))
     assert p.returncode == 1
-    assert "waiting for step 0: 1 of 2 robots joined; slots 1 not asked for" in stderr
-    assert "every robot that had joined is gone" in stderr
+    assert joined in stderr and "every robot that had joined is gone" in stderr
     assert not out.exists()  # a run that never started leaves no folder
 
 

@@ -30,7 +30,7 @@ from hmpcc.contract.messages import Command
 from hmpcc.contract.scenario import Scenario
 from hmpcc.contract.scenario.limits import MAX_HORIZON, MAX_HUMANS
 from world.membership import Busy, Membership
-from world.recorder import RunRecorder
+from world.recorder import RunRecorder, percentile
 from world.sim import Simulation
 
 log = logging.getLogger("hmpcc.world")
@@ -40,10 +40,6 @@ log = logging.getLogger("hmpcc.world")
 LEFT_HOW = {"leave": "left", "crash": "killed"}
 START_REPORT_EVERY = 2.0  # [s] how often the start wait says who is in
 START_GIVE_UP = 3.0  # [s] the start wait ends this long after every robot that had joined is gone
-
-
-def _percentile(values, q) -> float:
-    return float(np.percentile(values, q)) if len(values) else 0.0
 
 
 class WorldNode:
@@ -383,8 +379,8 @@ class WorldNode:
                                  "robots": {str(r): dict(d)
                                             for r, d in sorted(self.robot_drops.items())}},
             "interrupted": self.stop_requested.is_set(),
-            "world": {"tick_ms_p50": _percentile(self.tick_ms, 50),
-                      "tick_ms_p99": _percentile(self.tick_ms, 99),
+            "world": {"tick_ms_p50": percentile(self.tick_ms, 50),
+                      "tick_ms_p99": percentile(self.tick_ms, 99),
                       "tick_ms_max": max(self.tick_ms, default=0.0),
                       "metrics_waits": self.rec.metrics_waits},
         }

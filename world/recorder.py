@@ -38,7 +38,8 @@ from world.metrics import CoverageMetrics, SafetyMonitor
 from world.sim import Simulation
 
 
-def _percentile(values, q):
+def percentile(values, q) -> float:
+    """The q-th percentile of values, 0.0 for none."""
     return float(np.percentile(values, q)) if len(values) else 0.0
 
 
@@ -244,8 +245,8 @@ class RunRecorder:
                  for f in self.safety.failures]
         per_robot = {
             str(rid): {"steps": r["steps"], "fallbacks": r["fallbacks"], "escapes": r["escapes"],
-                       "step_ms_p50": _percentile(r["solve_ms"], 50),
-                       "step_ms_p99": _percentile(r["solve_ms"], 99),
+                       "step_ms_p50": percentile(r["solve_ms"], 50),
+                       "step_ms_p99": percentile(r["solve_ms"], 99),
                        "mean_iterations": r["iterations"] / max(r["steps"], 1),
                        "slack_total": r["slack"]}
             for rid, r in sorted(self.per_robot.items())
@@ -267,8 +268,8 @@ class RunRecorder:
             "min_distances": self.safety.min_distances(),
             "solver": {
                 "step_ms_mean": float(np.mean(self.step_ms)) if self.step_ms else 0.0,
-                "step_ms_p50": _percentile(self.step_ms, 50),
-                "step_ms_p99": _percentile(self.step_ms, 99),
+                "step_ms_p50": percentile(self.step_ms, 50),
+                "step_ms_p99": percentile(self.step_ms, 99),
                 "step_ms_max": float(max(self.step_ms)) if self.step_ms else 0.0,
                 "fallbacks": sum(r["fallbacks"] for r in self.per_robot.values()),
                 "escapes": sum(r["escapes"] for r in self.per_robot.values()),
