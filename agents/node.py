@@ -158,10 +158,8 @@ class RobotNode:
         self.served = 0
 
     def on_sense(self, key: str, payload) -> None:
-        try:
-            view = proto.decode_sense(payload)
-        except proto.ProtocolError as e:
-            self.drops.drop(e, key)
+        view = self.drops.decoded(proto.decode_sense, payload, key)
+        if view is None:
             return
         # the step is checked here too, so that a view refused for its step never takes the
         # place of the world's own view waiting in the channel of one
@@ -185,10 +183,8 @@ class RobotNode:
         return _pieces_problem(view, self._good_pieces)
 
     def on_control(self, key: str, payload) -> None:
-        try:
-            c = proto.decode_control(payload)
-        except proto.ProtocolError as e:
-            self.drops.drop(e, key)
+        c = self.drops.decoded(proto.decode_control, payload, key)
+        if c is None:
             return
         if c.robot is not None and c.robot != self.robot:
             self.drops.drop("control: for another robot", key)

@@ -119,3 +119,14 @@ def test_drop_counter_is_thread_safe():
     for t in threads:
         t.join()
     assert drops.counts == {"r": 8000}
+
+
+def test_drop_counter_decodes_or_counts_the_drop():
+    drops = p.DropCounter(logging.getLogger("test.drops.decoded"))
+    good = p.encode(p.Control(op="stop"))
+    assert drops.decoded(p.decode_control, good, "k").op == "stop"
+    assert drops.decoded(p.decode_control, b"\xc1", "k") is None  # 0xc1: never msgpack
+    assert drops.decoded(p.decode_control, p.encode(p.Metrics(
+        step=0, t=0.0, H=0.0, E=0.0, Hr=0.0, min_robot_robot=1.0, min_robot_human=1.0,
+        min_robot_obstacle=1.0, success=True, safe=True, failures=())), "k") is None
+    assert drops.total == 2

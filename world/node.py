@@ -89,10 +89,8 @@ class WorldNode:
     # -- handlers of raw payloads (Zenoh threads): decode, check, hand over -------------------
 
     def on_cmd(self, key: str, payload) -> None:
-        try:
-            cmd = proto.decode_command(payload)
-        except proto.ProtocolError as e:
-            self.drops.drop(e, key)
+        cmd = self.drops.decoded(proto.decode_command, payload, key)
+        if cmd is None:
             return
         problem = self._misfit(key, cmd)
         if problem is not None:
@@ -113,10 +111,8 @@ class WorldNode:
         return None
 
     def on_control(self, key: str, payload) -> None:
-        try:
-            c = proto.decode_control(payload)
-        except proto.ProtocolError as e:
-            self.drops.drop(e, key)
+        c = self.drops.decoded(proto.decode_control, payload, key)
+        if c is None:
             return
         if c.op == "stop":
             self.stop_requested.set()

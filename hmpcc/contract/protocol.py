@@ -384,10 +384,9 @@ class DropCounter:
 
     Thread-safe (zenoh callbacks run on their own threads).  Use::
 
-        try:
-            cmd = decode_command(sample.payload.to_bytes())
-        except ProtocolError as e:
-            drops.drop(e, str(sample.key_expr))
+        cmd = drops.decoded(decode_command, sample.payload.to_bytes(), str(sample.key_expr))
+        if cmd is None:
+            return  # counted
     """
 
     def __init__(self, logger: logging.Logger | None = None, every: int = 100) -> None:
@@ -410,6 +409,14 @@ class DropCounter:
                 "dropped a message on %s: %s (%d so far for this reason)", key or "?", reason, n
             )
         return n
+
+    def decoded(self, decode, payload, key: str = ""):
+        """``decode(payload)``, or None when it raises ProtocolError (then counted as a drop)."""
+        try:
+            return decode(payload)
+        except ProtocolError as e:
+            self.drop(e, key)
+            return None
 
     @property
     def counts(self) -> dict[str, int]:
