@@ -57,13 +57,15 @@ class HmpccController(_Controller):
         cfg = self.cfg
         self.mpc = HmpccMpc(self.dynamics, cfg, spec.dt, spec.u_min, spec.u_max, spec.v_max,
                             spec.radius, convex_halfplanes(spec.boundary))
-        self._hull = self.mpc.model.boundary_normals, self.mpc.model.boundary_offsets
+        # the boundary itself (the model's is shrunk by the robot radius): walkers turn there
+        self._hull = self.mpc.model.boundary_normals, self.mpc.model.boundary_offsets + spec.radius
         # the built-in tracker keeps every walker's track (the safety score's hypotheses); it
         # also predicts, unless the scenario names a predictor of the user's
         self.tracker = HumanPredictor.from_config(cfg, spec.dt)
         self.predictor = make_predictor(cfg, spec.dt) or self.tracker
         self._walls_key: tuple | None = None  # the sensed pieces of the cached walls
         self._walls = None
+        self._fan = safety.fan(cfg.alpha)  # [rad] the score's walkers turned both ways
 
     def _walls_for(self, obstacles) -> safety.Walls | None:
         """The walls the walkers turn at (boundary and sensed pieces), cached on the pieces."""
@@ -73,29 +75,47 @@ class HmpccController(_Controller):
             self._walls = safety.walls_of(self._hull, tuple(obstacles))
         return self._walls
 
-    def _threats(self, ids, obstacles, means) -> np.ndarray:
-        """Two hypotheses per walker for the MPC's safety score (2H, T + L, 2) [m], both
-        reflected off the walls: the predictor's velocity (a user's predictor: its first
-        predicted step), and the latest sensed displacement (which sees a turn or a bounce at
-        once, where the predictor's windowed speed lags M steps behind). The static predictor
-        (the ablation) holds every walker still."""
+    def _threats(self, ids, obstacles, means, p) -> tuple[np.ndarray, np.ndarray | None]:
+        """Hypotheses of the walkers' paths for the MPC's safety score (K, T + L, 2) [m], all
+        reflected off the walls: per walker the predictor's velocity (a user's predictor: its
+        first predicted step), the latest sensed displacement (which sees a turn or a bounce
+        at once, where the predictor's windowed speed lags M steps behind), and, at a risk level
+        stricter than the paper's, the predicted heading turned both ways (`safety.fan`). The
+        static predictor (the ablation) holds every walker still. Returns the paths and the
+        turned ones (or None), only those that can come near the robot at p (2,) [m] (the MPC
+        drops the others)."""
         steps = self.cfg.horizon + safety.LOOK_AHEAD
         if not len(ids):
-            return np.zeros((0, steps, 2))
-        starts, vels = [], []
+            return np.zeros((0, steps, 2)), None
+        last, predicted, recent = [], [], []
         for h, hid in enumerate(ids):
             track = self.tracker.track(hid)
-            recent = (track[-1] - track[-2]) / self.spec.dt if len(track) > 1 else np.zeros(2)
-            starts += [track[-1], track[-1]]
-            if self.predictor is self.tracker:
-                predicted = self.tracker.velocity(hid)
-            else:
-                predicted = (means[h, 0] - track[-1]) / self.spec.dt
-            vels += [predicted, recent]
+            last.append(track[-1])
+            recent.append((track[-1] - track[-2]) / self.spec.dt if len(track) > 1
+                          else np.zeros(2))
+            predicted.append(self.tracker.velocity(hid) if self.predictor is self.tracker
+                             else (means[h, 0] - track[-1]) / self.spec.dt)
+        last, predicted = np.asarray(last, float), np.asarray(predicted, float)
         if self.cfg.predictor == "static":
-            vels = [np.zeros(2)] * len(starts)
-        return safety.walker_paths(starts, vels, steps, self.spec.dt,
-                                   walls=self._walls_for(obstacles))
+            vels = np.zeros((2 * len(last), 2))
+        else:
+            vels = [predicted, np.asarray(recent, float)]
+            if self._fan > 0.0:
+                c, s = np.cos(self._fan), np.sin(self._fan)
+                vels += [np.column_stack([c * predicted[:, 0] - sign * s * predicted[:, 1],
+                                          sign * s * predicted[:, 0] + c * predicted[:, 1]])
+                         for sign in (1.0, -1.0)]
+            vels = np.concatenate(vels)
+        starts = np.tile(last, (len(vels) // len(last), 1))
+        # a path stays within |v| t of its start (reflections keep the speed)
+        reach = np.hypot(*(starts - p).T) - np.hypot(*vels.T) * steps * self.spec.dt
+        near = reach < self.mpc.threat_range - 1e-6
+        paths = safety.walker_paths(starts[near], vels[near], steps, self.spec.dt,
+                                    walls=self._walls_for(obstacles))
+        if self._fan == 0.0 or self.cfg.predictor == "static":
+            return paths, None
+        turned = (np.arange(len(vels)) >= 2 * len(last))[near]
+        return paths[~turned], paths[turned]
 
     def step(self, view: SensedView) -> Command:
         t0 = time.perf_counter()
@@ -113,9 +133,9 @@ class HmpccController(_Controller):
             means, covs = _checked_prediction(self.predictor.predict(ids), len(ids), cfg.horizon)
         t2 = time.perf_counter()
         near_n = _nearest_first(view.neighbors, p, cfg.max_neighbors)
+        threats, turned = self._threats(ids, view.obstacles, means, p)
         plan = self.mpc.solve(view.state, cell.centroid, cell.mass, view.obstacles, view.circles,
-                              view.neighbors[near_n], means, covs,
-                              threats=self._threats(ids, view.obstacles, means))
+                              view.neighbors[near_n], means, covs, threats=threats, turned=turned)
         t3 = time.perf_counter()
         if plan.fallback:
             self.log.warning("step %d: fallback (%s)", view.step, plan.status)

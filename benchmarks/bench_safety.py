@@ -10,8 +10,12 @@ and a classification of every contact from states.csv:
 - stopped: the robot moved less than 5 cm/s (frozen, or cornered)
 - evading: the robot was moving away or aside, and the walker still reached it
 
-    python benchmarks/bench_safety.py --seeds 30 --jobs 2     # the README's table (~30 min)
+    python benchmarks/bench_safety.py --seeds 30 --jobs 2     # the README's table (~15 min)
     python benchmarks/bench_safety.py --seeds 5 --humans 9    # a quick look
+    python benchmarks/bench_safety.py --scenario hall --set robots.count=10 --set duration=20
+
+Another built-in scenario (``--scenario``, with ``--set KEY=VALUE`` as `launch.py run` takes
+them) is measured the same way; contact and intrusion then use its radii and D_s.
 """
 
 from __future__ import annotations
@@ -31,8 +35,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-CONTACT = 0.35  # [m] robot radius 0.1 + human radius 0.25 (the crowd scenario's)
-INTRUSION = 0.5 - 1e-3  # [m] D_s with the solver's 1 mm tolerance
+TOLERANCE = 1e-3  # [m] the solver's on D_s: an intrusion is closer than D_s - TOLERANCE
 WINDOW = 5  # steps of motion looked at before a contact
 
 
@@ -82,18 +85,21 @@ def classify(states_csv: Path, failures: list[dict], dt: float) -> list[str]:
 
 
 def one_run(job: tuple) -> dict:
-    humans, seed, alpha, controller = job
+    humans, seed, alpha, controller, scenario, settings = job
     logging.disable(logging.WARNING)
     from hmpcc.contract.scenario import load_scenario, resolve, with_overrides
     from hmpcc_launch.inprocess import run_inprocess
 
-    s = with_overrides(load_scenario("crowd"), seed=seed, humans=humans, controller=controller)
+    s = with_overrides(load_scenario(scenario), seed=seed, humans=humans, controller=controller,
+                       settings=settings)
     s = resolve(_with_alpha(s, alpha) if alpha > 0.0 else s)
     with tempfile.TemporaryDirectory() as tmp:
         summary = run_inprocess(s, tmp, progress=False)
         labels = classify(Path(tmp) / "states.csv", summary["failures"], s.dt)
     d = summary["min_distances"]["robot_human"]
     return {"humans": humans, "seed": seed, "alpha": alpha, "controller": controller,
+            "contact": s.robots.radius + s.humans.radius,
+            "intrusion": s.controller.safety_distance - TOLERANCE,
             "closest": math.inf if d is None else d, "E": summary["final"]["E"],
             "fallbacks": summary["solver"]["fallbacks"], "labels": labels,
             "escapes": summary["solver"].get("escapes", 0),
@@ -117,8 +123,8 @@ def print_row(cell: list[dict]) -> None:
     """One table row: the runs of one (humans, alpha, controller) cell."""
     h, c = cell[0]["humans"], cell[0]["controller"]
     n = len(cell)
-    free = sum(r["closest"] >= CONTACT for r in cell)
-    clear = sum(r["closest"] >= INTRUSION for r in cell)
+    free = sum(r["closest"] >= r["contact"] for r in cell)
+    clear = sum(r["closest"] >= r["intrusion"] for r in cell)
     lo1, hi1 = wilson(free, n)
     lo2, hi2 = wilson(clear, n)
     closest = [r["closest"] for r in cell]
@@ -136,13 +142,20 @@ def print_row(cell: list[dict]) -> None:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seeds", type=int, default=30, help="seeds 0..N-1 per cell")
+    ap.add_argument("--seeds", type=int, default=30, help="N seeds per cell")
+    ap.add_argument("--first-seed", type=int, default=0, help="the first seed (default 0)")
     ap.add_argument("--humans", type=int, nargs="+", default=[9, 6, 3])
     ap.add_argument("--alpha", type=float, nargs="+", default=[0.1, 0.01])
     ap.add_argument("--controllers", nargs="+", default=["hmpcc", "baseline"])
     ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--scenario", default="crowd", help="a built-in scenario (default crowd)")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="a scenario field, as `launch.py run --set` (repeatable)")
     ap.add_argument("--detail", action="store_true", help="list the runs with an intrusion")
     a = ap.parse_args()
+    from hmpcc.contract.scenario import parse_setting
+
+    settings = tuple(parse_setting(x) for x in a.set)
     # the baseline has no risk level: it runs once per seed, shown with alpha "-"
     cells = [(h, al if c == "hmpcc" else 0.0, c) for h in a.humans for c in a.controllers
              for al in (a.alpha if c == "hmpcc" else a.alpha[:1])]
@@ -150,12 +163,13 @@ def main() -> int:
     print_header()
     with ProcessPoolExecutor(a.jobs) as pool:
         for h, al, c in cells:  # a row as soon as its cell is done
-            cell = list(pool.map(one_run, [(h, s, al, c) for s in range(a.seeds)]))
+            cell = list(pool.map(one_run, [(h, s, al, c, a.scenario, settings) for s in
+                                       range(a.first_seed, a.first_seed + a.seeds)]))
             print_row(cell)
             rows += cell
     if a.detail:
         for r in rows:
-            if r["closest"] < INTRUSION:
+            if r["closest"] < r["intrusion"]:
                 print(f"humans {r['humans']} alpha {r['alpha']:g} {r['controller']} seed "
                       f"{r['seed']}: closest {r['closest']:.3f} m, contacts {r['labels']}")
     return 0

@@ -64,3 +64,55 @@ def test_a_walker_into_a_corner_comes_back_out():
     assert path[:, :, 0].max() <= 5.0 - safety.WALKER_RADIUS + 1e-12
     wall = 5.0 - safety.WALKER_RADIUS  # 0.75 m to it, then 1.25 m back: 2 m in 2 s
     assert np.allclose(path[0, -1], [2 * wall - 6.0, 2 * wall - 6.0], atol=1e-9)
+
+
+LIMITS = (np.array([-1.5, -1.5]), np.array([1.5, 1.5]))  # [m/s, rad/s] of the unicycles below
+
+
+def test_unicycle_escapes_come_plain_then_turning_on_the_spot_first_at_every_speed():
+    x0 = np.array([5.0, 5.0, 0.0])
+    dirs = np.array([[0.0, 1.0], [1.0, 0.0]])  # a quarter turn away, and straight ahead
+    u = safety.escape_inputs("unicycle", x0, dirs, 10, 0.1, *LIMITS, 1.5, speeds=(1.0, 0.5))
+    assert u.shape == (8, 10, 2)  # per speed: 2 plain, then 2 turn-first
+    plain, first = u[0], u[2]
+    assert np.array_equal(plain[:, 1], first[:, 1])  # the same turn
+    assert plain[0, 0] > 0.0  # the plain one drives while it turns ...
+    turned = np.cumsum(first[:, 1]) * 0.1  # [rad] heading after each step
+    before = np.concatenate([[0.0], turned[:-1]])
+    lined_up = np.abs(np.pi / 2 - before) < safety.TURN_FIRST
+    assert np.all(first[~lined_up, 0] == 0.0) and np.all(first[lined_up, 0] > 0.0)  # ... this not
+    assert np.array_equal(u[1], u[3])  # straight ahead: nothing to turn first
+    assert np.allclose(u[4:, :, 0], 0.5 * u[:4, :, 0]) and np.array_equal(u[4:, :, 1], u[:4, :, 1])
+
+
+def test_a_unicycle_pressed_against_a_wall_facing_into_it_has_a_moving_escape():
+    """Driving while it turns breaks the boundary row (it faces slightly into the wall) and
+    backing up breaks the neighbour's: only turning on the spot first gets it away from the
+    walker coming at it. Set C had this: every full-speed manoeuvre was dropped and the
+    robot held still until it was reached."""
+    from agents.mpc import HmpccMpc, escape
+    from agents.mpc.fallback import hard_constraints_ok_batch
+    from hmpcc.contract.scenario import ControllerConfig
+    from hmpcc.model.dynamics import make_dynamics
+
+    cfg = ControllerConfig()
+    square = convex_halfplanes([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0], [0.0, 10.0]])
+    mpc = HmpccMpc(make_dynamics("unicycle"), cfg, 0.1, *LIMITS, 1.5, 0.1, square)
+    x0 = np.array([5.0, 9.898, np.pi - 0.23])  # on the boundary row, facing slightly into it
+    neighbour = np.array([[6.1, 9.6]])  # behind it
+    walker = safety.walker_paths([[5.6, 8.3]], [[-0.45, 0.9]], 25, 0.1, square)
+    clear = safety.clearance(cfg.safety_distance)
+
+    def feasible(states):
+        return hard_constraints_ok_batch(mpc.model, cfg, states, None, np.zeros((0, 3)),
+                                         neighbour)
+
+    u, states = escape.manoeuvres(mpc.model, clear, x0, walker, feasible)[0]
+    assert np.abs(u[:, 0]).max() > 0.1, "the best manoeuvre holds still"
+    assert safety.intrusion(np.repeat(x0[None, :2], 10, axis=0), walker, clear) > 0.4
+    assert safety.intrusion(states[1:, :2], walker, clear) == 0.0
+
+
+def test_no_walker_no_path():
+    assert safety.walker_paths(np.zeros((0, 2)), np.zeros((0, 2)), 25, 0.1, BOX, WALLS).shape \
+        == (0, 25, 2)

@@ -1,11 +1,13 @@
 """Escapes: when a plan is not clear of the walkers, safety ranks first, then cost.
 
 The first plan of a step is kept when it is clear (its safety score, `safety.intrusion`, is
-below SCORE_EPS), needs no slack and is not a fallback. Otherwise escape manoeuvres along a few
-directions are rolled out (`safety.escape_inputs`; those breaking a hard row are dropped), the
-SQP is started again from the ESCAPE_SEEDS best of them, and the plan kept is the one with the
-lowest safety score in steps of SCORE_TOL, then the lowest cost (coverage + input + the price
-of the slack on the paper's own chance rows, all on the nonlinear rollout). The best manoeuvre
+below SCORE_EPS against every hypothesis), needs no slack and is not a fallback. Otherwise
+escape manoeuvres along a few directions, at full and half speed, are rolled out
+(`safety.escape_inputs`; those breaking a hard row are dropped), the SQP is started again from
+the ESCAPE_SEEDS best of them, and the plan kept is the one with the lowest safety score in
+steps of SCORE_TOL, then the lowest score against the walkers turned (`safety.fan`, at a risk
+level below the paper's), then the lowest cost (coverage + input + the price of the slack on
+the paper's own chance rows, all on the nonlinear rollout) (`rank`). The best manoeuvre
 itself competes too: when no solve is as safe, the robot flies it (``ok`` False: its inputs
 come from no QP). Every plan chosen here says "escape" in its status (summary.json counts
 them). Deterministic; extra solves happen only in conflicts.
@@ -50,21 +52,29 @@ def wanted(plan: Plan, score: float) -> bool:
     return score > SCORE_EPS or plan.fallback or not float(np.sum(plan.slack)) < ESCAPE_SLACK
 
 
-def rank(score: float, cost: float) -> tuple[int, float]:
-    """The lexicographic key of a plan: its safety score's SCORE_TOL step, then its cost."""
-    return int(np.floor(score / SCORE_TOL)), float(cost)
+def rank(score: float, turned: float, cost: float) -> tuple[int, int, float]:
+    """The lexicographic key of a plan: its safety score's SCORE_TOL step against the walkers'
+    paths, then against their turned paths (`safety.fan`; 0 when there are none), then its
+    cost. The turned paths only break ties: they may leave no plan clear (a walker turning
+    into a corner reaches all of it), and must not outrank the paths walkers most likely take."""
+    return int(np.floor(score / SCORE_TOL)), int(np.floor(turned / SCORE_TOL)), float(cost)
 
 
-def manoeuvres(model, safety_distance: float, x0, threats, feasible: Callable) -> list:
+def manoeuvres(model, clearance: float, x0, threats, feasible: Callable,
+               turned=None) -> list:
     """Escape manoeuvres (inputs (T, nu), rollout (T+1, nx)) that meet the hard rows, with
-    stopping among them, safest first (then the one ending farthest from the walkers).
-    ``feasible``: (N, T+1, nx) rollouts -> (N,) bool."""
+    stopping among them, safest first (by `rank`, then the one ending farthest from the
+    walkers). ``feasible``: (N, T+1, nx) rollouts -> (N,) bool; ``turned``: the walkers'
+    turned paths (K', T + L, 2) or None."""
     if not len(threats):
         return []
     near = np.argsort(np.hypot(threats[:, 0, 0] - x0[0], threats[:, 0, 1] - x0[1]))
     dirs = safety.escape_directions(x0[:2], threats[near[:ESCAPE_THREATS]])
     inputs = safety.escape_inputs(model.dynamics.name, x0, dirs, model.horizon, model.dt,
-                                  model.u_min, model.u_max, model.v_max)
+                                  model.u_min, model.u_max, model.v_max, safety.SPEEDS)
+    if len(inputs):  # a manoeuvre already lined up is its own turn-first variant: once
+        _, first = np.unique(inputs.reshape(len(inputs), -1), axis=0, return_index=True)
+        inputs = inputs[np.sort(first)]
     xs, us = model.stopped_rollout(x0)
     moves = [(us, xs)]
     if model.has_velocity:  # the velocity limits are met step by step, one sequence at a time
@@ -79,11 +89,12 @@ def manoeuvres(model, safety_distance: float, x0, threats, feasible: Callable) -
     if not found:
         return []
     pos = np.stack([s[1:, :2] for _, s in found])
-    score = safety.intrusion(pos, threats, safety.clearance(safety_distance))
+    score = safety.intrusion(pos, threats, clearance)
+    second = np.zeros(len(pos)) if turned is None else safety.intrusion(pos, turned, clearance)
     end = pos[:, -1]
     room = np.min(np.hypot(end[:, None, 0] - threats[None, :, -1, 0],
                            end[:, None, 1] - threats[None, :, -1, 1]), axis=1)
-    order = np.lexsort((-room, np.floor(score / SCORE_TOL)))
+    order = np.lexsort((-room, np.floor(second / SCORE_TOL), np.floor(score / SCORE_TOL)))
     return [found[i] for i in order]
 
 

@@ -6,7 +6,10 @@
 - An obstacle row is relaxed only where the true stopped trajectory is closer than
   D_s + margin: it becomes the stopped point's own supporting half-plane, asking for
   OBSTACLE_BACKOFF beyond what stopping keeps where the inputs can reach that.
-- A chance row the inputs cannot reach is relaxed to REACH_MARGIN short of the best reach.
+- A chance row the inputs cannot reach is relaxed to what the iterate keeps, at most
+  REACH_MARGIN short of the best reach: the plan may not come closer to that human, and is
+  not pushed away either (asking for the best reach flew robots from every unreachable ellipse
+  at once into the boundary; docs/mpc-notes.md, "Safety in crowds").
 
 The best reach of a row g' p~^j is computed in closed form from the linear model
 p~^j = free_j + G_j u and the input box.
@@ -105,13 +108,13 @@ def relaxed_obstacle_need(need, rows, nx_, ny_, stop, free, g_map, model):
 
 def reachable_chance_rhs(chance, x_bar, p0, free, g_of, model) -> np.ndarray:
     """The chance rows' right-hand sides (T, H); a row that no input sequence within the
-    bounds can meet is relaxed to REACH_MARGIN short of the best value the inputs reach
-    (g_of(): the map G); every reachable row is kept as it is."""
+    bounds can meet is relaxed to the iterate's value, or to REACH_MARGIN short of the best
+    value the inputs reach (g_of(): the map G) if that is less; every reachable row is kept."""
     rhs = chance.rhs
     # The iterate itself is a trajectory of the linearized model within the bounds: a row it
     # meets is reachable, nothing to check. Only rows no input sequence meets are relaxed.
     here = chance.g_x * (x_bar[1:, 0:1] - p0[0]) + chance.g_y * (x_bar[1:, 1:2] - p0[1])
     if (chance.active & (here < rhs)).any():
         best = best_reach(chance.g_x, chance.g_y, free, g_of(), model.u_min, model.u_max)
-        return np.where(best < rhs, best - REACH_MARGIN, rhs)
+        return np.where(best < rhs, np.minimum(best - REACH_MARGIN, here), rhs)
     return rhs

@@ -30,12 +30,32 @@ from hmpcc.model.tolerances import DIRECTION_EPS
 LOOK_AHEAD = 15  # steps beyond the horizon in which a stopped robot must stay clear
 CLEARANCE_MARGIN = 0.1  # [m] beyond D_s, for the walkers' deviation from straight lines
 DIRECTIONS = 16  # evenly spaced escape directions tried besides the threat-relative ones
+SPEEDS = (1.0, 0.5)  # escape speeds, as shares of full speed: near a wall or a neighbour only
+#                      a slower manoeuvre may meet the hard rows
+PAPER_ALPHA = 0.1  # the paper's risk level: the score below is for it, and grows stricter
+MARGIN_PER_DECADE = 0.1  # [m] more clearance per decade of alpha below PAPER_ALPHA
+FAN_PER_DECADE = 0.3  # [rad] walkers' headings turned this much further both ways, per decade
+TURN_FIRST = 0.35  # [rad] a unicycle's turn-first variant drives only once this lined up
 WALKER_RADIUS = 0.25  # [m] a person's assumed radius: where a walker turns at a wall
 
 
-def clearance(safety_distance: float) -> float:
-    """[m] the distance a plan keeps from walkers' centres to score clear: D_s + margin."""
-    return float(safety_distance) + CLEARANCE_MARGIN
+def strictness(alpha: float) -> float:
+    """Decades of risk level below the paper's: 0 at alpha = 0.1, 1 at 0.01 (never below 0)."""
+    return max(0.0, float(np.log10(PAPER_ALPHA / float(alpha))))
+
+
+def clearance(safety_distance: float, alpha: float = PAPER_ALPHA) -> float:
+    """[m] the distance a plan keeps from walkers' centres to score clear: D_s + a margin that
+    grows as the risk level alpha gets stricter (0.6 m at alpha 0.1 and D_s 0.5 m, 0.7 at 0.01)."""
+    margin = CLEARANCE_MARGIN + MARGIN_PER_DECADE * strictness(alpha)
+    return float(safety_distance) + margin
+
+
+def fan(alpha: float) -> float:
+    """[rad] how far both ways the score also turns each walker's predicted heading: none at
+    the paper's risk level, 0.3 rad at alpha 0.01 (people turn: set C's walkers by about
+    0.3 rad in a second). With `clearance`, a smaller alpha can only call more plans unsafe."""
+    return FAN_PER_DECADE * strictness(alpha)
 
 
 def extrapolate(means: np.ndarray, look_ahead: int) -> np.ndarray:
@@ -101,6 +121,8 @@ def walker_paths(starts, velocities, steps: int, dt: float, halfplanes=None, pie
     """
     p = np.array(starts, dtype=float).reshape(-1, 2)
     v = np.array(velocities, dtype=float).reshape(-1, 2)
+    if not len(p):
+        return np.zeros((0, steps, 2))
     if walls is None:
         walls = walls_of(halfplanes, pieces, radius)
     if walls is None:
@@ -228,47 +250,55 @@ def escape_directions(p0: np.ndarray, centres: np.ndarray) -> np.ndarray:
 
 
 def escape_inputs(name: str, x0, directions, horizon: int, dt: float, u_min, u_max,
-                  v_max: float) -> np.ndarray:
-    """Inputs (D, T, nu) that drive a robot from x0 along each direction (D, 2) at full speed.
+                  v_max: float, speeds=(1.0,)) -> np.ndarray:
+    """Inputs (S * D', T, nu) that drive a robot from x0 along each direction (D, 2) at each
+    share of full speed in ``speeds``, speed by speed.
 
     single_integrator: the velocity itself; double_integrator: accelerate toward the velocity
     (per-axis speed limit v_max); unicycle: turn toward the direction, or its opposite when
-    reversing is the shorter turn, and drive at a speed that grows as the heading lines up.
+    reversing is the shorter turn, and drive at a speed that grows as the heading lines up,
+    then (D' = 2 D) the same turning on the spot first, driving only once within TURN_FIRST
+    (a unicycle facing a wall can only turn).
     """
-    dirs = np.asarray(directions, dtype=float)
+    dirs = np.asarray(directions, dtype=float).reshape(-1, 2)
     lo, hi = np.asarray(u_min, dtype=float), np.asarray(u_max, dtype=float)
-    n = len(dirs)
+    n, shares = len(dirs), np.repeat(np.asarray(speeds, dtype=float), len(dirs))
+    dirs = np.tile(dirs, (len(speeds), 1))
     if name == "single_integrator":
-        speed = float(np.min(np.abs(np.concatenate([lo, hi]))))
-        u = np.clip(dirs * speed, lo, hi)
+        speed = shares * float(np.min(np.abs(np.concatenate([lo, hi]))))
+        u = np.clip(dirs * speed[:, None], lo, hi)
         return np.repeat(u[:, None, :], horizon, axis=1)
     if name == "double_integrator":
-        target = dirs * v_max
-        vel = np.broadcast_to(np.asarray(x0, dtype=float)[2:4], (n, 2)).copy()
-        out = np.empty((n, horizon, 2))
+        target = dirs * (shares * v_max)[:, None]
+        vel = np.broadcast_to(np.asarray(x0, dtype=float)[2:4], (len(dirs), 2)).copy()
+        out = np.empty((len(dirs), horizon, 2))
         for k in range(horizon):
             out[:, k] = np.clip((target - vel) / dt, lo, hi)
             vel = vel + out[:, k] * dt
         return out
     if name == "unicycle":
-        return _unicycle_escape(np.asarray(x0, dtype=float), dirs, horizon, dt, lo, hi)
+        # per speed: the D plain manoeuvres, then their D turn-first variants
+        rows = (np.arange(2 * len(dirs)) // (2 * n)) * n + np.arange(2 * len(dirs)) % n
+        first = (np.arange(2 * len(dirs)) // n) % 2 == 1
+        return _unicycle_escape(np.asarray(x0, dtype=float), dirs[rows], shares[rows], first,
+                                horizon, dt, lo, hi)
     raise ValueError(f"no escape manoeuvre for dynamics {name!r}")
 
 
-def _unicycle_escape(x0, dirs, horizon, dt, lo, hi) -> np.ndarray:
+def _unicycle_escape(x0, dirs, shares, turn_first, horizon, dt, lo, hi) -> np.ndarray:
     n = len(dirs)
     goal = np.arctan2(dirs[:, 1], dirs[:, 0])
     err = np.angle(np.exp(1j * (goal - x0[2])))
     reverse = np.abs(err) > 0.5 * np.pi  # backing up turns less
     sign = np.where(reverse, -1.0, 1.0)
     heading = goal + np.where(reverse, np.pi, 0.0)
-    speed = np.where(reverse, -lo[0], hi[0])
+    speed = shares * np.where(reverse, -lo[0], hi[0])
     theta = np.full(n, x0[2])
     out = np.empty((n, horizon, 2))
     for k in range(horizon):
         e = np.angle(np.exp(1j * (heading - theta)))
         w = np.clip(e / dt, lo[1], hi[1])
-        line_up = np.maximum(np.cos(e), 0.0)
+        line_up = np.where(turn_first & (np.abs(e) >= TURN_FIRST), 0.0, np.maximum(np.cos(e), 0.0))
         out[:, k, 0] = np.clip(sign * speed * line_up, lo[0], hi[0])
         out[:, k, 1] = w
         theta = theta + w * dt

@@ -126,7 +126,10 @@ class HmpccMpc:
         self._ctx_key: tuple | None = None  # the data of the last solve's prepared rows
         self._ctx: SolveContext | None = None
         self._edges = EdgeCache()
-        self._clearance = safety.clearance(config.safety_distance)  # [m] of the safety score
+        # [m] of the safety score
+        self._clearance = safety.clearance(config.safety_distance, config.alpha)
+        # [m] walkers' paths that keep this far from x^0 are no threat to any plan
+        self.threat_range = self._clearance + escape.THREAT_RANGE
 
     # ------------------------------------------------------------------ public
     @property
@@ -154,6 +157,7 @@ class HmpccMpc:
         human_means=None,
         human_covs=None,
         threats=None,
+        turned=None,
     ) -> Plan:
         """Plan T steps from the sensed state.
 
@@ -168,6 +172,8 @@ class HmpccMpc:
         threats:      (K, T + L, 2) [m] walkers' centres at j = 1..T+L for the safety score
                       (several hypotheses per walker welcome; `safety.walker_paths`); None:
                       the predicted means, extrapolated
+        turned:       (K', T + L, 2) [m] more hypotheses (the walkers turned, `safety.fan`)
+                      that only break ties between plans equally safe against ``threats``
 
         Non-finite data gives a fallback plan (never an exception, never NaN); wrong shapes
         raise ValueError. A plan that is not clear of the walkers, needs slack or falls back
@@ -181,15 +187,18 @@ class HmpccMpc:
         plan, prev = self._solve_once(prob, self._prev)
         if prob.finite:
             threat = self._threats(prob, threats)
+            spread = self._threats(prob, turned) if turned is not None else None
             score = safety.intrusion(plan.positions, threat, self._clearance)
+            if spread is not None:
+                score = max(score, safety.intrusion(plan.positions, spread, self._clearance))
             if escape.wanted(plan, score):
-                moves = escape.manoeuvres(self.model, self.config.safety_distance, prob.x0,
-                                          threat, self._feasible(prob))
+                moves = escape.manoeuvres(self.model, self._clearance, prob.x0,
+                                          threat, self._feasible(prob), spread)
                 budget = min(self.budget, escape.ESCAPE_BUDGET)
                 plan, prev = escape.best_escape(
                     plan, prev, moves,
                     lambda seed: self._solve_once(prob, None, seed, budget),
-                    lambda p: self._rank(p, prob, threat),
+                    lambda p: self._rank(p, prob, threat, spread),
                     lambda u, states: PreviousPlan(u, states, np.zeros(self.T),
                                                    np.zeros(self.layout.m)),
                 )
@@ -210,19 +219,22 @@ class HmpccMpc:
             return np.zeros((0, steps, 2))
         x0 = prob.x0
         d = np.hypot(centres[..., 0] - x0[0], centres[..., 1] - x0[1]).min(axis=1)
-        return centres[d < self._clearance + escape.THREAT_RANGE]
+        return centres[d < self.threat_range]
 
     def _true_slack(self, plan: Plan, prob: Problem) -> np.ndarray:
         cfg = self.config
         return true_slack(plan.positions, prob.means, prob.covs, cfg.alpha, cfg.safety_distance)
 
-    def _rank(self, plan: Plan, prob: Problem, threat) -> tuple:
-        """A plan's key for `escape.best_escape`: safety score, then cost on the paper's rows."""
+    def _rank(self, plan: Plan, prob: Problem, threat, spread) -> tuple:
+        """A plan's key for `escape.best_escape` (`escape.rank`): safety scores, then cost on
+        the paper's rows."""
         score = safety.intrusion(plan.positions, threat, self._clearance)
+        second = 0.0 if spread is None else safety.intrusion(plan.positions, spread,
+                                                             self._clearance)
         scale = coverage_scale(self.config, prob.mass)
         cost = escape.plan_cost(replace(plan, slack=self._true_slack(plan, prob)), prob.centroid,
                            scale, self.config.input_weight, self.values.slack_w)
-        return escape.rank(score, cost)
+        return escape.rank(score, second, cost)
 
     def _feasible(self, prob: Problem):
         """Which rollouts (N, T+1, nx) meet the hard constraints (obstacles, boundary, BVC)."""
