@@ -1,12 +1,16 @@
 """The walkers' paths of the safety score: exactly the step-by-step billiard of the first
-implementation (kept here as the reference), whatever the shortcuts of `safety.walker_paths`."""
+implementation (kept here as the reference), whatever the shortcuts of `safety.walker_paths`;
+and the escape manoeuvres a robot pinned at a wall still has."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from agents.mpc import safety
+from agents.mpc import HmpccMpc, escape, safety
+from agents.mpc.fallback import hard_constraints_ok_batch
+from hmpcc.contract.scenario import ControllerConfig
+from hmpcc.model.dynamics import make_dynamics
 from hmpcc.model.geometry import convex_halfplanes
 
 BOX = convex_halfplanes([[-5.0, -5.0], [5.0, -5.0], [5.0, 5.0], [-5.0, 5.0]])
@@ -90,11 +94,6 @@ def test_a_unicycle_pressed_against_a_wall_facing_into_it_has_a_moving_escape():
     backing up breaks the neighbour's: only turning on the spot first gets it away from the
     walker coming at it. Set C had this: every full-speed manoeuvre was dropped and the
     robot held still until it was reached."""
-    from agents.mpc import HmpccMpc, escape
-    from agents.mpc.fallback import hard_constraints_ok_batch
-    from hmpcc.contract.scenario import ControllerConfig
-    from hmpcc.model.dynamics import make_dynamics
-
     cfg = ControllerConfig()
     square = convex_halfplanes([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0], [0.0, 10.0]])
     mpc = HmpccMpc(make_dynamics("unicycle"), cfg, 0.1, *LIMITS, 1.5, 0.1, square)

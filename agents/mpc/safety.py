@@ -277,9 +277,10 @@ def escape_inputs(name: str, x0, directions, horizon: int, dt: float, u_min, u_m
             vel = vel + out[:, k] * dt
         return out
     if name == "unicycle":
-        # per speed: the D plain manoeuvres, then their D turn-first variants
-        rows = (np.arange(2 * len(dirs)) // (2 * n)) * n + np.arange(2 * len(dirs)) % n
-        first = (np.arange(2 * len(dirs)) // n) % 2 == 1
+        # per speed: the n plain manoeuvres, then their n turn-first variants
+        k = np.arange(2 * len(dirs))
+        speed_block, first = k // (2 * n), (k // n) % 2 == 1
+        rows = speed_block * n + k % n  # the direction and share of output row k
         return _unicycle_escape(np.asarray(x0, dtype=float), dirs[rows], shares[rows], first,
                                 horizon, dt, lo, hi)
     raise ValueError(f"no escape manoeuvre for dynamics {name!r}")
