@@ -64,6 +64,17 @@ def run_pids(run_id: str) -> list[int]:
     return [p for p in pids_of(f"--run-id {run_id} ") if alive(p)]
 
 
+@contextlib.contextmanager
+def launched(run_id: str, *args):
+    """`launch_bg(*args)`; on leaving, every process of run `run_id` still alive is killed, so a
+    failing test leaves none behind."""
+    p = launch_bg(*args)
+    try:
+        yield p
+    finally:
+        kill_all(run_pids(run_id))
+
+
 def last_steps(out) -> tuple[int, int, int]:
     """(last step of states.csv, rows it has there, last step of metrics.csv)."""
     states = (out / "states.csv").read_text()
@@ -110,16 +121,13 @@ def test_a_signal_to_the_launcher_ends_every_process_of_the_run_and_the_summary_
         tmp_path, sig):
     run_id, port, out = f"sig{int(sig)}", free_port(), tmp_path / "run"
     dump_scenario(crowd(60.0), tmp_path / "s.toml")
-    p = launch_bg(*run_args(run_id, port, out, tmp_path / "s.toml"))
-    try:
+    with launched(run_id, *run_args(run_id, port, out, tmp_path / "s.toml")) as p:
         assert wait_for_step(port, run_id, 10, 120)
         children = world_pids(run_id) + robot_pids(run_id)
         assert len(children) == 3
         p.proc.send_signal(sig)
         assert wait_until(lambda: not any(alive(c) for c in children), 15.0), children
         p.communicate(timeout=30)
-    finally:
-        kill_all(run_pids(run_id))
     summary = json.loads((out / "summary.json").read_text())
     assert summary["complete"] is True and summary["interrupted"] is True  # the world wrote it
     last, _, last_metrics = last_steps(out)
@@ -132,15 +140,12 @@ def test_sigkill_of_the_world_ends_the_robots_and_leaves_a_folder_cut_to_whole_s
     run_id, port, out = "k9w", free_port(), tmp_path / "run"
     s = crowd(60.0, robots=2, humans=2)
     dump_scenario(s, tmp_path / "s.toml")
-    p = launch_bg(*run_args(run_id, port, out, tmp_path / "s.toml"))
-    try:
+    with launched(run_id, *run_args(run_id, port, out, tmp_path / "s.toml")) as p:
         assert wait_for_step(port, run_id, 10, 120)
         robots = robot_pids(run_id)
         kill_all(world_pids(run_id))
         assert wait_until(lambda: not any(alive(r) for r in robots), 10.0), robots
         _, stderr = p.communicate(timeout=30)
-    finally:
-        kill_all(run_pids(run_id))
     assert p.returncode == 1 and "killed by SIGKILL" in stderr
     summary = json.loads((out / "summary.json").read_text())
     assert summary["complete"] is False and summary["error"].endswith("killed by SIGKILL")
@@ -156,16 +161,13 @@ def test_a_robot_stopped_and_continued_joins_again_as_a_new_member(tmp_path):
     run_id, port, out = "comeback", free_port(), tmp_path / "run"
     s = crowd(12.0, robots=2, humans=1)
     dump_scenario(s, tmp_path / "s.toml")
-    p = launch_bg(*run_args(run_id, port, out, tmp_path / "s.toml", "--realtime"))
-    try:
+    with launched(run_id, *run_args(run_id, port, out, tmp_path / "s.toml", "--realtime")) as p:
         assert wait_for_step(port, run_id, 10, 120)
         victim = robot_pids(run_id)[0]
         os.kill(victim, signal.SIGSTOP)
         time.sleep(3.0)  # beyond the 1 s lease: the world drops it
         os.kill(victim, signal.SIGCONT)
         _, stderr = p.communicate(timeout=300)
-    finally:
-        kill_all(run_pids(run_id))
     assert p.returncode == 0, stderr
     assert "joining again" in stderr
     summary = json.loads((out / "summary.json").read_text())
@@ -214,13 +216,11 @@ def test_a_member_that_never_answers_is_dropped_after_missed_steps_and_told(tmp_
     run_id, port, out = "silent", free_port(), tmp_path / "run"
     s = crowd(10.0, robots=2, humans=0)
     dump_scenario(s, tmp_path / "s.toml")
-    p = launch_bg(*run_args(run_id, port, out, tmp_path / "s.toml", "--step-timeout", "1"))
-    try:
+    args = run_args(run_id, port, out, tmp_path / "s.toml", "--step-timeout", "1")
+    with launched(run_id, *args) as p:
         assert wait_for_step(port, run_id, 2, 120)
         with impostor(port, run_id) as (got, _):
             _, stderr = p.communicate(timeout=300)
-    finally:
-        kill_all(run_pids(run_id))
     assert p.returncode == 0, stderr
     summary = json.loads((out / "summary.json").read_text())
     assert summary["steps"] == s.steps and summary["complete"]
@@ -233,13 +233,11 @@ def test_a_real_time_member_that_never_commands_counts_late_and_stopped_from_ste
     run_id, port, out = "mute", free_port(), tmp_path / "run"
     s = crowd(1.0, robots=1, humans=0)
     dump_scenario(s, tmp_path / "s.toml")
-    p = launch_bg(*run_args(run_id, port, out, tmp_path / "s.toml", "--realtime", "--world-only"))
-    try:
+    args = run_args(run_id, port, out, tmp_path / "s.toml", "--realtime", "--world-only")
+    with launched(run_id, *args) as p:
         assert wait_until(lambda: listening(port), 60)
         with impostor(port, run_id):
             _, stderr = p.communicate(timeout=120)
-    finally:
-        kill_all(run_pids(run_id))
     assert p.returncode == 0, stderr
     summary = json.loads((out / "summary.json").read_text())
     assert summary["steps"] == s.steps == 10 and summary["robot_ticks"] == 10
@@ -251,17 +249,14 @@ def test_the_start_wait_says_who_is_in_and_ends_once_every_robot_that_joined_is_
     run_id, port, out = "gone", free_port(), tmp_path / "run"
     s = crowd(5.0, robots=2, humans=0)
     dump_scenario(s, tmp_path / "s.toml")
-    p = launch_bg("run", tmp_path / "s.toml", "--run-id", run_id, "--listen", endpoint(port),
-                  "--out", out, "--world-only", "--start-timeout", "600")
     joined = "waiting for step 0: 1 of 2 robots joined; slots 1 not asked for"
-    try:
+    with launched(run_id, "run", tmp_path / "s.toml", "--run-id", run_id, "--listen",
+                  endpoint(port), "--out", out, "--world-only", "--start-timeout", "600") as p:
         assert wait_until(lambda: listening(port), 60)
         with impostor(port, run_id):
             assert wait_until(lambda: joined in p.stderr_so_far(), 60)  # a status line
         # the only robot that joined died before step 0
         _, stderr = p.communicate(timeout=120)  # far less than the start timeout
-    finally:
-        kill_all(run_pids(run_id))
     assert p.returncode == 1
     assert joined in stderr and "every robot that had joined is gone" in stderr
     assert not out.exists()  # a run that never started leaves no folder
@@ -271,15 +266,12 @@ def test_a_robot_killed_before_step_0_is_started_again_by_the_launcher(tmp_path)
     run_id, port, out = "respawn", free_port(), tmp_path / "run"
     s = crowd(1.0, robots=2, humans=0)
     dump_scenario(s, tmp_path / "s.toml")
-    p = launch_bg(*run_args(run_id, port, out, tmp_path / "s.toml"))
-    try:
+    with launched(run_id, *run_args(run_id, port, out, tmp_path / "s.toml")) as p:
         # the first robot process, killed while it still imports (long before it can join)
         assert wait_until(lambda: robot_pids(run_id), 60, every=0.01)
         first = robot_pids(run_id)[0]
         os.kill(first, signal.SIGKILL)
         _, stderr = p.communicate(timeout=180)
-    finally:
-        kill_all(run_pids(run_id))
     assert p.returncode == 0, stderr
     assert "a robot process ended with code -9 before step 0; starting another" in stderr
     summary = json.loads((out / "summary.json").read_text())
@@ -408,20 +400,17 @@ def test_a_forged_real_time_command_far_ahead_cannot_hijack_a_robot(tmp_path):
     dump_scenario(s, tmp_path / "s.toml")
     run_id, port, out = "hijack", free_port(), tmp_path / "run"
     keys = proto.keys(run_id)
-    p = launch_bg(*run_args(run_id, port, out, tmp_path / "s.toml", "--realtime"))
     forged = proto.encode(proto.Command(
         robot=0, step=2**62, u=np.array(s.robots.u_max), plan=np.zeros((0, 2)),
         prediction_ids=np.zeros(0, int), prediction_means=np.zeros((0, 0, 2)),
         prediction_covs=np.zeros((0, 0, 2, 2)), stats=proto.SolverStats()))
-    try:
+    with launched(run_id, *run_args(run_id, port, out, tmp_path / "s.toml", "--realtime")) as p:
         assert wait_until(lambda: listening(port), 60)
         with client(port) as session:
             while p.poll() is None:
                 session.put(keys.cmd(0), forged)  # full speed ahead, for ever
                 time.sleep(0.02)
         _, stderr = p.communicate(timeout=60)
-    finally:
-        kill_all(run_pids(run_id))
     assert p.returncode == 0, stderr
     summary = json.loads((out / "summary.json").read_text())
     assert summary["dropped_messages"]["world"]["cmd: step ahead of the world"] > 10
