@@ -87,19 +87,13 @@ class HmpccController(_Controller):
         steps = self.cfg.horizon + safety.LOOK_AHEAD
         if not len(ids):
             return np.zeros((0, steps, 2)), None
-        last, predicted, recent = [], [], []
-        for h, hid in enumerate(ids):
-            track = self.tracker.track(hid)
-            last.append(track[-1])
-            recent.append((track[-1] - track[-2]) / self.spec.dt if len(track) > 1
-                          else np.zeros(2))
-            predicted.append(self.tracker.velocity(hid) if self.predictor is self.tracker
-                             else (means[h, 0] - track[-1]) / self.spec.dt)
-        last, predicted = np.asarray(last, float), np.asarray(predicted, float)
+        last, predicted, recent = self.tracker.motion(ids)
+        if self.predictor is not self.tracker:
+            predicted = (means[:, 0] - last) / self.spec.dt
         if self.cfg.predictor == "static":
             vels = np.zeros((2 * len(last), 2))
         else:
-            vels = [predicted, np.asarray(recent, float)]
+            vels = [predicted, recent]
             if self._fan > 0.0:
                 c, s = np.cos(self._fan), np.sin(self._fan)
                 vels += [np.column_stack([c * predicted[:, 0] - sign * s * predicted[:, 1],

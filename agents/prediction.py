@@ -112,18 +112,35 @@ class HumanPredictor:
 
     def velocity(self, human_id: int) -> np.ndarray:
         """(2,) [m/s] the estimated velocity of one tracked human (0 if predicted static)."""
-        track = self._tracks[int(human_id)]
-        if self.kind == "static" or len(track) < 2:
-            return np.zeros(2)
-        chord = track[-1] - track[0]
-        speed = np.hypot(*chord) / ((len(track) - 1) * self.dt)  # eq. vel_estimate [m/s]
-        recent = track[-1] - track[-2]
-        norm = np.hypot(*recent)
-        if norm == 0.0:  # no latest displacement: fall back on the window's direction
-            recent, norm = chord, np.hypot(*chord)
-        if norm == 0.0:
-            return np.zeros(2)
-        return speed * recent / norm
+        return self.motion([human_id])[1][0]
+
+    def motion(self, ids) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Of tracked humans ids (H,): the last positions (H, 2) [m], the estimated velocities
+        (H, 2) [m/s] (0 if predicted static) and the latest displacements over dt (H, 2)
+        [m/s] (0 for a human seen once), vectorized over the humans.
+        """
+        tracks = [self._tracks[int(i)] for i in np.asarray(ids, dtype=int).ravel().tolist()]
+        h = len(tracks)
+        if h == 0:
+            return np.zeros((0, 2)), np.zeros((0, 2)), np.zeros((0, 2))
+        # per track: first, second-to-last and last position (a single sample stands for all)
+        ends = np.array([(t[0], t[-2] if len(t) > 1 else t[-1], t[-1]) for t in tracks])
+        length = np.array([len(t) for t in tracks], dtype=float)
+        last = ends[:, 2]
+        recent = last - ends[:, 1]  # (0 for a single sample)
+        if self.kind == "static":
+            return last, np.zeros((h, 2)), recent / self.dt
+        chord = last - ends[:, 0]
+        moved = length > 1.0
+        speed = np.hypot(chord[:, 0], chord[:, 1]) / (np.maximum(length - 1.0, 1.0) * self.dt)
+        norm = np.hypot(recent[:, 0], recent[:, 1])
+        # no latest displacement: fall back on the window's direction
+        heading = np.where((norm == 0.0)[:, None], chord, recent)
+        norm = np.where(norm == 0.0, np.hypot(chord[:, 0], chord[:, 1]), norm)
+        ok = moved & (norm != 0.0)
+        vel = np.where(ok[:, None], speed[:, None] * heading / np.where(ok, norm, 1.0)[:, None],
+                       0.0)
+        return last, vel, recent / self.dt
 
     def predict(self, ids) -> tuple[np.ndarray, np.ndarray]:
         """Predicted means (H, T, 2) [m] and covariances (H, T, 2, 2) [m^2] for j = 1..T.
@@ -138,8 +155,7 @@ class HumanPredictor:
         j = np.arange(1, t + 1, dtype=float)  # (T,)
         if len(ids) == 0:
             return np.zeros((0, t, 2)), np.zeros((0, t, 2, 2))
-        last = np.array([self._tracks[i][-1] for i in ids.tolist()])  # (H, 2)
-        vel = np.array([self.velocity(i) for i in ids.tolist()])  # (H, 2)
+        last, vel, _ = self.motion(ids)  # (H, 2) each
         means = last[:, None, :] + (j[None, :, None] * self.dt) * vel[:, None, :]
         var = self.cov0 + j * self.cov_growth  # (T,) [m^2]
         covs = var[None, :, None, None] * np.eye(2)[None, None]

@@ -42,6 +42,41 @@ def test_speed_from_window_heading_from_last_displacement():
     np.testing.assert_allclose(pred.velocity(1), [0.0, speed], atol=1e-12)
 
 
+def _velocity_alone(track):
+    """eq. vel_estimate for one track (M, 2), written out: the window's speed along the latest
+    displacement (the window's chord if that is zero), 0 for a single sample."""
+    if len(track) < 2:
+        return np.zeros(2)
+    chord, recent = track[-1] - track[0], track[-1] - track[-2]
+    speed = np.hypot(*chord) / ((len(track) - 1) * DT)
+    heading = recent if np.hypot(*recent) > 0 else chord
+    norm = np.hypot(*heading)
+    return speed * heading / norm if norm > 0 else np.zeros(2)
+
+
+def test_motion_of_many_humans_is_each_one_alone():
+    """The vectorized last positions, velocities and latest displacements equal each human's
+    own: a walker, one seen once, one that paused (no latest displacement: the window's
+    direction) and one that stood still throughout (zero velocity)."""
+    pred = HumanPredictor(horizon=3, dt=DT, history=4)
+    tracks = {1: [[0.0, 0.0], [0.1, 0.0], [0.2, 0.1]], 2: [[0.0, 0.0], [0.1, 0.0], [0.1, 0.0]],
+              3: [[5.0, 5.0]] * 3}
+    for k in range(3):
+        pred.observe(k, [1, 2, 3], [tracks[h][k] for h in (1, 2, 3)])
+    pred.observe(3, [1, 2, 3, 4], [[0.3, 0.2], [0.1, 0.0], [5.0, 5.0], [9.0, 9.0]])
+    last, vel, recent = pred.motion([4, 2, 1, 3])
+    for row, hid in enumerate([4, 2, 1, 3]):
+        track = pred.track(hid)
+        assert np.array_equal(last[row], track[-1])
+        assert np.array_equal(vel[row], _velocity_alone(track))
+        want = (track[-1] - track[-2]) / DT if len(track) > 1 else np.zeros(2)
+        assert np.array_equal(recent[row], want)
+    np.testing.assert_allclose(vel[1], [0.1 / (3 * DT), 0.0])  # paused: the window's heading
+    assert not vel[0].any() and not vel[3].any()  # seen once; standing still
+    empty = pred.motion([])
+    assert all(a.shape == (0, 2) for a in empty)
+
+
 def test_new_static_and_forgotten_humans():
     pred = HumanPredictor(horizon=4, dt=DT, kind="constant_velocity")
     pred.observe(0, [5, 6], [[1.0, 1.0], [3.0, 3.0]])

@@ -33,7 +33,7 @@ def _reference(starts, velocities, steps, dt, halfplanes, pieces, radius=safety.
     for j in range(steps):
         p = p + v * dt
         for n, off, inside_is_free in walls:
-            s = p @ n.T - off
+            s = p[:, 0:1] * n[:, 0] + p[:, 1:2] * n[:, 1] - off
             hit = (s > 0.0).any(axis=1) if inside_is_free else (s < 0.0).all(axis=1)
             for i in np.flatnonzero(hit).tolist():
                 e = int(np.argmax(s[i]))

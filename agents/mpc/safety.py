@@ -76,15 +76,15 @@ class Walls:
 
     normals (E, 2) unit, offsets (E,) [m]: s = n' p - off > 0 beyond a boundary edge, < 0 on
     every edge of a piece inside it; sets: (first edge, end, inside_is_free) per wall set (the
-    boundary first, then each piece); inward (E,): the boundary's edges; padded (P, V): each
-    piece's edges (repeated to V). Build it with `walls_of` once per set of obstacles.
+    boundary's B edges first, then each piece); boundary: B; piece_starts (P,): where each
+    piece's edges start, counted from B. Build it with `walls_of` once per set of obstacles.
     """
 
     normals: np.ndarray
     offsets: np.ndarray
     sets: tuple[tuple[int, int, bool], ...]
-    inward: np.ndarray
-    padded: np.ndarray
+    boundary: int
+    piece_starts: np.ndarray
 
 
 def walls_of(halfplanes=None, pieces=(), radius: float = WALKER_RADIUS) -> Walls | None:
@@ -97,16 +97,13 @@ def walls_of(halfplanes=None, pieces=(), radius: float = WALKER_RADIUS) -> Walls
     ends = np.cumsum(sizes).tolist()
     bounds = tuple((end - k, end, free) for end, k, (_, _, free) in zip(ends, sizes, sets,
                                                                         strict=True))
-    pieces_idx = [np.arange(a, b) for a, b, free in bounds if not free]
-    vmax = max((len(i) for i in pieces_idx), default=0)
-    padded = np.array([np.pad(i, (0, vmax - len(i)), mode="edge") for i in pieces_idx], int)
+    boundary = 0 if halfplanes is None else sizes[0]
     return Walls(
         normals=np.concatenate([n for n, _, _ in sets]),
         offsets=np.concatenate([off for _, off, _ in sets]),
         sets=bounds,
-        inward=np.concatenate([np.full(k, free) for k, (_, _, free) in zip(sizes, sets,
-                                                                           strict=True)]),
-        padded=padded.reshape(len(pieces_idx), vmax),
+        boundary=boundary,
+        piece_starts=np.array([a - boundary for a, _, free in bounds if not free], dtype=int),
     )
 
 
@@ -127,70 +124,72 @@ def walker_paths(starts, velocities, steps: int, dt: float, halfplanes=None, pie
         walls = walls_of(halfplanes, pieces, radius)
     if walls is None:
         return p[:, None, :] + v[:, None, :] * dt * np.arange(1, steps + 1)[None, :, None]
-    # the straight paths first (the same sums as step by step); walls only for the walkers
-    # that meet one, from the first step at which some walker does
-    k = len(p)
-    step = np.broadcast_to((v * dt)[:, None, :], (k, steps, 2))
-    out = np.add.accumulate(np.concatenate([p[:, None], step], axis=1), axis=1)[:, 1:]
-    s = out @ walls.normals.T - walls.offsets  # (K, steps, E) [m] beyond each edge line
-    hit = _beyond(s.reshape(k * steps, -1), walls).reshape(k, steps)
-    rows = np.flatnonzero(hit.any(axis=1))
-    if not len(rows):
-        return out
-    j = int(np.argmax(hit[rows].any(axis=0)))  # the first step at which some walker hits
-    if k == 1:  # BLAS rounds a one-row product its own way: step by step, as it always was
-        p = out[:, j - 1] if j else p
-        for i in range(j, steps):
-            p = p + v * dt
-            _reflect(p, v, walls)
-            out[:, i] = p
-        return out
-    if len(rows) == 1:  # ... so a second (straight) walker comes along
-        rows = np.array([rows[0], 1 if rows[0] == 0 else 0])
-    v = v[rows]
-    # From one step with a walker beyond a wall to the next: reflect there, then straight on
-    # (the same sums as step by step) until the next such step.
-    while True:
-        p = out[rows, j]
-        _reflect(p, v, walls)
-        out[rows, j] = p
-        if j == steps - 1:
-            return out
-        step = np.broadcast_to((v * dt)[:, None, :], (len(rows), steps - 1 - j, 2))
-        seg = np.add.accumulate(np.concatenate([p[:, None], step], axis=1), axis=1)[:, 1:]
-        out[rows, j + 1 :] = seg
-        ahead = _beyond(seg.reshape(-1, 2) @ walls.normals.T - walls.offsets, walls)
-        ahead = ahead.reshape(len(rows), -1).any(axis=0)
-        if not ahead.any():
-            return out
-        j += 1 + int(np.argmax(ahead))
+    # Straight on, then per walker from the first step beyond a wall: reflect there and go
+    # straight on again (the same sums as step by step: leading zeros add nothing).
+    k, j = len(p), np.arange(steps)
+    moves = np.empty((k, steps + 1, 2))
+    moves[:, 0], moves[:, 1:] = p, (v * dt)[:, None]
+    out = np.add.accumulate(moves, axis=1)[:, 1:]
+    first = _first_beyond(out, walls, None)
+    rows = np.flatnonzero(first < steps)
+    while len(rows):
+        at = first[rows]
+        q, w = out[rows, at], v[rows]
+        _reflect(q, w, walls)
+        v[rows] = w
+        after = j[None, :] > at[:, None]  # (R, steps)
+        moves = np.where(after[..., None], (w * dt)[:, None], 0.0)
+        moves[np.arange(len(rows)), at] = q
+        out[rows] = np.where((after | (j[None] == at[:, None]))[..., None],
+                             np.add.accumulate(moves, axis=1), out[rows])
+        first[rows] = _first_beyond(out[rows], walls, after)
+        rows = rows[first[rows] < steps]
+    return out
+
+
+def _depths(points: np.ndarray, walls: Walls) -> np.ndarray:
+    """s (..., E) = n' p - off [m] of points (..., 2) for every wall edge (elementwise, so a
+    point's numbers do not depend on how many are computed with it)."""
+    n = walls.normals
+    return points[..., 0:1] * n[:, 0] + points[..., 1:2] * n[:, 1] - walls.offsets
 
 
 def _beyond(s: np.ndarray, walls: Walls) -> np.ndarray:
-    """(N,) whether each of N points is beyond some wall, given s (N, E) = n' p - off."""
-    hit = (s[:, walls.inward] > 0.0).any(axis=1)
-    if len(walls.padded):
-        hit |= (s[:, walls.padded] < 0.0).all(axis=2).any(axis=1)
+    """(...) whether each point is beyond some wall, given s (..., E) = n' p - off: past a
+    boundary edge, or inside a piece (behind all of its edges)."""
+    b = walls.boundary
+    hit = s[..., :b].max(axis=-1) > 0.0 if b else np.zeros(s.shape[:-1], dtype=bool)
+    if len(walls.piece_starts):
+        inside = np.maximum.reduceat(s[..., b:], walls.piece_starts, axis=-1) < 0.0
+        hit |= inside.any(axis=-1)
     return hit
+
+
+def _first_beyond(paths: np.ndarray, walls: Walls, where: np.ndarray | None) -> np.ndarray:
+    """(K,) the first step of each path (K, S, 2) beyond a wall among the steps ``where``
+    (K, S) looks at (None: all), S if none."""
+    hit = _beyond(_depths(paths, walls), walls)
+    if where is not None:
+        hit &= where
+    return np.where(hit.any(axis=1), np.argmax(hit, axis=1), hit.shape[1])
 
 
 def _reflect(p: np.ndarray, v: np.ndarray, walls: Walls) -> None:
     """Reflect, in place, the walkers (K, 2) that are beyond a wall, wall set by wall set."""
-    s = p @ walls.normals.T - walls.offsets  # (K, E) [m] beyond each edge line
-    if not _beyond(s, walls).any():
-        return
+    s = _depths(p, walls)  # (K, E)
     for a, b, inside_is_free in walls.sets:
-        n, sk = walls.normals[a:b], s[:, a:b]
-        hit = (sk > 0.0).any(axis=1) if inside_is_free else (sk < 0.0).all(axis=1)
+        sk = s[:, a:b]
+        hit = sk.max(axis=1) > 0.0 if inside_is_free else sk.max(axis=1) < 0.0
         if not hit.any():
             continue
+        n = walls.normals[a:b]
         for i in np.flatnonzero(hit).tolist():
             e = int(np.argmax(sk[i]))  # the edge crossed (the shallowest, for a piece)
             depth = sk[i, e] if inside_is_free else -sk[i, e]
             sign = -1.0 if inside_is_free else 1.0
             p[i] += sign * 2.0 * depth * n[e]
             v[i] -= 2.0 * float(n[e] @ v[i]) * n[e]
-        s = p @ walls.normals.T - walls.offsets  # the walkers moved: the next sets see them
+        s = _depths(p, walls)  # the walkers moved: the next sets see them
 
 
 def _inward(a, b, radius):

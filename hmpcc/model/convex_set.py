@@ -7,6 +7,7 @@ many points, each piece's distance and its supporting half-plane.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -86,21 +87,31 @@ def support(px: np.ndarray, py: np.ndarray, edges: EdgeTable):
     sd -= by * apx
     sd *= il
     sd += mask  # signed distance to each edge line (+ inside; padding edges +inf)
-    start = np.arange(n)[:, None] * (n_p * vm) + np.arange(n_p) * vm  # (N, P) flat offsets
+    start = _starts(n, n_p, vm)  # (N, P) flat offsets of each point's pieces
     j = start + np.argmin(d2.reshape(n, n_p, vm), axis=2)  # nearest edge (flat index)
-    e = start + np.argmin(sd.reshape(n, n_p, vm), axis=2)  # nearest edge line from inside
     dist = np.sqrt(d2.ravel()[j])
-    inside = (sd.ravel()[e] >= 0.0) | (dist < DIRECTION_EPS)
+    # inside a piece: on the inner side of all its edge lines (padding edges never count)
+    inside = (sd.reshape(n, n_p, vm).min(axis=2) >= 0.0) | (dist < DIRECTION_EPS)
     inv = 1.0 / np.maximum(dist, DIRECTION_EPS)
     nox = dx.ravel()[j] * inv
     noy = dy.ravel()[j] * inv
     off = nox * px[:, None]
     off += noy * py[:, None]
     off -= dist  # n' f = n' p - |p - f| at the nearest point f
-    e %= n_p * vm  # the edge's column in the table
+    if not inside.any():  # (as mostly)
+        return nox, noy, off, dist
+    e = np.argmin(sd.reshape(n, n_p, vm), axis=2) + np.arange(n_p) * vm  # nearest edge line
     n_x = np.where(inside, onx[e], nox)
     n_y = np.where(inside, ony[e], noy)
     return n_x, n_y, np.where(inside, ooff[e], off), np.where(inside, 0.0, dist)
+
+
+@functools.lru_cache(maxsize=64)
+def _starts(n: int, n_p: int, vm: int) -> np.ndarray:
+    """(N, P) the flat offsets of each point's pieces in the (N, P V) tables of `support`."""
+    out = np.arange(n)[:, None] * (n_p * vm) + np.arange(n_p) * vm
+    out.flags.writeable = False
+    return out
 
 
 class ConvexSet:
