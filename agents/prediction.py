@@ -61,6 +61,7 @@ class HumanPredictor:
         self.kind = kind
         self._tracks: dict[int, np.ndarray] = {}  # id -> (m, 2) [m], oldest first, m <= M
         self._last_step: int | None = None
+        self._motion: tuple | None = None  # (ids, result) of the last `motion` since observe
 
     @classmethod
     def from_config(cls, controller, dt: float) -> HumanPredictor:
@@ -109,6 +110,7 @@ class HumanPredictor:
             tracks[hid] = track[-self.history :]
         self._tracks = tracks
         self._last_step = step
+        self._motion = None
 
     def velocity(self, human_id: int) -> np.ndarray:
         """(2,) [m/s] the estimated velocity of one tracked human (0 if predicted static)."""
@@ -119,7 +121,15 @@ class HumanPredictor:
         (H, 2) [m/s] (0 if predicted static) and the latest displacements over dt (H, 2)
         [m/s] (0 for a human seen once), vectorized over the humans.
         """
-        tracks = [self._tracks[int(i)] for i in np.asarray(ids, dtype=int).ravel().tolist()]
+        ids = tuple(np.asarray(ids, dtype=int).ravel().tolist())
+        if self._motion is not None and self._motion[0] == ids:  # predict, then the MPC's score
+            return tuple(a.copy() for a in self._motion[1])
+        result = self._motion_of(ids)
+        self._motion = (ids, result)
+        return tuple(a.copy() for a in result)
+
+    def _motion_of(self, ids: tuple) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        tracks = [self._tracks[i] for i in ids]
         h = len(tracks)
         if h == 0:
             return np.zeros((0, 2)), np.zeros((0, 2)), np.zeros((0, 2))
