@@ -112,6 +112,33 @@ def test_a_unicycle_pressed_against_a_wall_facing_into_it_has_a_moving_escape():
     assert safety.intrusion(states[1:, :2], walker, clear) == 0.0
 
 
+def test_a_unicycle_fleeing_a_walker_head_on_carries_on_the_way_it_turned():
+    """A walker straight at a robot: stepping aside left and right are equally safe. The
+    manoeuvre ranked first is the one the robot started last step (its plan carried on),
+    whichever side that was; turning back and forth as the sensed heading wobbles loses the
+    time the robot had."""
+    cfg = ControllerConfig()
+    mpc = HmpccMpc(make_dynamics("unicycle"), cfg, 0.1, *LIMITS, 1.5, 0.1, BOX)
+    x0 = np.array([0.0, 0.0, 0.0])
+    walker = safety.walker_paths([[2.0, 0.0]], [[-1.0, 0.0]], 25, 0.1, BOX)
+    clear = safety.clearance(cfg.safety_distance)
+
+    def feasible(states):
+        return hard_constraints_ok_batch(mpc.model, cfg, states, None, np.zeros((0, 3)),
+                                         np.zeros((0, 2)))
+
+    for side in (1.0, -1.0):  # the turn of last step's escape, carried on
+        keep = safety.escape_inputs("unicycle", x0, [[0.0, side]], 10, 0.1, *LIMITS, 1.5)[0]
+        u, states = escape.manoeuvres(mpc.model, clear, x0, walker, feasible, keep=keep)[0]
+        assert np.array_equal(u, keep)
+        assert np.sign(states[-1, 1]) == side
+    mirror = safety.escape_inputs("unicycle", x0, [[0.0, 1.0], [0.0, -1.0]], 10, 0.1,
+                                  *LIMITS, 1.5)
+    pos = np.stack([mpc.model.dynamics.rollout(x0, m, 0.1)[1:, :2] for m in mirror])
+    score = safety.intrusion(pos, walker, clear)
+    assert abs(score[0] - score[1]) < escape.SCORE_TOL  # the two sides tie
+
+
 def test_no_walker_no_path():
     assert safety.walker_paths(np.zeros((0, 2)), np.zeros((0, 2)), 25, 0.1, BOX, WALLS).shape \
         == (0, 25, 2)

@@ -61,11 +61,14 @@ def rank(score: float, turned: float, cost: float) -> tuple[int, int, float]:
 
 
 def manoeuvres(model, clearance: float, x0, threats, feasible: Callable,
-               turned=None) -> list:
+               turned=None, keep=None) -> list:
     """Escape manoeuvres (inputs (T, nu), rollout (T+1, nx)) that meet the hard rows, with
-    stopping among them, safest first (by `rank`, then the one ending farthest from the
-    walkers). ``feasible``: (N, T+1, nx) rollouts -> (N,) bool; ``turned``: the walkers'
-    turned paths (K', T + L, 2) or None."""
+    stopping among them, safest first (by `rank`, then the last plan carried on, then the one
+    ending farthest from the walkers). ``feasible``: (N, T+1, nx) rollouts -> (N,) bool;
+    ``turned``: the walkers' turned paths (K', T + L, 2) or None; ``keep``: the inputs
+    (T, nu) of the last plan carried on one step (or None). Carrying on wins ties: a robot
+    that turns left at one step and right at the next, as the walkers' sensed headings
+    wobble, loses the second it had to get away."""
     if not len(threats):
         return []
     near = np.argsort(np.hypot(threats[:, 0, 0] - x0[0], threats[:, 0, 1] - x0[1]))
@@ -77,6 +80,9 @@ def manoeuvres(model, clearance: float, x0, threats, feasible: Callable,
         inputs = inputs[np.sort(first)]
     xs, us = model.stopped_rollout(x0)
     moves = [(us, xs)]
+    if keep is not None:
+        keep = clean_inputs(model, x0, np.array(keep, dtype=float))
+        moves.append((keep, model.dynamics.rollout(x0, keep, model.dt)))
     if model.has_velocity:  # the velocity limits are met step by step, one sequence at a time
         for u in inputs:
             u = clean_inputs(model, x0, u)
@@ -85,7 +91,9 @@ def manoeuvres(model, clearance: float, x0, threats, feasible: Callable,
         u = clean_inputs(model, x0, inputs)
         moves.extend(zip(u, model.dynamics.rollout(x0, u, model.dt), strict=True))
     ok = feasible(np.stack([x for _, x in moves]))
+    carried = np.arange(len(moves)) == (1 if keep is not None else -1)
     found = [m for m, good in zip(moves, ok, strict=True) if good]
+    carried = carried[ok]
     if not found:
         return []
     pos = np.stack([s[1:, :2] for _, s in found])
@@ -94,7 +102,8 @@ def manoeuvres(model, clearance: float, x0, threats, feasible: Callable,
     end = pos[:, -1]
     room = np.min(np.hypot(end[:, None, 0] - threats[None, :, -1, 0],
                            end[:, None, 1] - threats[None, :, -1, 1]), axis=1)
-    order = np.lexsort((-room, np.floor(second / SCORE_TOL), np.floor(score / SCORE_TOL)))
+    order = np.lexsort((-room, ~carried, np.floor(second / SCORE_TOL),
+                        np.floor(score / SCORE_TOL)))
     return [found[i] for i in order]
 
 

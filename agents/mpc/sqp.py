@@ -184,7 +184,8 @@ class HmpccMpc:
         prob = parse_problem(
             self.model, x0, centroid, mass, obstacles, circles, neighbors, human_means, human_covs
         )
-        plan, prev = self._solve_once(prob, self._prev)
+        last = self._prev
+        plan, prev = self._solve_once(prob, last)
         if prob.finite:
             threat = self._threats(prob, threats)
             spread = self._threats(prob, turned) if turned is not None else None
@@ -192,8 +193,9 @@ class HmpccMpc:
             if spread is not None:
                 score = max(score, safety.intrusion(plan.positions, spread, self._clearance))
             if escape.wanted(plan, score):
+                keep = None if last is None else self.model.shifted(last.u, last.states)
                 moves = escape.manoeuvres(self.model, self._clearance, prob.x0,
-                                          threat, self._feasible(prob), spread)
+                                          threat, self._feasible(prob), spread, keep)
                 budget = min(self.budget, escape.ESCAPE_BUDGET)
                 plan, prev = escape.best_escape(
                     plan, prev, moves,
