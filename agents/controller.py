@@ -84,7 +84,7 @@ class HmpccController(_Controller):
         static predictor (the ablation) holds every walker still. Returns the paths and the
         turned ones (or None), only those that can come near the robot at p (2,) [m] (the MPC
         drops the others)."""
-        steps = self.cfg.horizon + safety.LOOK_AHEAD
+        steps = self.cfg.horizon + self.mpc.look_ahead
         if not len(ids):
             return np.zeros((0, steps, 2)), None
         last, predicted, recent = self.tracker.motion(ids)

@@ -53,6 +53,16 @@ class Background:
         fd = self._err.fileno()
         return os.pread(fd, os.fstat(fd).st_size, 0).decode(errors="replace")
 
+    def stop(self, timeout: float = 60.0) -> None:
+        """SIGTERM, then SIGKILL if it has not ended within ``timeout`` [s] (a loaded machine
+        can take a router past 30 s to close its links); for cleanups that check nothing."""
+        self.proc.terminate()
+        try:
+            self.proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+
     def communicate(self, timeout=None) -> tuple[str, str]:
         self.proc.wait(timeout)
         out = []

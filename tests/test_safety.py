@@ -62,6 +62,21 @@ def test_walker_paths_are_the_step_by_step_billiard_bit_for_bit(walkers, pieces)
             assert np.array_equal(safety.walker_paths(starts, vel, 25, 0.1, walls=walls), want)
 
 
+def test_a_walkers_path_does_not_depend_on_who_else_is_traced():
+    """Each walker alone gets bit for bit the path it gets among 12 others (the controller
+    traces only the walkers that can come near, a different set at every step)."""
+    rng = np.random.default_rng(3)
+    starts = rng.uniform(-4.7, 4.7, size=(12, 2))
+    heading = rng.uniform(-np.pi, np.pi, size=12)
+    vel = rng.uniform(0.5, 3.0, size=(12, 1)) * np.column_stack([np.cos(heading),
+                                                                  np.sin(heading)])
+    walls = safety.walls_of(BOX, WALLS)
+    together = safety.walker_paths(starts, vel, 25, 0.1, walls=walls)
+    for i in range(12):
+        alone = safety.walker_paths(starts[i:i + 1], vel[i:i + 1], 25, 0.1, walls=walls)
+        assert np.array_equal(alone[0], together[i])
+
+
 def test_a_walker_into_a_corner_comes_back_out():
     start, vel = np.array([[4.0, 4.0]]), np.array([[1.0, 1.0]])
     path = safety.walker_paths(start, vel, 20, 0.1, BOX)
@@ -137,6 +152,20 @@ def test_a_unicycle_fleeing_a_walker_head_on_carries_on_the_way_it_turned():
     pos = np.stack([mpc.model.dynamics.rollout(x0, m, 0.1)[1:, :2] for m in mirror])
     score = safety.intrusion(pos, walker, clear)
     assert abs(score[0] - score[1]) < escape.SCORE_TOL  # the two sides tie
+
+
+def test_the_score_is_stricter_at_a_stricter_risk_level_and_no_looser_above_it():
+    """Clearance, turned headings and look-ahead never shrink as alpha gets smaller; at the
+    paper's 0.1 and above they are the paper-level ones (0.6 m at D_s 0.5 m, none, 15 steps)."""
+    alphas = [0.5, 0.1, 0.05, 0.01, 0.001]
+    for looser, stricter in zip(alphas, alphas[1:]):
+        assert safety.clearance(0.5, stricter) >= safety.clearance(0.5, looser)
+        assert safety.fan(stricter) >= safety.fan(looser)
+        assert safety.look_ahead(stricter) >= safety.look_ahead(looser)
+    for alpha in (0.5, 0.1):
+        assert (safety.clearance(0.5, alpha), safety.fan(alpha), safety.look_ahead(alpha)) \
+            == (pytest.approx(0.6), 0.0, safety.LOOK_AHEAD)
+    assert safety.look_ahead(0.01) == safety.LOOK_AHEAD + safety.LOOK_AHEAD_PER_DECADE
 
 
 def test_no_walker_no_path():

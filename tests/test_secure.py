@@ -251,8 +251,7 @@ def test_a_secure_lockstep_run_through_a_router_equals_the_inprocess_run(fleet, 
                        "--secure", fleet, "--out", out, "--quiet", "--start-timeout", "60",
                        timeout=180)
     finally:
-        router.proc.terminate()
-        router.communicate(timeout=30)
+        router.stop()
         kill_all(robot_pids(run_id) + world_pids(run_id))
     assert r.returncode == 0, r.stderr
     assert (out / "states.csv").read_bytes() == (tmp_path / "ref" / "states.csv").read_bytes()

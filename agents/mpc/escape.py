@@ -3,8 +3,10 @@
 The first plan of a step is kept when it is clear (its safety score, `safety.intrusion`, is
 below SCORE_EPS against every hypothesis), needs no slack and is not a fallback. Otherwise
 escape manoeuvres along a few directions, at full and half speed, are rolled out
-(`safety.escape_inputs`; those breaking a hard row are dropped), the SQP is started again from
-the ESCAPE_SEEDS best of them, and the plan kept is the one with the lowest safety score in
+(`safety.escape_inputs`; those breaking a hard row are dropped; stopping and the last plan
+carried on one step are among them, the latter first among equally safe ones), the SQP is
+started again from the ESCAPE_SEEDS best of them, and the plan kept is the one with the lowest
+safety score in
 steps of SCORE_TOL, then the lowest score against the walkers turned (`safety.fan`, at a risk
 level below the paper's), then the lowest cost (coverage + input + the price of the slack on
 the paper's own chance rows, all on the nonlinear rollout) (`rank`). The best manoeuvre

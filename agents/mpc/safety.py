@@ -8,7 +8,9 @@ that gap:
 - ``intrusion``: a plan's safety score [m], the deepest a walker's extrapolated centre comes
   inside ``clearance`` of the plan's positions over the horizon and a look-ahead beyond it
   (the robot assumed to stop at the plan's end: "if I stop there, am I run over?"). Plans are
-  ranked by this score first and by their cost only among equally safe ones.
+  ranked by this score first and by their cost only among equally safe ones. Clearance,
+  look-ahead and the walkers' turned headings (`clearance`, `look_ahead`, `fan`) grow as the
+  risk level gets stricter than the paper's.
 - ``walker_paths``: each walker's centre straight on at a sensed velocity, reflected off the
   walls as people are: a walker into a corner comes back out of it.
 - ``escape_inputs``: input sequences that move the robot at full speed along each of a few
@@ -27,7 +29,7 @@ import numpy as np
 
 from hmpcc.model.tolerances import DIRECTION_EPS
 
-LOOK_AHEAD = 15  # steps beyond the horizon in which a stopped robot must stay clear
+LOOK_AHEAD = 15  # steps beyond the horizon in which a stopped robot must stay clear (alpha 0.1)
 CLEARANCE_MARGIN = 0.1  # [m] beyond D_s, for the walkers' deviation from straight lines
 DIRECTIONS = 16  # evenly spaced escape directions tried besides the threat-relative ones
 SPEEDS = (1.0, 0.5)  # escape speeds, as shares of full speed: near a wall or a neighbour only
@@ -35,6 +37,7 @@ SPEEDS = (1.0, 0.5)  # escape speeds, as shares of full speed: near a wall or a 
 PAPER_ALPHA = 0.1  # the paper's risk level: the score below is for it, and grows stricter
 MARGIN_PER_DECADE = 0.1  # [m] more clearance per decade of alpha below PAPER_ALPHA
 FAN_PER_DECADE = 0.3  # [rad] walkers' headings turned this much further both ways, per decade
+LOOK_AHEAD_PER_DECADE = 5  # steps of look-ahead more per decade
 TURN_FIRST = 0.35  # [rad] a unicycle's turn-first variant drives only once this lined up
 WALKER_RADIUS = 0.25  # [m] a person's assumed radius: where a walker turns at a wall
 
@@ -49,6 +52,13 @@ def clearance(safety_distance: float, alpha: float = PAPER_ALPHA) -> float:
     grows as the risk level alpha gets stricter (0.6 m at alpha 0.1 and D_s 0.5 m, 0.7 at 0.01)."""
     margin = CLEARANCE_MARGIN + MARGIN_PER_DECADE * strictness(alpha)
     return float(safety_distance) + margin
+
+
+def look_ahead(alpha: float) -> int:
+    """Steps beyond the horizon in which a robot stopped at its plan's end must stay clear:
+    LOOK_AHEAD at the paper's risk level, LOOK_AHEAD_PER_DECADE more per decade of alpha below
+    it (15 at 0.1, 20 at 0.01: a stricter robot sees a walker coming half a second earlier)."""
+    return LOOK_AHEAD + int(round(LOOK_AHEAD_PER_DECADE * strictness(alpha)))
 
 
 def fan(alpha: float) -> float:

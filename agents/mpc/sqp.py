@@ -128,6 +128,7 @@ class HmpccMpc:
         self._edges = EdgeCache()
         # [m] of the safety score
         self._clearance = safety.clearance(config.safety_distance, config.alpha)
+        self.look_ahead = safety.look_ahead(config.alpha)
         # [m] walkers' paths that keep this far from x^0 are no threat to any plan
         self.threat_range = self._clearance + escape.THREAT_RANGE
 
@@ -211,12 +212,12 @@ class HmpccMpc:
 
     def _threats(self, prob: Problem, threats) -> np.ndarray:
         """Walkers' centres (K, T + L, 2) whose paths come within reach of a plan."""
-        steps = self.T + safety.LOOK_AHEAD
+        steps = self.T + self.look_ahead
         if threats is not None:
             centres = np.asarray(threats, dtype=float).reshape(-1, steps, 2)
             centres = centres[np.isfinite(centres).all(axis=(1, 2))]
         elif len(prob.means):
-            centres = safety.extrapolate(prob.means, safety.LOOK_AHEAD)
+            centres = safety.extrapolate(prob.means, self.look_ahead)
         else:
             return np.zeros((0, steps, 2))
         x0 = prob.x0
