@@ -13,6 +13,7 @@ and a classification of every contact from states.csv:
     python benchmarks/bench_safety.py --seeds 30 --jobs 2     # the README's table (~15 min)
     python benchmarks/bench_safety.py --seeds 5 --humans 9    # a quick look
     python benchmarks/bench_safety.py --scenario hall --set robots.count=10 --set duration=20
+    python benchmarks/bench_safety.py --humans 9 --alpha 0.01 --controllers hmpcc --no-escape
 
 Another built-in scenario (``--scenario``, with ``--set KEY=VALUE`` as `launch.py run` takes
 them) is measured the same way; contact and intrusion then use its radii and D_s.
@@ -85,8 +86,11 @@ def classify(states_csv: Path, failures: list[dict], dt: float) -> list[str]:
 
 
 def one_run(job: tuple) -> dict:
-    humans, seed, alpha, controller, scenario, settings = job
+    humans, seed, alpha, controller, scenario, settings, escapes = job
     logging.disable(logging.WARNING)
+    import agents.mpc.escape
+
+    agents.mpc.escape.ENABLED = escapes  # set in the worker: it may not be a fork of main()
     from hmpcc.contract.scenario import load_scenario, resolve, with_overrides
     from hmpcc_launch.inprocess import run_inprocess
 
@@ -152,6 +156,8 @@ def main() -> int:
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="a scenario field, as `launch.py run --set` (repeatable)")
     ap.add_argument("--detail", action="store_true", help="list the runs with an intrusion")
+    ap.add_argument("--no-escape", action="store_true",
+                    help="HMPCC without the escape layer (agents.mpc.escape.ENABLED = False)")
     a = ap.parse_args()
     from hmpcc.contract.scenario import parse_setting
 
@@ -163,8 +169,9 @@ def main() -> int:
     print_header()
     with ProcessPoolExecutor(a.jobs) as pool:
         for h, al, c in cells:  # a row as soon as its cell is done
-            cell = list(pool.map(one_run, [(h, s, al, c, a.scenario, settings) for s in
-                                       range(a.first_seed, a.first_seed + a.seeds)]))
+            seeds = range(a.first_seed, a.first_seed + a.seeds)
+            jobs = [(h, s, al, c, a.scenario, settings, not a.no_escape) for s in seeds]
+            cell = list(pool.map(one_run, jobs))
             print_row(cell)
             rows += cell
     if a.detail:

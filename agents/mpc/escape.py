@@ -6,16 +6,15 @@ escape manoeuvres along a few directions, at full and half speed, are rolled out
 (`safety.escape_inputs`; those breaking a hard row are dropped; stopping and the last plan
 carried on one step are among them, the latter first among equally safe ones), the SQP is
 started again from the ESCAPE_SEEDS best of them, and the plan kept is the one with the lowest
-safety score in
-steps of SCORE_TOL, then the lowest score against the walkers turned (`safety.fan`, at a risk
-level below the paper's), then the lowest cost (coverage + input + the price of the slack on
-the paper's own chance rows, all on the nonlinear rollout) (`rank`). The best manoeuvre
-itself competes too: when no solve is as safe, the robot flies it (``ok`` False: its inputs
-come from no QP). Every plan chosen here says "escape" in its status (summary.json counts
-them). Deterministic; extra solves happen only in conflicts.
+safety score in steps of SCORE_TOL, then the lowest score against the walkers turned
+(`safety.fan`, at a risk level below the paper's), then the lowest cost (coverage + input +
+the price of the slack on the paper's own chance rows, all on the nonlinear rollout)
+(`rank`). The best manoeuvre itself competes too: when no solve is as safe, the robot flies it
+(``ok`` False: its inputs come from no QP). Every plan chosen here says "escape" in its status
+(summary.json counts them). Deterministic; extra solves happen only in conflicts.
 
-The constants are read at call time (``benchmarks/bench_step.py --no-escape`` sets ENABLED to
-False, to time the rest alone).
+The constants are read at call time (``--no-escape`` of ``benchmarks/bench_step.py`` and
+``benchmarks/bench_safety.py`` sets ENABLED to False: the rest timed, or measured, alone).
 """
 
 from __future__ import annotations
@@ -93,7 +92,9 @@ def manoeuvres(model, clearance: float, x0, threats, feasible: Callable,
         u = clean_inputs(model, x0, inputs)
         moves.extend(zip(u, model.dynamics.rollout(x0, u, model.dt), strict=True))
     ok = feasible(np.stack([x for _, x in moves]))
-    carried = np.arange(len(moves)) == (1 if keep is not None else -1)
+    carried = np.zeros(len(moves), dtype=bool)
+    if keep is not None:
+        carried[1] = True  # moves[1]: the last plan carried on
     found = [m for m, good in zip(moves, ok, strict=True) if good]
     carried = carried[ok]
     if not found:
