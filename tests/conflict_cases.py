@@ -6,14 +6,18 @@ robot to stay where it is. Every case has an escape well within the robot's limi
 1 m/s against a robot of 1.5 m/s); the robot must take it.
 
 Walkers go straight (``turn_sigma = 0``) and bounce off walls as billiard balls. Coordinates in
-a 10 x 10 m square, [m]; headings [rad].
+a 10 x 10 m square, [m]; headings [rad]. `variant` perturbs a case (robots' headings and
+positions, walkers' starts and headings) for the perturbed runs of the tests and of
+``benchmarks/bench_conflicts.py``.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
+import numpy as np
+import shapely
 import tomli_w
 
 PI = math.pi
@@ -53,7 +57,59 @@ CASES = (
          why="two robots in a 2.6 m corridor, a walker coming down its middle"),
     Case("along_wall", ((5.0, 0.3, 0.0),), ((1.0, 0.4, 0.0),), (5.0, 0.4),
          why="pinned against a wall, a walker walking along the wall toward it"),
+    Case("boxed", ((4.55, 5.0, PI), (6.0, 5.0, 0.0)), ((6.0, 2.0, math.atan2(3.0, -1.4)),),
+         (4.8, 5.0), obstacles=([[3.7, 2.0], [4.0, 2.0], [4.0, 8.0], [3.7, 8.0]],),
+         why="held D_s off a wall by the density, a neighbour robot on its other side; a walker "
+             "crosses the gap between them diagonally"),
+    Case("doorway", ((5.0, 4.85, 0.0),), ((5.0, 8.5, -PI / 2),), (5.0, 4.85),
+         obstacles=([[0.0, 4.7], [4.3, 4.7], [4.3, 5.0], [0.0, 5.0]],
+                    [[5.7, 4.7], [10.0, 4.7], [10.0, 5.0], [5.7, 5.0]]),
+         why="standing in a 1.4 m doorway, across it; a walker comes through the door"),
+    Case("two_corner", ((0.35, 0.35, 0.0),), ((3.6, 0.5, PI), (0.5, 3.6, -PI / 2)), (0.5, 0.5),
+         why="in a corner; two walkers come along both of its walls at once"),
+    Case("wall_crossing", ((5.0, 0.4, PI / 2),), ((2.0, 3.4, -PI / 4),), (5.0, 0.4),
+         why="at a wall, facing away from it; a walker crosses at 45 degrees to the robot's "
+             "spot on the wall"),
 )
+
+
+# the perturbations of `variant`, at spread 1
+ROBOT_SHIFT = 0.15  # [m] per coordinate
+WALKER_SHIFT = 0.5  # [m] per coordinate
+WALKER_TURN = 0.2  # [rad]
+SIDE = 10.0  # [m] the side of the square
+EDGE = 0.15  # [m] robots start at least this far inside the square
+WALKER_EDGE = 0.3  # [m] walkers (radius 0.25) start this far inside it and off obstacles
+SAFETY_DISTANCE = 0.5  # [m] D_s of every case
+
+
+def _clear_of_obstacles(xy, obstacles, distance: float) -> bool:
+    point = shapely.Point(xy)
+    return all(shapely.Polygon(o).distance(point) >= distance for o in obstacles)
+
+
+def _shifted(rng, xy, shift: float, low: float, obstacles, distance: float):
+    """xy moved by up to ``shift`` per coordinate, kept in [low, SIDE - low] and
+    ``distance`` off every obstacle (redrawn; xy itself if 100 draws fail)."""
+    for _ in range(100):
+        p = np.clip(np.asarray(xy) + rng.uniform(-shift, shift, 2), low, SIDE - low)
+        if _clear_of_obstacles(p, obstacles, distance):
+            return float(p[0]), float(p[1])
+    return tuple(xy)
+
+
+def variant(case, index: int, spread: float = 1.0):
+    """The index-th perturbation of a case (deterministic); ``spread`` scales the shifts and
+    turns."""
+    rng = np.random.default_rng([index, CASES.index(case)])
+    robots = tuple((*_shifted(rng, (x, y), spread * ROBOT_SHIFT, EDGE, case.obstacles,
+                              SAFETY_DISTANCE), float(rng.uniform(-math.pi, math.pi)))
+                   for x, y, _ in case.robots)
+    walkers = tuple((*_shifted(rng, (x, y), spread * WALKER_SHIFT, WALKER_EDGE, case.obstacles,
+                               WALKER_EDGE), h + spread * float(rng.uniform(-WALKER_TURN,
+                                                                            WALKER_TURN)))
+                    for x, y, h in case.walkers)
+    return replace(case, robots=robots, walkers=walkers)
 
 
 def scenario_table(case: Case, dynamics: str, alpha: float, controller: str = "hmpcc") -> dict:

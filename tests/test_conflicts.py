@@ -16,7 +16,7 @@ import pytest
 from hmpcc.contract.scenario import resolve, scenario_from_dict
 from hmpcc_launch.inprocess import run_inprocess
 
-from .conflict_cases import CASES, scenario_table
+from .conflict_cases import CASES, scenario_table, variant
 
 CONTACT = 0.1 + 0.25  # [m] robot radius + walker radius
 SAFETY_DISTANCE = 0.5  # [m] D_s of every case
@@ -24,12 +24,12 @@ TOLERANCE = 1e-3  # [m] the solver's tolerance on D_s
 DYNAMICS = ("unicycle", "single_integrator", "double_integrator")
 ALPHAS = (0.1, 0.01)
 
-_results: dict[tuple[str, str, float], float] = {}
+_results: dict[tuple, float] = {}
 
 
 def closest(case, dynamics: str, alpha: float) -> float:
     """The run's closest robot-walker distance [m] (memoized: the monotonicity test reuses it)."""
-    key = (case.name, dynamics, alpha)
+    key = (case.name, case.robots, case.walkers, dynamics, alpha)
     if key not in _results:
         logging.disable(logging.WARNING)
         try:
@@ -60,3 +60,19 @@ def test_a_smaller_alpha_is_never_less_safe(case, dynamics):
     if loose >= SAFETY_DISTANCE - TOLERANCE:
         assert strict >= SAFETY_DISTANCE - TOLERANCE, (loose, strict)
     assert strict > CONTACT or loose <= CONTACT, (loose, strict)
+
+
+# (variant index, spread): a wide perturbation of each case (the benchmark runs many more)
+VARIANTS = ((0, 2.5),)
+
+
+@pytest.mark.parametrize("alpha", ALPHAS)
+@pytest.mark.parametrize("dynamics", DYNAMICS)
+@pytest.mark.parametrize("shaken", VARIANTS, ids=[f"v{i}x{s:g}" for i, s in VARIANTS])
+@pytest.mark.parametrize("case", CASES, ids=[c.name for c in CASES])
+def test_perturbed_conflicts_are_kept_safe(case, shaken, dynamics, alpha):
+    moved = variant(case, *shaken)
+    assert moved.robots != case.robots and moved.walkers != case.walkers
+    d = closest(moved, dynamics, alpha)
+    assert d > CONTACT, f"{case.why} (perturbed {shaken}): contact at {d:.3f} m"
+    assert d >= SAFETY_DISTANCE - TOLERANCE, f"{case.why} (perturbed {shaken}): {d:.3f} m"
