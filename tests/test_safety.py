@@ -171,3 +171,26 @@ def test_the_score_is_stricter_at_a_stricter_risk_level_and_no_looser_above_it()
 def test_no_walker_no_path():
     assert safety.walker_paths(np.zeros((0, 2)), np.zeros((0, 2)), 25, 0.1, BOX, WALLS).shape \
         == (0, 25, 2)
+
+
+def test_carrying_on_past_a_plan_stops_at_the_first_point_off_the_hard_rows():
+    # a plan ending at (0.8, 0) moving +x at 0.1 m per step; the hard rows allow x <= 1.0
+    states = np.zeros((11, 4))
+    states[:, 0] = np.linspace(-0.2, 0.8, 11)
+    feasible = lambda s: s[:, 1, 0] <= 1.0 + 1e-9  # noqa: E731
+    onward = safety.carry_on(states, 5, feasible)
+    np.testing.assert_allclose(onward[:, 0], [0.9, 1.0, 1.0, 1.0, 1.0])
+    np.testing.assert_allclose(onward[:, 1], 0.0)
+    onward = safety.carry_on(states, 5, lambda s: np.ones(len(s), dtype=bool))
+    np.testing.assert_allclose(onward[:, 0], [0.9, 1.0, 1.1, 1.2, 1.3])
+
+
+def test_a_robot_with_momentum_prefers_the_plan_that_carried_on_stays_clear():
+    # two plans equally safe held at their ends: the one that stays clear carried on ranks first
+    # (whatever its cost), and the carried-on score never outranks the held one
+    outrun = escape.rank(0.13, 0.0, 500.0, carried=0.0)
+    brake = escape.rank(0.13, 0.0, 100.0, carried=0.13)
+    assert outrun < brake
+    assert escape.rank(0.05, 0.0, 900.0, carried=0.3) < outrun
+    # without momentum (carried 0) the key orders by the held score, the turned one, then cost
+    assert escape.rank(0.13, 0.0, 100.0) < escape.rank(0.13, 0.1, 50.0) < escape.rank(0.2, 0, 1)

@@ -6,7 +6,8 @@ escape manoeuvres along a few directions, at full and half speed, are rolled out
 (`safety.escape_inputs`; those breaking a hard row are dropped; stopping and the last plan
 carried on one step are among them, the latter first among equally safe ones), the SQP is
 started again from the ESCAPE_SEEDS best of them, and the plan kept is the one with the lowest
-safety score in steps of SCORE_TOL, then the lowest score against the walkers turned
+safety score in steps of SCORE_TOL, then (a double integrator) the lowest score with the
+robot carrying on past its plan's end, then the lowest score against the walkers turned
 (`safety.fan`, at a risk level below the paper's), then the lowest cost (coverage + input +
 the price of the slack on the paper's own chance rows, all on the nonlinear rollout)
 (`rank`). The best manoeuvre itself competes too: when no solve is as safe, the robot flies it
@@ -53,12 +54,19 @@ def wanted(plan: Plan, score: float) -> bool:
     return score > SCORE_EPS or plan.fallback or not float(np.sum(plan.slack)) < ESCAPE_SLACK
 
 
-def rank(score: float, turned: float, cost: float) -> tuple[int, int, float]:
+def rank(score: float, turned: float, cost: float, carried: float = 0.0) -> tuple:
     """The lexicographic key of a plan: its safety score's SCORE_TOL step against the walkers'
-    paths, then against their turned paths (`safety.fan`; 0 when there are none), then its
-    cost. The turned paths only break ties: they may leave no plan clear (a walker turning
-    into a corner reaches all of it), and must not outrank the paths walkers most likely take."""
-    return int(np.floor(score / SCORE_TOL)), int(np.floor(turned / SCORE_TOL)), float(cost)
+    paths; then, for a robot with momentum (a double integrator), against the same paths with
+    the robot carrying on past the plan's end (``carried``, `safety.carry_on`; 0 for the
+    others); then against the walkers' turned paths (`safety.fan`; 0 when there are none); then
+    its cost. The score holds the robot at its plan's end, which a robot that sets its own
+    velocity can do but one with momentum cannot; and held there, every plan along a wall that
+    a walker follows scores alike, so that cost would pick the one that brakes. Carried on, the
+    plan that outruns the walker is clear, and one that runs into a corner is not. The turned
+    paths only break ties: they may leave no plan clear (a walker turning into a corner reaches
+    all of it), and must not outrank the paths walkers most likely take."""
+    return (int(np.floor(score / SCORE_TOL)), int(np.floor(carried / SCORE_TOL)),
+            int(np.floor(turned / SCORE_TOL)), float(cost))
 
 
 def manoeuvres(model, clearance: float, x0, threats, feasible: Callable,

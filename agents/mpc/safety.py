@@ -240,6 +240,24 @@ def intrusion(positions: np.ndarray, centres: np.ndarray, clearance: float) -> n
     return float(out[0]) if single else out
 
 
+def carry_on(states: np.ndarray, steps: int, feasible) -> np.ndarray:
+    """Positions (steps, 2) [m] of a robot carrying on past its plan's end at the plan's last
+    step's velocity, held at the last point that meets the hard rows once one does not (a
+    robot running into a wall or a corner stops there). states: the plan's rollout (T+1, nx);
+    ``feasible``: (N, T'+1, nx) rollouts -> (N,) bool, as for `escape.manoeuvres`."""
+    states = np.asarray(states, dtype=float)
+    step = states[-1, :2] - states[-2, :2]
+    ahead = states[-1, :2] + step * np.arange(1, steps + 1)[:, None]
+    probe = np.zeros((steps, 2, states.shape[1]))
+    probe[:, 0] = states[0]
+    probe[:, 1, :2] = ahead
+    ok = feasible(probe)
+    if not ok.all():
+        first = int(np.argmin(ok))
+        ahead[first:] = ahead[first - 1] if first else states[-1, :2]
+    return ahead
+
+
 def escape_directions(p0: np.ndarray, centres: np.ndarray) -> np.ndarray:
     """Unit directions (D, 2): away from each walker's nearest approach and both ways across
     its path, then ``DIRECTIONS`` evenly spaced ones (walls decide which of them are open)."""

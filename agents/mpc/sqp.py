@@ -195,13 +195,14 @@ class HmpccMpc:
                 score = max(score, safety.intrusion(plan.positions, spread, self._clearance))
             if escape.wanted(plan, score):
                 keep = None if last is None else self.model.shifted(last.u, last.states)
+                feasible = self._feasible(prob)
                 moves = escape.manoeuvres(self.model, self._clearance, prob.x0,
-                                          threat, self._feasible(prob), spread, keep)
+                                          threat, feasible, spread, keep)
                 budget = min(self.budget, escape.ESCAPE_BUDGET)
                 plan, prev = escape.best_escape(
                     plan, prev, moves,
                     lambda seed: self._solve_once(prob, None, seed, budget),
-                    lambda p: self._rank(p, prob, threat, spread),
+                    lambda p: self._rank(p, prob, threat, spread, feasible),
                     lambda u, states: PreviousPlan(u, states, np.zeros(self.T),
                                                    np.zeros(self.layout.m)),
                 )
@@ -228,16 +229,21 @@ class HmpccMpc:
         cfg = self.config
         return true_slack(plan.positions, prob.means, prob.covs, cfg.alpha, cfg.safety_distance)
 
-    def _rank(self, plan: Plan, prob: Problem, threat, spread) -> tuple:
+    def _rank(self, plan: Plan, prob: Problem, threat, spread, feasible) -> tuple:
         """A plan's key for `escape.best_escape` (`escape.rank`): safety scores, then cost on
-        the paper's rows."""
+        the paper's rows. ``feasible``: the hard rows' check of `_feasible`."""
         score = safety.intrusion(plan.positions, threat, self._clearance)
         second = 0.0 if spread is None else safety.intrusion(plan.positions, spread,
                                                              self._clearance)
+        carried = 0.0  # a robot that sets its velocity can stop at its plan's end: exact
+        if self.model.has_velocity:  # one with momentum cannot: score it carrying on too
+            onward = safety.carry_on(plan.states, self.look_ahead, feasible)
+            carried = safety.intrusion(np.vstack([plan.positions, onward]), threat,
+                                       self._clearance)
         scale = coverage_scale(self.config, prob.mass)
         cost = escape.plan_cost(replace(plan, slack=self._true_slack(plan, prob)), prob.centroid,
                            scale, self.config.input_weight, self.values.slack_w)
-        return escape.rank(score, second, cost)
+        return escape.rank(score, second, cost, carried)
 
     def _feasible(self, prob: Problem):
         """Which rollouts (N, T+1, nx) meet the hard constraints (obstacles, boundary, BVC)."""
