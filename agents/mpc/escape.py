@@ -54,7 +54,7 @@ def wanted(plan: Plan, score: float) -> bool:
     return score > SCORE_EPS or plan.fallback or not float(np.sum(plan.slack)) < ESCAPE_SLACK
 
 
-def rank(score: float, turned: float, cost: float, carried: float = 0.0) -> tuple:
+def rank(score: float, turned: float, cost: float, *, carried: float = 0.0) -> tuple:
     """The lexicographic key of a plan: its safety score's SCORE_TOL step against the walkers'
     paths; then, for a robot with momentum (a double integrator), against the same paths with
     the robot carrying on past the plan's end (``carried``, `safety.carry_on`; 0 for the

@@ -246,6 +246,8 @@ def carry_on(states: np.ndarray, steps: int, feasible) -> np.ndarray:
     robot running into a wall or a corner stops there). states: the plan's rollout (T+1, nx);
     ``feasible``: (N, T'+1, nx) rollouts -> (N,) bool, as for `escape.manoeuvres`."""
     states = np.asarray(states, dtype=float)
+    if steps <= 0:
+        return np.zeros((0, 2))
     step = states[-1, :2] - states[-2, :2]
     ahead = states[-1, :2] + step * np.arange(1, steps + 1)[:, None]
     probe = np.zeros((steps, 2, states.shape[1]))

@@ -243,7 +243,7 @@ class HmpccMpc:
         scale = coverage_scale(self.config, prob.mass)
         cost = escape.plan_cost(replace(plan, slack=self._true_slack(plan, prob)), prob.centroid,
                            scale, self.config.input_weight, self.values.slack_w)
-        return escape.rank(score, second, cost, carried)
+        return escape.rank(score, second, cost, carried=carried)
 
     def _feasible(self, prob: Problem):
         """Which rollouts (N, T+1, nx) meet the hard constraints (obstacles, boundary, BVC)."""
