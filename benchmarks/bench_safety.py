@@ -14,6 +14,7 @@ and a classification of every contact from states.csv:
     python benchmarks/bench_safety.py --seeds 5 --humans 9    # a quick look
     python benchmarks/bench_safety.py --scenario hall --set robots.count=10 --set duration=20
     python benchmarks/bench_safety.py --humans 9 --alpha 0.01 --controllers hmpcc --no-escape
+    python benchmarks/bench_safety.py --seeds 20 --humans 9 --controllers hmpcc --runs
 
 Another built-in scenario (``--scenario``, with ``--set KEY=VALUE`` as `launch.py run` takes
 them) is measured the same way; contact and intrusion then use its radii and D_s.
@@ -156,6 +157,8 @@ def main() -> int:
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="a scenario field, as `launch.py run --set` (repeatable)")
     ap.add_argument("--detail", action="store_true", help="list the runs with an intrusion")
+    ap.add_argument("--runs", action="store_true",
+                    help="list every run (closest distance, E, contacts): to pair seeds")
     ap.add_argument("--no-escape", action="store_true",
                     help="HMPCC without the escape layer (agents.mpc.escape.ENABLED = False)")
     a = ap.parse_args()
@@ -174,11 +177,11 @@ def main() -> int:
             cell = list(pool.map(one_run, jobs))
             print_row(cell)
             rows += cell
-    if a.detail:
-        for r in rows:
-            if r["closest"] < r["intrusion"]:
-                print(f"humans {r['humans']} alpha {r['alpha']:g} {r['controller']} seed "
-                      f"{r['seed']}: closest {r['closest']:.3f} m, contacts {r['labels']}")
+    for r in rows:
+        if a.runs or (a.detail and r["closest"] < r["intrusion"]):
+            print(f"humans {r['humans']} alpha {r['alpha']:g} {r['controller']} seed "
+                  f"{r['seed']}: closest {r['closest']:.3f} m, E {r['E']:.3f}, "
+                  f"contacts {r['labels']}")
     return 0
 
 

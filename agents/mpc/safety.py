@@ -2,7 +2,7 @@
 
 The MPC's chance rows are linearized at the previous plan, so a robot on a walker's path sees a
 half-plane that points straight back along that path: it retreats, into a wall or a corner, and
-its one-second horizon does not show the trap until the walker is on it. Two things here close
+its one-second horizon does not show the trap until the walker is on it. What is here closes
 that gap:
 
 - ``intrusion``: a plan's safety score [m], the deepest a walker's extrapolated centre comes
@@ -11,6 +11,8 @@ that gap:
   ranked by this score first and by their cost only among equally safe ones. Clearance,
   look-ahead and the walkers' turned headings (`clearance`, `look_ahead`, `fan`) grow as the
   risk level gets stricter than the paper's.
+- ``carry_on``: a plan's positions carried on past its end at its last velocity until a hard
+  row stops it, the score's tie-break for a robot with momentum, which cannot stop at once.
 - ``walker_paths``: each walker's centre straight on at a sensed velocity, reflected off the
   walls as people are: a walker into a corner comes back out of it.
 - ``escape_inputs``: input sequences that move the robot at full speed along each of a few
