@@ -127,6 +127,36 @@ def test_a_unicycle_pressed_against_a_wall_facing_into_it_has_a_moving_escape():
     assert safety.intrusion(states[1:, :2], walker, clear) == 0.0
 
 
+def test_a_robot_a_few_millimetres_past_the_shrunk_boundary_still_has_escapes():
+    """The solver leaves a robot pressed into a corner up to HARD_ROW_TOL past its rows. Set C
+    had a double integrator 4 mm past both walls of a corner: every manoeuvre, stopping
+    included, broke a boundary row by more than FEASIBILITY_TOL, none was kept, and it stayed
+    while a walker came into the corner. Rows stopping breaks are relaxed to what it keeps:
+    stopping and moving back in pass, going further out does not."""
+    cfg = ControllerConfig()
+    square = convex_halfplanes([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0], [0.0, 10.0]])
+    for name, x0 in (("double_integrator", [9.904, 0.096, 0.0, 0.0]),
+                     ("unicycle", [9.904, 0.096, 0.0]), ("single_integrator", [9.904, 0.096])):
+        mpc = HmpccMpc(make_dynamics(name), cfg, 0.1, *LIMITS, 1.5, 0.1, square)
+        x0 = np.array(x0)
+        stop, _ = mpc.model.stopped_rollout(x0)
+        inward = stop.copy()
+        inward[1:, :2] += np.outer(np.arange(1, 11), [-0.01, 0.01])  # back in, on the diagonal
+        outward = stop.copy()
+        outward[1:, 0] += 0.003  # 3 mm further out than stopping
+        ok = hard_constraints_ok_batch(mpc.model, cfg, np.stack([stop, inward, outward]), None,
+                                       np.zeros((0, 3)), np.zeros((0, 2)))
+        assert ok.tolist() == [True, True, False], name
+        walker = safety.walker_paths([[8.5, 1.6]], [[0.7, -0.7]], 25, 0.1, square)
+        def feasible(states, model=mpc.model):
+            return hard_constraints_ok_batch(model, cfg, states, None, np.zeros((0, 3)),
+                                             np.zeros((0, 2)))
+
+        moves = escape.manoeuvres(mpc.model, safety.clearance(cfg.safety_distance), x0, walker,
+                                  feasible)
+        assert len(moves) > 1, name
+
+
 def test_a_unicycle_fleeing_a_walker_head_on_carries_on_the_way_it_turned():
     """A walker straight at a robot: stepping aside left and right are equally safe. The
     manoeuvre ranked first is the one the robot started last step (its plan carried on),

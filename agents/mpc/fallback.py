@@ -48,30 +48,47 @@ def hard_constraints_ok(model, cfg, states, pieces, circles, neighbors) -> bool:
 
 
 def hard_constraints_ok_batch(model, cfg, states, edges, circles, neighbors) -> np.ndarray:
-    """(N,) bool: which of N rollouts (N, T+1, nx) from the same x^0 meet the hard constraints
-    at steps 1..T to FEASIBILITY_TOL: boundary, speed, obstacles (``edges``, an `EdgeTable` or
-    None) and circles at D_s, the buffered Voronoi cell of the neighbours."""
+    """(N,) bool: which of N rollouts (N, T'+1, nx) from the same x^0 meet the hard constraints
+    at steps 1..T' to FEASIBILITY_TOL: boundary, speed, obstacles (``edges``, an `EdgeTable` or
+    None) and circles at D_s, the buffered Voronoi cell of the neighbours.
+
+    A row that stopping itself breaks (the robot already a few millimetres past the shrunk
+    boundary, as the solver's tolerance leaves it, or a double integrator that cannot brake in
+    time) is relaxed to the worst value the stopped rollout takes, as the QP relaxes it
+    (`agents.mpc.relax`): otherwise no manoeuvre at all, stopping included, would pass, and a
+    robot pinned there could not be moved out of a walker's way."""
     tol = FEASIBILITY_TOL
     states = np.asarray(states, dtype=float)
     n, t1 = states.shape[:2]
-    p = states[:, 1:, :2]  # (N, T, 2)
+    p = states[:, 1:, :2]  # (N, T', 2)
     ok = np.isfinite(states).all(axis=(1, 2))
-    ok &= ~np.any(p @ model.boundary_normals.T > model.boundary_offsets + tol, axis=(1, 2))
+    x0 = states[0, 0]
+    stop = model.stopped_rollout(x0)[0] if np.isfinite(x0).all() else x0[None]
+    sp = stop[:, :2]  # (T+1, 2) the stopped rollout's positions, x^0 included
+    bn, boff = model.boundary_normals, model.boundary_offsets
+    b_allow = np.maximum(np.max(sp @ bn.T - boff, axis=0), 0.0)
+    ok &= ~np.any(p @ bn.T > boff + b_allow + tol, axis=(1, 2))
     if model.has_velocity:
-        ok &= ~np.any(np.abs(states[:, 1:, 2:4]) > model.v_max + tol, axis=(1, 2))
+        v_allow = np.maximum(np.max(np.abs(stop[:, 2:4]), axis=0), model.v_max)
+        ok &= ~np.any(np.abs(states[:, 1:, 2:4]) > v_allow + tol, axis=(1, 2))
     flat = p.reshape(-1, 2)
+    d_s = cfg.safety_distance
     if edges is not None:
         dist = support(flat[:, 0], flat[:, 1], edges)[3].reshape(n, t1 - 1, -1)
-        ok &= ~np.any(dist < cfg.safety_distance - tol, axis=(1, 2))
+        need = np.minimum(d_s, support(sp[:, 0], sp[:, 1], edges)[3].min(axis=0))
+        ok &= ~np.any(dist < need - tol, axis=(1, 2))
     if len(circles):
-        dc = np.hypot(flat[:, None, 0] - circles[:, 0], flat[:, None, 1] - circles[:, 1])
-        gap = (dc - circles[:, 2]).reshape(n, t1 - 1, -1)
-        ok &= ~np.any(gap < cfg.safety_distance - tol, axis=(1, 2))
+        def gaps(q):
+            return np.hypot(q[:, None, 0] - circles[:, 0], q[:, None, 1] - circles[:, 1]) - circles[:, 2]
+        need = np.minimum(d_s, gaps(sp).min(axis=0))
+        ok &= ~np.any(gaps(flat).reshape(n, t1 - 1, -1) < need - tol, axis=(1, 2))
     if cfg.robot_avoidance == "bvc" and len(neighbors):
-        p0 = states[0, 0, :2]
+        p0 = x0[:2]
         d = neighbors - p0
         dist = np.hypot(d[:, 0], d[:, 1])
         keep = dist > DIRECTION_EPS
         nn = d[keep] / dist[keep, None]
-        ok &= ~np.any((p - p0) @ nn.T > 0.5 * dist[keep] - model.radius + tol, axis=(1, 2))
+        off = 0.5 * dist[keep] - model.radius
+        allow = np.maximum(off, np.max((sp - p0) @ nn.T, axis=0))
+        ok &= ~np.any((p - p0) @ nn.T > allow + tol, axis=(1, 2))
     return ok
