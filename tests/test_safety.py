@@ -215,6 +215,68 @@ def test_carrying_on_past_a_plan_stops_at_the_first_point_off_the_hard_rows():
     np.testing.assert_allclose(onward[:, 0], [0.9, 1.0, 1.1, 1.2, 1.3])
 
 
+def test_a_robot_with_momentum_is_held_where_it_can_stop():
+    """A double integrator's plan ending at 1.5 m/s is scored braking from there at its bound
+    (1.5 m/s², 0.825 m on in 10 steps of 0.1 s, then still), not stopped at its plan's end,
+    and held at the last point off the hard rows; one already stopped stays."""
+    cfg = ControllerConfig()
+    mpc = HmpccMpc(make_dynamics("double_integrator"), cfg, 0.1, *LIMITS, 1.5, 0.1, BOX)
+    states = np.zeros((11, 4))
+    states[:, 0] = np.linspace(-1.5, 0.0, 11)
+    states[:, 2] = 1.5  # moving +x at 1.5 m/s at the plan's end
+    free = lambda s: np.ones(len(s), dtype=bool)  # noqa: E731
+    tail = safety.brake_tail(mpc.model, states, 15, free)
+    steps = 0.1 * np.maximum(1.5 - 0.15 * np.arange(15), 0.0)
+    np.testing.assert_allclose(tail[:, 0], np.cumsum(steps), atol=1e-12)
+    assert tail[-1, 0] == pytest.approx(0.825) and np.all(tail[:, 1] == 0.0)
+    wall = lambda s: s[:, 1, 0] <= 0.5 + 1e-9  # noqa: E731
+    held = safety.brake_tail(mpc.model, states, 15, wall)
+    assert held[:, 0].max() <= 0.5 and held[-1, 0] == held[2, 0] == pytest.approx(0.405)
+    batch = safety.brake_tail(mpc.model, np.stack([states, states]), 15, free)
+    np.testing.assert_array_equal(batch[1], tail)
+    still = states.copy()
+    still[:, 2] = 0.0
+    np.testing.assert_array_equal(safety.brake_tail(mpc.model, still, 5, free),
+                                  np.zeros((5, 2)))
+
+
+def test_a_manoeuvre_into_a_neighbours_cell_is_cut_short_where_the_cell_ends():
+    """A neighbour 1.2 m to the +x side: the buffered cell ends 0.5 m away. A full-speed
+    manoeuvre that way breaks it; cut short it is flown as far as the cell allows, then the
+    robot stops (a single integrator at once, at 0.45 m; a double integrator brakes, so it
+    is cut earlier: the latest cut whose braking stays inside over the horizon)."""
+    cfg = ControllerConfig()
+    x_start = {"single_integrator": [0.0, 0.0], "double_integrator": [0.0, 0.0, 0.0, 0.0],
+               "unicycle": [0.0, 0.0, 0.0]}
+    neighbour = np.array([[1.2, 0.0]])
+    for name, x0 in x_start.items():
+        mpc = HmpccMpc(make_dynamics(name), cfg, 0.1, *LIMITS, 1.5, 0.1, BOX)
+        x0 = np.array(x0)
+        u = safety.escape_inputs(name, x0, [[1.0, 0.0]], 10, 0.1, *LIMITS, 1.5)[0]
+        states = mpc.model.dynamics.rollout(x0, u, 0.1)
+
+        def feasible(s, model=mpc.model):
+            return hard_constraints_ok_batch(model, cfg, s, None, np.zeros((0, 3)), neighbour)
+
+        assert not feasible(states[None])[0]
+        (cut_u, cut_x), = escape.cut_short(mpc.model, x0, [(u, states)], feasible)
+        assert feasible(cut_x[None])[0], name
+        reach = cut_x[:, 0].max()
+        assert 0.3 < reach <= 0.5 + 1e-3, (name, reach)
+        if mpc.model.has_velocity:  # braking hard at the end
+            assert np.all(cut_u[-1] * cut_x[-2, 2:4] <= 0.0) and cut_u[-1, 0] == -1.5
+        if name == "single_integrator":
+            assert reach == pytest.approx(0.45)
+    # a manoeuvre that breaks a row at its very first step has nothing to keep
+    mpc = HmpccMpc(make_dynamics("single_integrator"), cfg, 0.1, *LIMITS, 1.5, 0.1, BOX)
+    x0 = np.array([0.0, 0.0])
+    u = np.tile([1.5, 0.0], (10, 1))
+    states = mpc.model.dynamics.rollout(x0, u, 0.1)
+    close = np.array([[0.3, 0.0]])  # the cell ends 0.05 m away: the first step breaks it
+    assert escape.cut_short(mpc.model, x0, [(u, states)], lambda s: hard_constraints_ok_batch(
+        mpc.model, cfg, s, None, np.zeros((0, 3)), close)) == []
+
+
 def test_a_robot_with_momentum_prefers_the_plan_that_carried_on_stays_clear():
     # two plans equally safe held at their ends: the one that stays clear carried on ranks first
     # (whatever its cost), and the carried-on score never outranks the held one

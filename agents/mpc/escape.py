@@ -3,16 +3,19 @@
 The first plan of a step is kept when it is clear (its safety score, `safety.intrusion`, is
 below SCORE_EPS against every hypothesis), needs no slack and is not a fallback. Otherwise
 escape manoeuvres along a few directions, at full and half speed, are rolled out
-(`safety.escape_inputs`; those breaking a hard row are dropped; stopping and the last plan
-carried on one step are among them, the latter first among equally safe ones), the SQP is
-started again from the ESCAPE_SEEDS best of them, and the plan kept is the one with the lowest
-safety score in steps of SCORE_TOL, then (a double integrator) the lowest score with the
-robot carrying on past its plan's end, then the lowest score against the walkers turned
+(`safety.escape_inputs`; those breaking a hard row are dropped, or for a robot with momentum
+cut short where they would break it, `cut_short`; stopping and the last plan carried on one
+step are among them, the latter first among equally safe ones), the SQP is started again
+from the ESCAPE_SEEDS best of them, and the plan kept is the one with the lowest safety score
+in steps of SCORE_TOL (the robot held where its plan ends, or, with momentum, where braking
+from there stops it: `safety.brake_tail`), then (a double integrator) the lowest score with
+the robot carrying on past its plan's end, then the lowest score against the walkers turned
 (`safety.fan`, at a risk level below the paper's), then the lowest cost (coverage + input +
 the price of the slack on the paper's own chance rows, all on the nonlinear rollout)
-(`rank`). The best manoeuvre itself competes too: when no solve is as safe, the robot flies it
-(``ok`` False: its inputs come from no QP). Every plan chosen here says "escape" in its status
-(summary.json counts them). Deterministic; extra solves happen only in conflicts.
+(`rank`). The best manoeuvre itself competes too:
+when no solve is as safe, the robot flies it (``ok`` False: its inputs come from no QP). Every
+plan chosen here says "escape" in its status (summary.json counts them). Deterministic; extra
+solves happen only in conflicts.
 
 The constants are read at call time (``--no-escape`` of ``benchmarks/bench_step.py`` and
 ``benchmarks/bench_safety.py`` sets ENABLED to False: the rest timed, or measured, alone).
@@ -70,14 +73,15 @@ def rank(score: float, turned: float, cost: float, *, carried: float = 0.0) -> t
 
 
 def manoeuvres(model, clearance: float, x0, threats, feasible: Callable,
-               turned=None, keep=None) -> list:
+               turned=None, keep=None, *, held: Callable | None = None) -> list:
     """Escape manoeuvres (inputs (T, nu), rollout (T+1, nx)) that meet the hard rows, with
     stopping among them, safest first (by `rank`, then the last plan carried on, then the one
     ending farthest from the walkers). ``feasible``: (N, T+1, nx) rollouts -> (N,) bool;
     ``turned``: the walkers' turned paths (K', T + L, 2) or None; ``keep``: the inputs
     (T, nu) of the last plan carried on one step (or None). Carrying on wins ties: a robot
     that turns left at one step and right at the next, as the walkers' sensed headings
-    wobble, loses the second it had to get away."""
+    wobble, loses the second it had to get away. ``held``: rollouts (N, T+1, nx) -> the
+    positions (N, T', 2) their scores hold the robot at (`HmpccMpc._held`; None: their own)."""
     if not len(threats):
         return []
     near = np.argsort(np.hypot(threats[:, 0, 0] - x0[0], threats[:, 0, 1] - x0[1]))
@@ -105,9 +109,16 @@ def manoeuvres(model, clearance: float, x0, threats, feasible: Callable,
         carried[1] = True  # moves[1]: the last plan carried on
     found = [m for m, good in zip(moves, ok, strict=True) if good]
     carried = carried[ok]
+    if model.has_velocity:  # (measured for the others: set C's unicycles were less safe)
+        short = cut_short(model, x0, [m for m, good in zip(moves, ok, strict=True) if not good],
+                          feasible)
+        found += short
+        carried = np.concatenate([carried, np.zeros(len(short), dtype=bool)])
     if not found:
         return []
     pos = np.stack([s[1:, :2] for _, s in found])
+    if held is not None:
+        pos = held(np.stack([s for _, s in found]))
     score = safety.intrusion(pos, threats, clearance)
     second = np.zeros(len(pos)) if turned is None else safety.intrusion(pos, turned, clearance)
     end = pos[:, -1]
@@ -116,6 +127,49 @@ def manoeuvres(model, clearance: float, x0, threats, feasible: Callable,
     order = np.lexsort((-room, ~carried, np.floor(second / SCORE_TOL),
                         np.floor(score / SCORE_TOL)))
     return [found[i] for i in order]
+
+
+def cut_short(model, x0, moves, feasible: Callable) -> list:
+    """Manoeuvres (inputs (T, nu), rollout (T+1, nx)) that break a hard row, cut short: flown
+    until the step before the first point off the rows, then stopped (a robot with momentum
+    braking as hard as it may, so cut earlier until its braking stays on them over the
+    horizon: the latest such cut; none when nothing is left to keep). Next to a wall or a
+    neighbour's cell a full manoeuvre breaks the rows; the part of it that does not still
+    takes the robot some way out of a walker's path."""
+    if not moves:
+        return []
+    us = np.stack([u for u, _ in moves])
+    xs = np.stack([x for _, x in moves])
+    m, t = us.shape[:2]
+    probe = np.zeros((m * t, 2, xs.shape[2]))
+    probe[:, 0] = x0
+    probe[:, 1] = xs[:, 1:].reshape(m * t, -1)
+    ok = feasible(probe).reshape(m, t)
+    first = np.where(ok.all(axis=1), t, np.argmin(ok, axis=1))  # inputs kept at most
+    rows, cuts = [], []
+    for i, f in enumerate(first.tolist()):
+        ks = range(f, 0, -1) if model.has_velocity else range(f, f - 1, -1) if f else ()
+        for k in ks:
+            rows.append(i)
+            cuts.append(k)
+    if not rows:
+        return []
+    rows, cuts = np.array(rows), np.array(cuts)
+    dyn, dt = model.dynamics, model.dt
+    x = np.broadcast_to(np.asarray(x0, dtype=float), (len(rows), xs.shape[2])).copy()
+    u = np.empty((len(rows), t, us.shape[2]))
+    for j in range(t):  # the stopping input depends on the state reached
+        stop = dyn.stopped_input(x, model.u_min, model.u_max, dt)
+        u[:, j] = np.where((j < cuts)[:, None], us[rows, j], stop)
+        x = dyn.step(x, u[:, j], dt)
+    roll = dyn.rollout(x0, u, dt)
+    good = feasible(roll)
+    out, taken = [], set()
+    for r, g in enumerate(good.tolist()):  # per manoeuvre, its latest cut that meets the rows
+        if g and rows[r] not in taken:
+            taken.add(int(rows[r]))
+            out.append((u[r], roll[r]))
+    return out
 
 
 def best_escape(first: Plan, first_prev, moves, solve_seed: SeedSolve, key: Callable,

@@ -79,7 +79,8 @@ def hard_constraints_ok_batch(model, cfg, states, edges, circles, neighbors) -> 
         ok &= ~np.any(dist < need - tol, axis=(1, 2))
     if len(circles):
         def gaps(q):
-            return np.hypot(q[:, None, 0] - circles[:, 0], q[:, None, 1] - circles[:, 1]) - circles[:, 2]
+            d = np.hypot(q[:, None, 0] - circles[:, 0], q[:, None, 1] - circles[:, 1])
+            return d - circles[:, 2]
         need = np.minimum(d_s, gaps(sp).min(axis=0))
         ok &= ~np.any(gaps(flat).reshape(n, t1 - 1, -1) < need - tol, axis=(1, 2))
     if cfg.robot_avoidance == "bvc" and len(neighbors):

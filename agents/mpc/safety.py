@@ -7,12 +7,14 @@ that gap:
 
 - ``intrusion``: a plan's safety score [m], the deepest a walker's extrapolated centre comes
   inside ``clearance`` of the plan's positions over the horizon and a look-ahead beyond it
-  (the robot assumed to stop at the plan's end: "if I stop there, am I run over?"). Plans are
-  ranked by this score first and by their cost only among equally safe ones. Clearance,
-  look-ahead and the walkers' turned headings (`clearance`, `look_ahead`, `fan`) grow as the
-  risk level gets stricter than the paper's.
+  (the robot assumed to stop at the plan's end, or to brake from there: "if I stop there, am
+  I run over?"). Plans are ranked by this score first and by their cost only among equally
+  safe ones. Clearance, look-ahead and the walkers' turned headings (`clearance`,
+  `look_ahead`, `fan`) grow as the risk level gets stricter than the paper's.
+- ``brake_tail``: where a robot with momentum, which cannot stop at once, comes to rest
+  braking from its plan's end: the positions its score holds it at.
 - ``carry_on``: a plan's positions carried on past its end at its last velocity until a hard
-  row stops it, the score's tie-break for a robot with momentum, which cannot stop at once.
+  row stops it, the score's tie-break for a robot with momentum.
 - ``walker_paths``: each walker's centre straight on at a sensed velocity, reflected off the
   walls as people are: a walker into a corner comes back out of it.
 - ``escape_inputs``: input sequences that move the robot at full speed along each of a few
@@ -260,6 +262,33 @@ def carry_on(states: np.ndarray, steps: int, feasible) -> np.ndarray:
         first = int(np.argmin(ok))
         ahead[first:] = ahead[first - 1] if first else states[-1, :2]
     return ahead
+
+
+def brake_tail(model, states: np.ndarray, steps: int, feasible) -> np.ndarray:
+    """Positions (steps, 2) [m] of a robot with momentum (a double integrator) braking as hard
+    as its bounds allow from its plan's end, held at the last point that meets the hard rows
+    once one does not: where such a robot held at its plan's end really is, since it cannot
+    stop at once (from 1.5 m/s at 1.5 m/s², 0.75 m further on). states: the plan's rollout
+    (T+1, 4), or N of them (N, T+1, 4) -> (N, steps, 2); ``feasible`` as for `carry_on`."""
+    states = np.asarray(states, dtype=float)
+    single = states.ndim == 2
+    states = states[None] if single else states
+    n, dt = len(states), model.dt
+    ahead = np.empty((n, max(steps, 0), 2))
+    p, v = states[:, -1, :2].copy(), states[:, -1, 2:4].copy()
+    for k in range(steps):  # the braking input depends on the velocity reached
+        p = p + v * dt
+        v = v + np.minimum(np.maximum(-v / dt, model.u_min), model.u_max) * dt
+        ahead[:, k] = p
+    if steps > 0:
+        probe = np.zeros((n * steps, 2, states.shape[2]))
+        probe[:, 0] = states[0, 0]  # every plan of one solve starts at the same x^0
+        probe[:, 1, :2] = ahead.reshape(-1, 2)
+        ok = feasible(probe).reshape(n, steps)
+        for i in np.flatnonzero(~ok.all(axis=1)).tolist():
+            first = int(np.argmin(ok[i]))
+            ahead[i, first:] = ahead[i, first - 1] if first else states[i, -1, :2]
+    return ahead[0] if single else ahead
 
 
 def escape_directions(p0: np.ndarray, centres: np.ndarray) -> np.ndarray:

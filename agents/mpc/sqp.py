@@ -190,14 +190,18 @@ class HmpccMpc:
         if prob.finite:
             threat = self._threats(prob, threats)
             spread = self._threats(prob, turned) if turned is not None else None
-            score = safety.intrusion(plan.positions, threat, self._clearance)
+            # a robot with momentum is scored braking from its plan's end: it needs the hard rows
+            feasible = self._feasible(prob) if self.model.has_velocity else None
+            held = self._held(plan.states, feasible)
+            score = safety.intrusion(held, threat, self._clearance)
             if spread is not None:
-                score = max(score, safety.intrusion(plan.positions, spread, self._clearance))
+                score = max(score, safety.intrusion(held, spread, self._clearance))
             if escape.wanted(plan, score):
                 keep = None if last is None else self.model.shifted(last.u, last.states)
-                feasible = self._feasible(prob)
-                moves = escape.manoeuvres(self.model, self._clearance, prob.x0,
-                                          threat, feasible, spread, keep)
+                feasible = feasible or self._feasible(prob)
+                moves = escape.manoeuvres(self.model, self._clearance, prob.x0, threat, feasible,
+                                          spread, keep,
+                                          held=lambda states: self._held(states, feasible))
                 budget = min(self.budget, escape.ESCAPE_BUDGET)
                 plan, prev = escape.best_escape(
                     plan, prev, moves,
@@ -232,9 +236,9 @@ class HmpccMpc:
     def _rank(self, plan: Plan, prob: Problem, threat, spread, feasible) -> tuple:
         """A plan's key for `escape.best_escape` (`escape.rank`): safety scores, then cost on
         the paper's rows. ``feasible``: the hard rows' check of `_feasible`."""
-        score = safety.intrusion(plan.positions, threat, self._clearance)
-        second = 0.0 if spread is None else safety.intrusion(plan.positions, spread,
-                                                             self._clearance)
+        held = self._held(plan.states, feasible)
+        score = safety.intrusion(held, threat, self._clearance)
+        second = 0.0 if spread is None else safety.intrusion(held, spread, self._clearance)
         carried = 0.0  # a robot that sets its velocity can stop at its plan's end: exact
         if self.model.has_velocity:  # one with momentum cannot: score it carrying on too
             onward = safety.carry_on(plan.states, self.look_ahead, feasible)
@@ -244,6 +248,16 @@ class HmpccMpc:
         cost = escape.plan_cost(replace(plan, slack=self._true_slack(plan, prob)), prob.centroid,
                            scale, self.config.input_weight, self.values.slack_w)
         return escape.rank(score, second, cost, carried=carried)
+
+    def _held(self, states, feasible) -> np.ndarray:
+        """The positions a plan's safety score holds the robot at: its plan, then where it
+        stops ((..., T or T + L, 2) [m] of rollouts (..., T+1, nx)). A robot that sets its
+        velocity stops at its plan's end (the score repeats it); one with momentum brakes from
+        there (`safety.brake_tail`)."""
+        if not self.model.has_velocity:
+            return states[..., 1:, :2]
+        tail = safety.brake_tail(self.model, states, self.look_ahead, feasible)
+        return np.concatenate([states[..., 1:, :2], tail], axis=-2)
 
     def _feasible(self, prob: Problem):
         """Which rollouts (N, T+1, nx) meet the hard constraints (obstacles, boundary, BVC)."""
