@@ -12,10 +12,9 @@ from there stops it: `safety.brake_tail`), then (a double integrator) the lowest
 the robot carrying on past its plan's end, then the lowest score against the walkers turned
 (`safety.fan`, at a risk level below the paper's), then the lowest cost (coverage + input +
 the price of the slack on the paper's own chance rows, all on the nonlinear rollout)
-(`rank`). The best manoeuvre itself competes too:
-when no solve is as safe, the robot flies it (``ok`` False: its inputs come from no QP). Every
-plan chosen here says "escape" in its status (summary.json counts them). Deterministic; extra
-solves happen only in conflicts.
+(`rank`). The best manoeuvre itself competes too: when no solve is as safe, the robot flies
+it (``ok`` False: its inputs come from no QP). Every plan chosen here says "escape" in its
+status (summary.json counts them). Deterministic; extra solves happen only in conflicts.
 
 The constants are read at call time (``--no-escape`` of ``benchmarks/bench_step.py`` and
 ``benchmarks/bench_safety.py`` sets ENABLED to False: the rest timed, or measured, alone).
@@ -116,9 +115,8 @@ def manoeuvres(model, clearance: float, x0, threats, feasible: Callable,
         carried = np.concatenate([carried, np.zeros(len(short), dtype=bool)])
     if not found:
         return []
-    pos = np.stack([s[1:, :2] for _, s in found])
-    if held is not None:
-        pos = held(np.stack([s for _, s in found]))
+    rolls = np.stack([s for _, s in found])
+    pos = rolls[:, 1:, :2] if held is None else held(rolls)
     score = safety.intrusion(pos, threats, clearance)
     second = np.zeros(len(pos)) if turned is None else safety.intrusion(pos, turned, clearance)
     end = pos[:, -1]
@@ -148,8 +146,7 @@ def cut_short(model, x0, moves, feasible: Callable) -> list:
     first = np.where(ok.all(axis=1), t, np.argmin(ok, axis=1))  # inputs kept at most
     rows, cuts = [], []
     for i, f in enumerate(first.tolist()):
-        ks = range(f, 0, -1) if model.has_velocity else range(f, f - 1, -1) if f else ()
-        for k in ks:
+        for k in range(f, 0, -1) if model.has_velocity else [f] if f else []:
             rows.append(i)
             cuts.append(k)
     if not rows:
