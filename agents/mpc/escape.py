@@ -61,10 +61,10 @@ def rank(score: float, turned: float, cost: float, *, carried: float = 0.0) -> t
     paths; then, for a robot with momentum (a double integrator), against the same paths with
     the robot carrying on past the plan's end (``carried``, `safety.carry_on`; 0 for the
     others); then against the walkers' turned paths (`safety.fan`; 0 when there are none); then
-    its cost. The score holds the robot at its plan's end, which a robot that sets its own
-    velocity can do but one with momentum cannot; and held there, every plan along a wall that
-    a walker follows scores alike, so that cost would pick the one that brakes. Carried on, the
-    plan that outruns the walker is clear, and one that runs into a corner is not. The turned
+    its cost. The score holds the robot where it stops (a robot with momentum braking from its
+    plan's end); held there, plans along a wall that a walker follows can score alike, and
+    cost would pick the one that brakes. Carried on, the plan that outruns the walker is
+    clear, and one that runs into a corner is not. The turned
     paths only break ties: they may leave no plan clear (a walker turning into a corner reaches
     all of it), and must not outrank the paths walkers most likely take."""
     return (int(np.floor(score / SCORE_TOL)), int(np.floor(carried / SCORE_TOL)),
@@ -139,14 +139,11 @@ def cut_short(model, x0, moves, feasible: Callable) -> list:
     us = np.stack([u for u, _ in moves])
     xs = np.stack([x for _, x in moves])
     m, t = us.shape[:2]
-    probe = np.zeros((m * t, 2, xs.shape[2]))
-    probe[:, 0] = x0
-    probe[:, 1] = xs[:, 1:].reshape(m * t, -1)
-    ok = feasible(probe).reshape(m, t)
+    ok = safety.points_ok(x0, xs[:, 1:].reshape(m * t, -1), feasible).reshape(m, t)
     first = np.where(ok.all(axis=1), t, np.argmin(ok, axis=1))  # inputs kept at most
     rows, cuts = [], []
     for i, f in enumerate(first.tolist()):
-        for k in range(f, 0, -1) if model.has_velocity else [f] if f else []:
+        for k in range(f, 0, -1):  # latest first (a robot that stops at once needs only f)
             rows.append(i)
             cuts.append(k)
     if not rows:

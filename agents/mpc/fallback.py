@@ -7,6 +7,7 @@ constraints (to FEASIBILITY_TOL), else the stopped input.
 from __future__ import annotations
 
 import logging
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -47,49 +48,82 @@ def hard_constraints_ok(model, cfg, states, pieces, circles, neighbors) -> bool:
     return bool(hard_constraints_ok_batch(model, cfg, states[None], edges, circles, neighbors)[0])
 
 
-def hard_constraints_ok_batch(model, cfg, states, edges, circles, neighbors) -> np.ndarray:
-    """(N,) bool: which of N rollouts (N, T'+1, nx) from the same x^0 meet the hard constraints
-    at steps 1..T' to FEASIBILITY_TOL: boundary, speed, obstacles (``edges``, an `EdgeTable` or
-    None) and circles at D_s, the buffered Voronoi cell of the neighbours.
+@dataclass(frozen=True, slots=True)
+class StopAllowance:
+    """The hard rows as the escapes' and fallbacks' check applies them from one x^0: each row
+    relaxed to what the stopped rollout keeps where stopping itself breaks it (`stop_allowance`).
 
-    A row that stopping itself breaks (the robot already a few millimetres past the shrunk
-    boundary, as the solver's tolerance leaves it, or a double integrator that cannot brake in
-    time) is relaxed to the worst value the stopped rollout takes, as the QP relaxes it
-    (`agents.mpc.relax`): otherwise no manoeuvre at all, stopping included, would pass, and a
-    robot pinned there could not be moved out of a walker's way."""
-    tol = FEASIBILITY_TOL
-    states = np.asarray(states, dtype=float)
-    n, t1 = states.shape[:2]
-    p = states[:, 1:, :2]  # (N, T', 2)
-    ok = np.isfinite(states).all(axis=(1, 2))
-    x0 = states[0, 0]
+    boundary (B,) [m]: the bound on n' p; speed (2,) [m/s] or None; pieces (P,) / circles (C,)
+    [m]: the distance asked of each, at most D_s; cell: (normals (K, 2), bounds (K,) [m]) of the
+    neighbours' buffered cell on (p - p_0), or None.
+    """
+
+    boundary: np.ndarray
+    speed: np.ndarray | None
+    pieces: np.ndarray | None
+    circles: np.ndarray | None
+    cell: tuple[np.ndarray, np.ndarray] | None
+
+
+def _circle_gaps(points: np.ndarray, circles: np.ndarray) -> np.ndarray:
+    """(M, C) [m] distances of points (M, 2) from the circles' rims."""
+    d = np.hypot(points[:, None, 0] - circles[:, 0], points[:, None, 1] - circles[:, 1])
+    return d - circles[:, 2]
+
+
+def stop_allowance(model, cfg, x0, edges, circles, neighbors) -> StopAllowance:
+    """The `StopAllowance` of x^0 (nx,). A row that stopping itself breaks (the robot already a
+    few millimetres past the shrunk boundary, as the solver's tolerance leaves it, or a double
+    integrator that cannot brake in time) is relaxed to the worst value the stopped rollout
+    takes, as the QP relaxes it (`agents.mpc.relax`): otherwise no manoeuvre at all, stopping
+    included, would pass, and a robot pinned there could not be moved out of a walker's way."""
+    x0 = np.asarray(x0, dtype=float)
     stop = model.stopped_rollout(x0)[0] if np.isfinite(x0).all() else x0[None]
     sp = stop[:, :2]  # (T+1, 2) the stopped rollout's positions, x^0 included
     bn, boff = model.boundary_normals, model.boundary_offsets
-    b_allow = np.maximum(np.max(sp @ bn.T - boff, axis=0), 0.0)
-    ok &= ~np.any(p @ bn.T > boff + b_allow + tol, axis=(1, 2))
+    boundary = boff + np.maximum(np.max(sp @ bn.T - boff, axis=0), 0.0)
+    speed = None
     if model.has_velocity:
-        v_allow = np.maximum(np.max(np.abs(stop[:, 2:4]), axis=0), model.v_max)
-        ok &= ~np.any(np.abs(states[:, 1:, 2:4]) > v_allow + tol, axis=(1, 2))
-    flat = p.reshape(-1, 2)
+        speed = np.maximum(np.max(np.abs(stop[:, 2:4]), axis=0), model.v_max)
     d_s = cfg.safety_distance
+    pieces = None
     if edges is not None:
-        dist = support(flat[:, 0], flat[:, 1], edges)[3].reshape(n, t1 - 1, -1)
-        need = np.minimum(d_s, support(sp[:, 0], sp[:, 1], edges)[3].min(axis=0))
-        ok &= ~np.any(dist < need - tol, axis=(1, 2))
-    if len(circles):
-        def gaps(q):
-            d = np.hypot(q[:, None, 0] - circles[:, 0], q[:, None, 1] - circles[:, 1])
-            return d - circles[:, 2]
-        need = np.minimum(d_s, gaps(sp).min(axis=0))
-        ok &= ~np.any(gaps(flat).reshape(n, t1 - 1, -1) < need - tol, axis=(1, 2))
+        pieces = np.minimum(d_s, support(sp[:, 0], sp[:, 1], edges)[3].min(axis=0))
+    circ = np.minimum(d_s, _circle_gaps(sp, circles).min(axis=0)) if len(circles) else None
+    cell = None
     if cfg.robot_avoidance == "bvc" and len(neighbors):
-        p0 = x0[:2]
-        d = neighbors - p0
+        d = neighbors - x0[:2]
         dist = np.hypot(d[:, 0], d[:, 1])
         keep = dist > DIRECTION_EPS
         nn = d[keep] / dist[keep, None]
-        off = 0.5 * dist[keep] - model.radius
-        allow = np.maximum(off, np.max((sp - p0) @ nn.T, axis=0))
-        ok &= ~np.any((p - p0) @ nn.T > allow + tol, axis=(1, 2))
+        cell = nn, np.maximum(0.5 * dist[keep] - model.radius, np.max((sp - x0[:2]) @ nn.T, axis=0))
+    return StopAllowance(boundary, speed, pieces, circ, cell)
+
+
+def hard_constraints_ok_batch(model, cfg, states, edges, circles, neighbors,
+                              allow: StopAllowance | None = None) -> np.ndarray:
+    """(N,) bool: which of N rollouts (N, T'+1, nx) from the same x^0 meet the hard constraints
+    at steps 1..T' to FEASIBILITY_TOL: boundary, speed, obstacles (``edges``, an `EdgeTable` or
+    None) and circles at D_s, the buffered Voronoi cell of the neighbours; each relaxed where
+    stopping breaks it (``allow``: `stop_allowance` of x^0, computed here if None)."""
+    tol = FEASIBILITY_TOL
+    states = np.asarray(states, dtype=float)
+    n, t1 = states.shape[:2]
+    if allow is None:
+        allow = stop_allowance(model, cfg, states[0, 0], edges, circles, neighbors)
+    p = states[:, 1:, :2]  # (N, T', 2)
+    ok = np.isfinite(states).all(axis=(1, 2))
+    ok &= ~np.any(p @ model.boundary_normals.T > allow.boundary + tol, axis=(1, 2))
+    if allow.speed is not None:
+        ok &= ~np.any(np.abs(states[:, 1:, 2:4]) > allow.speed + tol, axis=(1, 2))
+    flat = p.reshape(-1, 2)
+    if allow.pieces is not None:
+        dist = support(flat[:, 0], flat[:, 1], edges)[3].reshape(n, t1 - 1, -1)
+        ok &= ~np.any(dist < allow.pieces - tol, axis=(1, 2))
+    if allow.circles is not None:
+        gap = _circle_gaps(flat, circles).reshape(n, t1 - 1, -1)
+        ok &= ~np.any(gap < allow.circles - tol, axis=(1, 2))
+    if allow.cell is not None:
+        nn, bound = allow.cell
+        ok &= ~np.any((p - states[0, 0, :2]) @ nn.T > bound + tol, axis=(1, 2))
     return ok

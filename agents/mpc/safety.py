@@ -244,6 +244,29 @@ def intrusion(positions: np.ndarray, centres: np.ndarray, clearance: float) -> n
     return float(out[0]) if single else out
 
 
+def points_ok(x0, points: np.ndarray, feasible) -> np.ndarray:
+    """(M,) bool: which points (M, 2) [m] or states (M, nx) meet the hard rows as reached from
+    the state x0 (nx,), one step each (``feasible`` as for `escape.manoeuvres`)."""
+    x0 = np.asarray(x0, dtype=float)
+    probe = np.zeros((len(points), 2, len(x0)))
+    probe[:, 0] = x0
+    probe[:, 1, :points.shape[1]] = points
+    return feasible(probe)
+
+
+def _held_before_rows(x0, ahead: np.ndarray, ends: np.ndarray, feasible) -> np.ndarray:
+    """ahead (N, L, 2) [m] held, in place, at the last point before the first one that breaks
+    a hard row (at ``ends`` (N, 2), the plans' last positions, if that is the first)."""
+    n, steps = ahead.shape[:2]
+    if steps == 0:
+        return ahead
+    ok = points_ok(x0, ahead.reshape(-1, 2), feasible).reshape(n, steps)
+    for i in np.flatnonzero(~ok.all(axis=1)).tolist():
+        first = int(np.argmin(ok[i]))
+        ahead[i, first:] = ahead[i, first - 1] if first else ends[i]
+    return ahead
+
+
 def carry_on(states: np.ndarray, steps: int, feasible) -> np.ndarray:
     """Positions (steps, 2) [m] of a robot carrying on past its plan's end at the plan's last
     step's velocity, held at the last point that meets the hard rows once one does not (a
@@ -254,14 +277,7 @@ def carry_on(states: np.ndarray, steps: int, feasible) -> np.ndarray:
         return np.zeros((0, 2))
     step = states[-1, :2] - states[-2, :2]
     ahead = states[-1, :2] + step * np.arange(1, steps + 1)[:, None]
-    probe = np.zeros((steps, 2, states.shape[1]))
-    probe[:, 0] = states[0]
-    probe[:, 1, :2] = ahead
-    ok = feasible(probe)
-    if not ok.all():
-        first = int(np.argmin(ok))
-        ahead[first:] = ahead[first - 1] if first else states[-1, :2]
-    return ahead
+    return _held_before_rows(states[0], ahead[None], states[None, -1, :2], feasible)[0]
 
 
 def brake_tail(model, states: np.ndarray, steps: int, feasible) -> np.ndarray:
@@ -269,25 +285,19 @@ def brake_tail(model, states: np.ndarray, steps: int, feasible) -> np.ndarray:
     as its bounds allow from its plan's end, held at the last point that meets the hard rows
     once one does not: where such a robot held at its plan's end really is, since it cannot
     stop at once (from 1.5 m/s at 1.5 m/s², 0.75 m further on). states: the plan's rollout
-    (T+1, 4), or N of them (N, T+1, 4) -> (N, steps, 2); ``feasible`` as for `carry_on`."""
+    (T+1, 4), or N of them from the same x^0 (N, T+1, 4) -> (N, steps, 2); ``feasible`` as
+    for `carry_on`."""
     states = np.asarray(states, dtype=float)
     single = states.ndim == 2
     states = states[None] if single else states
-    n, dt = len(states), model.dt
-    ahead = np.empty((n, max(steps, 0), 2))
+    dt = model.dt
+    ahead = np.empty((len(states), max(steps, 0), 2))
     p, v = states[:, -1, :2].copy(), states[:, -1, 2:4].copy()
     for k in range(steps):  # the braking input depends on the velocity reached
         p = p + v * dt
         v = v + np.minimum(np.maximum(-v / dt, model.u_min), model.u_max) * dt
         ahead[:, k] = p
-    if steps > 0:
-        probe = np.zeros((n * steps, 2, states.shape[2]))
-        probe[:, 0] = states[0, 0]  # every plan of one solve starts at the same x^0
-        probe[:, 1, :2] = ahead.reshape(-1, 2)
-        ok = feasible(probe).reshape(n, steps)
-        for i in np.flatnonzero(~ok.all(axis=1)).tolist():
-            first = int(np.argmin(ok[i]))
-            ahead[i, first:] = ahead[i, first - 1] if first else states[i, -1, :2]
+    ahead = _held_before_rows(states[0, 0], ahead, states[:, -1, :2], feasible)
     return ahead[0] if single else ahead
 
 

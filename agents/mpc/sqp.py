@@ -25,7 +25,7 @@ from agents.mpc.acceptance import Iterate, take
 from agents.mpc.assemble import Assembly, assemble
 from agents.mpc.constants import ANCHOR, MIN_QP_ITERATIONS
 from agents.mpc.context import SolveContext, build_context
-from agents.mpc.fallback import fallback, hard_constraints_ok_batch
+from agents.mpc.fallback import fallback, hard_constraints_ok_batch, stop_allowance
 from agents.mpc.humans import slack_used, true_slack
 from agents.mpc.layout import build_layout, p_diagonal, qp_values
 from agents.mpc.obstacles import EdgeCache
@@ -190,8 +190,10 @@ class HmpccMpc:
         if prob.finite:
             threat = self._threats(prob, threats)
             spread = self._threats(prob, turned) if turned is not None else None
-            # a robot with momentum is scored braking from its plan's end: it needs the hard rows
-            feasible = self._feasible(prob) if self.model.has_velocity else None
+            # a robot with momentum is scored braking from its plan's end, which needs the hard
+            # rows; with no walker near, every plan scores 0 anyway
+            near = len(threat) or (spread is not None and len(spread))
+            feasible = self._feasible(prob) if self.model.has_velocity and near else None
             held = self._held(plan.states, feasible)
             score = safety.intrusion(held, threat, self._clearance)
             if spread is not None:
@@ -253,17 +255,21 @@ class HmpccMpc:
         """The positions a plan's safety score holds the robot at: its plan, then where it
         stops ((..., T or T + L, 2) [m] of rollouts (..., T+1, nx)). A robot that sets its
         velocity stops at its plan's end (the score repeats it); one with momentum brakes from
-        there (`safety.brake_tail`)."""
-        if not self.model.has_velocity:
+        there (`safety.brake_tail`), unless ``feasible`` is None (no walker near: nothing to
+        score)."""
+        if not self.model.has_velocity or feasible is None:
             return states[..., 1:, :2]
         tail = safety.brake_tail(self.model, states, self.look_ahead, feasible)
         return np.concatenate([states[..., 1:, :2], tail], axis=-2)
 
     def _feasible(self, prob: Problem):
-        """Which rollouts (N, T+1, nx) meet the hard constraints (obstacles, boundary, BVC)."""
+        """Which rollouts (N, T'+1, nx) from x^0 meet the hard constraints (obstacles,
+        boundary, BVC), each relaxed where stopping breaks it (worked out once per solve)."""
         edges = self._edges(prob.pieces) if prob.pieces else None
+        allow = stop_allowance(self.model, self.config, prob.x0, edges, prob.circles,
+                               prob.neighbors)
         return lambda states: hard_constraints_ok_batch(
-            self.model, self.config, states, edges, prob.circles, prob.neighbors
+            self.model, self.config, states, edges, prob.circles, prob.neighbors, allow
         )
 
     # ------------------------------------------------------------------ one solve
