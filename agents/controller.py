@@ -67,15 +67,17 @@ class HmpccController(_Controller):
         self._walls = None
         self._fan = safety.fan(cfg.alpha)  # [rad] the score's walkers turned both ways
 
-    def _walls_for(self, obstacles) -> safety.Walls | None:
-        """The walls the walkers turn at (boundary and sensed pieces), cached on the pieces."""
+    def _walls_for(self, obstacles, circles) -> safety.Walls | None:
+        """The walls the walkers turn at (boundary, sensed pieces and round obstacles), cached
+        on the obstacles."""
         key = tuple(np.ascontiguousarray(v, dtype=float).tobytes() for v in obstacles)
+        key += (np.ascontiguousarray(circles, dtype=float).tobytes(),)
         if key != self._walls_key:
             self._walls_key = key
-            self._walls = safety.walls_of(self._hull, tuple(obstacles))
+            self._walls = safety.walls_of(self._hull, tuple(obstacles), circles=circles)
         return self._walls
 
-    def _threats(self, ids, obstacles, means, p) -> tuple[np.ndarray, np.ndarray | None]:
+    def _threats(self, ids, view: SensedView, means, p) -> tuple[np.ndarray, np.ndarray | None]:
         """Hypotheses of the walkers' paths for the MPC's safety score (K, T + L, 2) [m], all
         reflected off the walls: per walker the predictor's velocity (a user's predictor: its
         first predicted step), the latest sensed displacement (which sees a turn or a bounce
@@ -105,7 +107,7 @@ class HmpccController(_Controller):
         reach = np.hypot(*(starts - p).T) - np.hypot(*vels.T) * steps * self.spec.dt
         near = reach < self.mpc.threat_range - 1e-6
         paths = safety.walker_paths(starts[near], vels[near], steps, self.spec.dt,
-                                    walls=self._walls_for(obstacles))
+                                    walls=self._walls_for(view.obstacles, view.circles))
         if self._fan == 0.0 or self.cfg.predictor == "static":
             return paths, None
         turned = (np.arange(len(vels)) >= 2 * len(last))[near]
@@ -127,7 +129,7 @@ class HmpccController(_Controller):
             means, covs = _checked_prediction(self.predictor.predict(ids), len(ids), cfg.horizon)
         t2 = time.perf_counter()
         near_n = _nearest_first(view.neighbors, p, cfg.max_neighbors)
-        threats, turned = self._threats(ids, view.obstacles, means, p)
+        threats, turned = self._threats(ids, view, means, p)
         plan = self.mpc.solve(view.state, cell.centroid, cell.mass, view.obstacles, view.circles,
                               view.neighbors[near_n], means, covs, threats=threats, turned=turned)
         t3 = time.perf_counter()

@@ -6,12 +6,15 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import shapely
+import shapely.ops
 
 from agents.mpc import HmpccMpc, escape, safety
 from agents.mpc.fallback import hard_constraints_ok_batch
-from hmpcc.contract.scenario import ControllerConfig
+from hmpcc.contract.scenario import ControllerConfig, resolve, scenario_from_dict
 from hmpcc.model.dynamics import make_dynamics
 from hmpcc.model.geometry import convex_halfplanes
+from world.sim import Simulation
 
 BOX = convex_halfplanes([[-5.0, -5.0], [5.0, -5.0], [5.0, 5.0], [-5.0, 5.0]])
 WALLS = (
@@ -21,45 +24,113 @@ WALLS = (
 )
 
 
-def _reference(starts, velocities, steps, dt, halfplanes, pieces, radius=safety.WALKER_RADIUS):
-    """Every walker stepped and reflected, wall set by wall set, at every step."""
+def _reference(starts, velocities, steps, dt, halfplanes, pieces, circles=(),
+               radius=safety.WALKER_RADIUS):
+    """Every walker stepped and reflected, wall set by wall set, at every step: off the
+    boundary's edges, off the nearest point of a piece within the walker's radius (shapely's
+    distance), then off the round obstacles."""
     p = np.array(starts, dtype=float).reshape(-1, 2)
     v = np.array(velocities, dtype=float).reshape(-1, 2)
-    walls = [] if halfplanes is None else [safety._inward(*halfplanes, radius)]
-    walls += [safety._outward(piece, radius) for piece in pieces]
-    if not walls:  # no wall: the closed form
+    if halfplanes is None and not len(pieces) and not len(circles):  # the closed form
         return p[:, None, :] + v[:, None, :] * dt * np.arange(1, steps + 1)[None, :, None]
+
+    def bounce(i, n, depth):
+        p[i] += 2.0 * depth * n
+        v[i] -= 2.0 * float(n @ v[i]) * n
+
     out = np.empty((len(p), steps, 2))
     for j in range(steps):
         p = p + v * dt
-        for n, off, inside_is_free in walls:
-            s = p[:, 0:1] * n[:, 0] + p[:, 1:2] * n[:, 1] - off
-            hit = (s > 0.0).any(axis=1) if inside_is_free else (s < 0.0).all(axis=1)
-            for i in np.flatnonzero(hit).tolist():
-                e = int(np.argmax(s[i]))
-                depth = s[i, e] if inside_is_free else -s[i, e]
-                sign = -1.0 if inside_is_free else 1.0
-                p[i] += sign * 2.0 * depth * n[e]
-                v[i] -= 2.0 * float(n[e] @ v[i]) * n[e]
+        if halfplanes is not None:
+            n, off, _ = safety._inward(*halfplanes, radius)
+            for i in range(len(p)):
+                s = n @ p[i] - off
+                if s.max() > 0.0:
+                    e = int(np.argmax(s))
+                    bounce(i, -n[e], s[e])
+        for piece in pieces:
+            poly = shapely.Polygon(piece)
+            n, off, _ = safety._outward(piece, radius)
+            for i in range(len(p)):
+                point = shapely.Point(p[i])
+                d = poly.distance(point)
+                if d >= radius:
+                    continue
+                if d > 0.0:  # off the nearest point of the piece: an edge or a round corner
+                    q = shapely.get_coordinates(shapely.ops.nearest_points(poly, point)[0])[0]
+                    bounce(i, (p[i] - q) / d, radius - d)
+                else:  # deep inside: off the shallowest edge
+                    s = n @ p[i] - off
+                    e = int(np.argmax(s))
+                    bounce(i, n[e], -s[e])
+        for cx, cy, r in circles:
+            for i in range(len(p)):
+                d = float(np.hypot(p[i, 0] - cx, p[i, 1] - cy))
+                if d < r + radius:
+                    bounce(i, (p[i] - [cx, cy]) / d, r + radius - d)
         out[:, j] = p
     return out
 
 
+PILLARS = np.array([[-3.0, 3.0, 0.4], [3.5, -3.0, 0.6]])
+
+
 @pytest.mark.parametrize("walkers", [1, 2, 3, 12, 40])
 @pytest.mark.parametrize("pieces", [(), WALLS[:1], WALLS])
-def test_walker_paths_are_the_step_by_step_billiard_bit_for_bit(walkers, pieces):
-    rng = np.random.default_rng(walkers + 7 * len(pieces))
+@pytest.mark.parametrize("circles", [(), PILLARS])
+def test_walker_paths_are_the_step_by_step_billiard(walkers, pieces, circles):
+    """Within 1e-7 m of the reference (which finds the nearest points with shapely, to about
+    1e-10 m: a fast walker bouncing often adds that up)."""
+    rng = np.random.default_rng(walkers + 7 * len(pieces) + 3 * len(circles))
     for trial in range(30):
         starts = rng.uniform(-4.7, 4.7, size=(walkers, 2))
         speed = rng.uniform(0.0, 2.5 if trial % 3 else 8.0)  # fast ones hit several walls
         heading = rng.uniform(-np.pi, np.pi, size=walkers)
         vel = speed * np.column_stack([np.cos(heading), np.sin(heading)])
         for halfplanes in (BOX, None):
-            want = _reference(starts, vel, 25, 0.1, halfplanes, pieces)
-            got = safety.walker_paths(starts, vel, 25, 0.1, halfplanes, pieces)
-            assert np.array_equal(got, want)
-            walls = safety.walls_of(halfplanes, pieces)
-            assert np.array_equal(safety.walker_paths(starts, vel, 25, 0.1, walls=walls), want)
+            want = _reference(starts, vel, 25, 0.1, halfplanes, pieces, circles)
+            walls = safety.walls_of(halfplanes, pieces, circles=circles if len(circles) else None)
+            got = safety.walker_paths(starts, vel, 25, 0.1, walls=walls)
+            assert np.allclose(got, want, rtol=0.0, atol=1e-7)
+            if not len(circles):
+                assert np.array_equal(safety.walker_paths(starts, vel, 25, 0.1, halfplanes,
+                                                          pieces), got)
+
+
+def test_a_walker_into_a_pieces_corner_or_onto_a_pillar_comes_back_as_in_the_world():
+    """The world's walkers bounce off obstacles grown round by their radius: one walking
+    straight at a box's corner, or at a pillar's centre, turns back (a sharp-cornered model
+    sent the first along a face of the box); the score's paths follow the world's crowd."""
+    box = np.array([[4.0, 4.0], [7.0, 4.0], [7.0, 7.0], [4.0, 7.0]])
+    pillar = np.array([[2.0, 8.0, 0.5]])
+    scenario = scenario_from_dict({
+        "name": "bounce", "seed": 0, "dt": 0.1, "duration": 3.0,
+        "environment": {"boundary": [[0.0, 0.0], [10.0, 0.0], [10.0, 10.0], [0.0, 10.0]],
+                        "obstacles": [box.tolist()],
+                        "circles": [{"center": [2.0, 8.0], "radius": 0.5}]},
+        "density": {"components": [{"weight": 1.0, "mean": [1.0, 1.0],
+                                    "cov": [[1.0, 0.0], [0.0, 1.0]]}]},
+        "robots": {"count": 1, "dynamics": "single_integrator", "initial": [[9.0, 1.0, 0.0]]},
+        "humans": {"count": 2, "radius": safety.WALKER_RADIUS, "speed": 1.0,
+                   "turn_sigma": 0.0, "initial": [[2.0, 2.0, np.pi / 4], [2.0, 5.5, np.pi / 2]]},
+    }, "bounce")
+    sim = Simulation(resolve(scenario))
+    start, world = sim.crowd.xy.copy(), []
+    vel = np.column_stack([np.cos(sim.crowd.heading), np.sin(sim.crowd.heading)])
+    for _ in range(30):
+        sim.crowd.step(0.1)
+        world.append(sim.crowd.xy.copy())
+    world = np.stack(world, axis=1)
+    walls = safety.walls_of(convex_halfplanes(scenario.environment.boundary), (box,),
+                            circles=pillar)
+    path = safety.walker_paths(start, vel, 30, 0.1, walls=walls)
+    corner, top = path[0], path[1]
+    # back down the diagonal (not along a face of the box), and back down from the pillar
+    assert np.allclose(corner[-1] - corner[-2], -0.1 * vel[0], atol=1e-9)
+    assert np.allclose(top[-1] - top[-2], -0.1 * vel[1], atol=1e-9)
+    # the world turns the step that would enter a wall into one from the walker's last
+    # position (the billiard mirrors it): within that step's length of the world's walkers
+    assert np.abs(path - world).max() < 0.15
 
 
 def test_a_walkers_path_does_not_depend_on_who_else_is_traced():

@@ -89,9 +89,14 @@ class Walls:
     """The walls walkers turn at, grown by their radius, as one edge table.
 
     normals (E, 2) unit, offsets (E,) [m]: s = n' p - off > 0 beyond a boundary edge, < 0 on
-    every edge of a piece inside it; sets: (first edge, end, inside_is_free) per wall set (the
-    boundary's B edges first, then each piece); boundary: B; piece_starts (P,): where each
-    piece's edges start, counted from B. Build it with `walls_of` once per set of obstacles.
+    every edge of a piece inside its outline grown by the radius; sets: (first edge, end,
+    inside_is_free) per wall set (the boundary's B edges first, then each piece); boundary: B;
+    piece_starts (P,): where each piece's edges start, counted from B; starts, ends (E - B, 2)
+    [m]: each piece edge's own end points (the piece not grown); edge_piece (E - B,): its
+    piece; radius [m]; circles (C, 3) [m]: [cx, cy, radius + the walker's] of the round
+    obstacles. A piece grown by the radius is round at its corners (every point within the
+    radius of it), as the world's walls are. Build it with `walls_of` once per set of
+    obstacles.
     """
 
     normals: np.ndarray
@@ -99,25 +104,43 @@ class Walls:
     sets: tuple[tuple[int, int, bool], ...]
     boundary: int
     piece_starts: np.ndarray
+    starts: np.ndarray
+    ends: np.ndarray
+    edge_piece: np.ndarray
+    radius: float
+    circles: np.ndarray
 
 
-def walls_of(halfplanes=None, pieces=(), radius: float = WALKER_RADIUS) -> Walls | None:
-    """The `Walls` of the boundary ``halfplanes`` (A, b) and convex ``pieces`` (or None)."""
+def walls_of(halfplanes=None, pieces=(), radius: float = WALKER_RADIUS,
+             circles=None) -> Walls | None:
+    """The `Walls` of the boundary ``halfplanes`` (A, b), convex ``pieces`` and round
+    obstacles ``circles`` ((C, 3) [cx, cy, r], or None), or None when there is none."""
+    circles = np.zeros((0, 3)) if circles is None else np.array(circles, dtype=float)
+    circles = circles.reshape(-1, 3)
     sets = [] if halfplanes is None else [_inward(*halfplanes, radius)]
     sets += [_outward(piece, radius) for piece in pieces]
-    if not sets:
+    if not sets and not len(circles):
         return None
     sizes = [len(off) for _, off, _ in sets]
     ends = np.cumsum(sizes).tolist()
     bounds = tuple((end - k, end, free) for end, k, (_, _, free) in zip(ends, sizes, sets,
                                                                         strict=True))
     boundary = 0 if halfplanes is None else sizes[0]
+    corners = [np.asarray(piece, dtype=float).reshape(-1, 2) for piece in pieces]
+    grown = circles.copy()
+    grown[:, 2] += radius
     return Walls(
-        normals=np.concatenate([n for n, _, _ in sets]),
-        offsets=np.concatenate([off for _, off, _ in sets]),
+        normals=np.concatenate([n for n, _, _ in sets]) if sets else np.zeros((0, 2)),
+        offsets=np.concatenate([off for _, off, _ in sets]) if sets else np.zeros(0),
         sets=bounds,
         boundary=boundary,
         piece_starts=np.array([a - boundary for a, _, free in bounds if not free], dtype=int),
+        starts=np.concatenate(corners) if corners else np.zeros((0, 2)),
+        ends=np.concatenate([np.roll(c, -1, axis=0) for c in corners]) if corners
+        else np.zeros((0, 2)),
+        edge_piece=np.repeat(np.arange(len(corners)), [len(c) for c in corners]).astype(int),
+        radius=float(radius),
+        circles=grown,
     )
 
 
@@ -168,42 +191,98 @@ def _depths(points: np.ndarray, walls: Walls) -> np.ndarray:
     return points[..., 0:1] * n[:, 0] + points[..., 1:2] * n[:, 1] - walls.offsets
 
 
-def _beyond(s: np.ndarray, walls: Walls) -> np.ndarray:
-    """(...) whether each point is beyond some wall, given s (..., E) = n' p - off: past a
-    boundary edge, or inside a piece (behind all of its edges)."""
+def _gap(points: np.ndarray, piece: np.ndarray, walls: Walls):
+    """Distance d (M,) [m] from points (M, 2) outside their pieces (M,) to the nearest point of
+    the piece (not grown), and the vector (dx, dy) (M,) from that point to them (elementwise)."""
+    a, b = walls.starts, walls.ends
+    ex, ey = b[:, 0] - a[:, 0], b[:, 1] - a[:, 1]
+    px, py = points[:, 0:1] - a[:, 0], points[:, 1:2] - a[:, 1]  # (M, edges)
+    t = np.clip((px * ex + py * ey) / np.maximum(ex * ex + ey * ey, DIRECTION_EPS**2), 0.0, 1.0)
+    dx, dy = px - t * ex, py - t * ey
+    d = np.where(walls.edge_piece == piece[:, None], np.hypot(dx, dy), np.inf)
+    rows, k = np.arange(len(points)), np.argmin(d, axis=1)
+    return d[rows, k], dx[rows, k], dy[rows, k]
+
+
+def _in_piece(points: np.ndarray, deepest: np.ndarray, piece: np.ndarray, walls: Walls):
+    """(M,) whether points (M, 2) are within the walker's radius of their pieces (M,), given
+    ``deepest`` (M,), the largest s of each point over its piece's edges."""
+    inside = deepest < 0.0  # inside the grown outline; only past the piece itself
+    corner = np.flatnonzero(inside & (deepest > -walls.radius))  # can its corners be round
+    if len(corner):
+        inside[corner] = _gap(points[corner], piece[corner], walls)[0] < walls.radius
+    return inside
+
+
+def _beyond(points: np.ndarray, s: np.ndarray, walls: Walls) -> np.ndarray:
+    """(...) whether each point (..., 2) is beyond some wall, given s (..., E) = n' p - off:
+    past a boundary edge, within the walker's radius of a piece or of a round obstacle."""
     b = walls.boundary
-    hit = s[..., :b].max(axis=-1) > 0.0 if b else np.zeros(s.shape[:-1], dtype=bool)
+    hit = s[..., :b].max(axis=-1) > 0.0 if b else np.zeros(points.shape[:-1], dtype=bool)
     if len(walls.piece_starts):
-        inside = np.maximum.reduceat(s[..., b:], walls.piece_starts, axis=-1) < 0.0
+        deepest = np.maximum.reduceat(s[..., b:], walls.piece_starts, axis=-1)  # (..., P)
+        flat = deepest.reshape(-1, deepest.shape[-1])
+        pts = np.broadcast_to(points[..., None, :], (*deepest.shape, 2)).reshape(-1, 2)
+        piece = np.broadcast_to(np.arange(flat.shape[1]), flat.shape).reshape(-1)
+        inside = _in_piece(pts, flat.reshape(-1), piece, walls).reshape(deepest.shape)
         hit |= inside.any(axis=-1)
+    if len(walls.circles):
+        c = walls.circles
+        dx, dy = points[..., 0:1] - c[:, 0], points[..., 1:2] - c[:, 1]
+        hit |= (dx * dx + dy * dy < c[:, 2] * c[:, 2]).any(axis=-1)
     return hit
 
 
 def _first_beyond(paths: np.ndarray, walls: Walls, where: np.ndarray | None) -> np.ndarray:
     """(K,) the first step of each path (K, S, 2) beyond a wall among the steps ``where``
     (K, S) looks at (None: all), S if none."""
-    hit = _beyond(_depths(paths, walls), walls)
+    hit = _beyond(paths, _depths(paths, walls), walls)
     if where is not None:
         hit &= where
     return np.where(hit.any(axis=1), np.argmax(hit, axis=1), hit.shape[1])
 
 
+def _bounce(p: np.ndarray, v: np.ndarray, n: np.ndarray, depth: float) -> None:
+    """Mirror a walker (2,) ``depth`` [m] past a wall with unit normal n (into the free side)
+    back out of it, and its velocity (2,), in place."""
+    p += 2.0 * depth * n
+    v -= 2.0 * float(n @ v) * n
+
+
 def _reflect(p: np.ndarray, v: np.ndarray, walls: Walls) -> None:
-    """Reflect, in place, the walkers (K, 2) that are beyond a wall, wall set by wall set."""
+    """Reflect, in place, the walkers (K, 2) that are beyond a wall, wall set by wall set (the
+    round obstacles last): off the edge crossed, or off the nearest point of a piece (a round
+    corner), or radially off a round obstacle."""
     s = _depths(p, walls)  # (K, E)
-    for a, b, inside_is_free in walls.sets:
-        sk = s[:, a:b]
-        hit = sk.max(axis=1) > 0.0 if inside_is_free else sk.max(axis=1) < 0.0
+    b = walls.boundary
+    for piece, (lo, hi, inside_is_free) in enumerate(walls.sets, start=-1 if b else 0):
+        sk = s[:, lo:hi]
+        deepest = sk.max(axis=1)
+        if inside_is_free:
+            hit = deepest > 0.0
+        else:
+            hit = _in_piece(p, deepest, np.full(len(p), piece), walls)
         if not hit.any():
             continue
-        n = walls.normals[a:b]
+        n = walls.normals[lo:hi]
         for i in np.flatnonzero(hit).tolist():
+            if not inside_is_free and deepest[i] > -walls.radius:  # outside the piece itself
+                d, dx, dy = _gap(p[i:i + 1], np.array([piece]), walls)
+                if d[0] > DIRECTION_EPS:
+                    _bounce(p[i], v[i], np.array([dx[0], dy[0]]) / d[0], walls.radius - d[0])
+                    continue
             e = int(np.argmax(sk[i]))  # the edge crossed (the shallowest, for a piece)
-            depth = sk[i, e] if inside_is_free else -sk[i, e]
-            sign = -1.0 if inside_is_free else 1.0
-            p[i] += sign * 2.0 * depth * n[e]
-            v[i] -= 2.0 * float(n[e] @ v[i]) * n[e]
+            _bounce(p[i], v[i], -n[e] if inside_is_free else n[e],
+                    sk[i, e] if inside_is_free else -sk[i, e])
         s = _depths(p, walls)  # the walkers moved: the next sets see them
+    for cx, cy, r in walls.circles.tolist():
+        dx, dy = p[:, 0] - cx, p[:, 1] - cy
+        for i in np.flatnonzero(dx * dx + dy * dy < r * r).tolist():
+            d = float(np.hypot(dx[i], dy[i]))
+            if d > DIRECTION_EPS:
+                _bounce(p[i], v[i], np.array([dx[i], dy[i]]) / d, r - d)
+            else:
+                v[i] = -v[i]
 
 
 def _inward(a, b, radius):
