@@ -1,6 +1,6 @@
 """Safety on perturbed conflicts: the test battery's situations, each shaken N times.
 
-The conflict battery (`tests/conflict_cases.py`) asserts twelve hand-built situations exactly
+The conflict battery (`tests/conflict_cases.py`) asserts thirteen hand-built situations exactly
 as written. A controller can pass those and still fail next to them, so this benchmark draws N
 variants of every case from a seed (`conflict_cases.variant`): every robot at a random heading
 and moved up to 0.15 m (kept inside the square and D_s off the obstacles), every walker moved

@@ -70,6 +70,9 @@ CASES = (
     Case("wall_crossing", ((5.0, 0.4, PI / 2),), ((2.0, 3.4, -PI / 4),), (5.0, 0.4),
          why="at a wall, facing away from it; a walker crosses at 45 degrees to the robot's "
              "spot on the wall"),
+    Case("box_corner", ((3.6, 3.6, PI / 4),), ((0.8, 0.8, PI / 4),), (3.6, 3.6),
+         obstacles=([[4.0, 4.0], [7.0, 4.0], [7.0, 7.0], [4.0, 7.0]],),
+         why="by a box's corner; a walker walks straight at the corner and comes back from it"),
 )
 
 
