@@ -63,7 +63,7 @@ class HmpccController(_Controller):
         # also predicts, unless the scenario names a predictor of the user's
         self.tracker = HumanPredictor.from_config(cfg, spec.dt)
         self.predictor = make_predictor(cfg, spec.dt) or self.tracker
-        self._walls_key: tuple | None = None  # the sensed pieces of the cached walls
+        self._walls_key: tuple | None = None  # the sensed obstacles of the cached walls
         self._walls = None
         self._fan = safety.fan(cfg.alpha)  # [rad] the score's walkers turned both ways
 

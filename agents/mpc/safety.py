@@ -149,9 +149,9 @@ def walker_paths(starts, velocities, steps: int, dt: float, halfplanes=None, pie
     """Centres (K, steps, 2) [m] at j = 1..steps of walkers going straight from starts (K, 2)
     [m] at velocities (K, 2) [m/s], reflected as billiard balls, ``radius`` off the walls: the
     boundary ``halfplanes`` = (A (W, 2), b (W,)), A p <= b inside, and the convex obstacle
-    ``pieces`` (CCW (V, 2) each), or ``walls`` (`walls_of` them, cached by the caller). A
-    walker who walks into a corner or onto a wall's end comes back out of it, and a robot
-    that waits there for the walker to pass is run over.
+    ``pieces`` (CCW (V, 2) each), or ``walls`` (`walls_of` them and the round obstacles,
+    cached by the caller). A walker who walks into a corner or onto a wall's end comes back
+    out of it, and a robot that waits there for the walker to pass is run over.
     """
     p = np.array(starts, dtype=float).reshape(-1, 2)
     v = np.array(velocities, dtype=float).reshape(-1, 2)
@@ -254,8 +254,9 @@ def _reflect(p: np.ndarray, v: np.ndarray, walls: Walls) -> None:
     round obstacles last): off the edge crossed, or off the nearest point of a piece (a round
     corner), or radially off a round obstacle."""
     s = _depths(p, walls)  # (K, E)
-    b = walls.boundary
-    for piece, (lo, hi, inside_is_free) in enumerate(walls.sets, start=-1 if b else 0):
+    # the boundary's set (if any) comes first: the pieces are numbered from the set after it
+    for piece, (lo, hi, inside_is_free) in enumerate(walls.sets,
+                                                     start=-1 if walls.boundary else 0):
         sk = s[:, lo:hi]
         deepest = sk.max(axis=1)
         if inside_is_free:
