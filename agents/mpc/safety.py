@@ -91,12 +91,12 @@ class Walls:
     normals (E, 2) unit, offsets (E,) [m]: s = n' p - off > 0 beyond a boundary edge, < 0 on
     every edge of a piece inside its outline grown by the radius; sets: (first edge, end,
     inside_is_free) per wall set (the boundary's B edges first, then each piece); boundary: B;
-    piece_starts (P,): where each piece's edges start, counted from B; starts, ends (E - B, 2)
-    [m]: each piece edge's own end points (the piece not grown); edge_piece (E - B,): its
-    piece; radius [m]; circles (C, 3) [m]: [cx, cy, radius + the walker's] of the round
-    obstacles. A piece grown by the radius is round at its corners (every point within the
-    radius of it), as the world's walls are. Build it with `walls_of` once per set of
-    obstacles.
+    piece_starts (P,): where each piece's edges start, counted from B; starts, edges (E - B, 2)
+    [m]: each piece edge's own start and vector (the piece not grown), length2 (E - B,)
+    [m^2] its squared length; edge_piece (E - B,): its piece; radius [m]; circles
+    (C, 3) [m]: [cx, cy, radius + the walker's] of the round obstacles. A piece grown by the
+    radius is round at its corners (every point within the radius of it), as the world's walls
+    are. Build it with `walls_of` once per set of obstacles.
     """
 
     normals: np.ndarray
@@ -105,7 +105,8 @@ class Walls:
     boundary: int
     piece_starts: np.ndarray
     starts: np.ndarray
-    ends: np.ndarray
+    edges: np.ndarray
+    length2: np.ndarray
     edge_piece: np.ndarray
     radius: float
     circles: np.ndarray
@@ -127,6 +128,9 @@ def walls_of(halfplanes=None, pieces=(), radius: float = WALKER_RADIUS,
                                                                         strict=True))
     boundary = 0 if halfplanes is None else sizes[0]
     corners = [np.asarray(piece, dtype=float).reshape(-1, 2) for piece in pieces]
+    starts = np.concatenate(corners) if corners else np.zeros((0, 2))
+    edges = (np.concatenate([np.roll(c, -1, axis=0) for c in corners]) if corners
+             else np.zeros((0, 2))) - starts
     grown = circles.copy()
     grown[:, 2] += radius
     return Walls(
@@ -135,9 +139,10 @@ def walls_of(halfplanes=None, pieces=(), radius: float = WALKER_RADIUS,
         sets=bounds,
         boundary=boundary,
         piece_starts=np.array([a - boundary for a, _, free in bounds if not free], dtype=int),
-        starts=np.concatenate(corners) if corners else np.zeros((0, 2)),
-        ends=np.concatenate([np.roll(c, -1, axis=0) for c in corners]) if corners
-        else np.zeros((0, 2)),
+        starts=starts,
+        edges=edges,
+        length2=np.maximum(edges[:, 0] * edges[:, 0] + edges[:, 1] * edges[:, 1],
+                           DIRECTION_EPS**2),
         edge_piece=np.repeat(np.arange(len(corners)), [len(c) for c in corners]).astype(int),
         radius=float(radius),
         circles=grown,
@@ -194,23 +199,25 @@ def _depths(points: np.ndarray, walls: Walls) -> np.ndarray:
 def _gap(points: np.ndarray, piece: np.ndarray, walls: Walls):
     """Distance d (M,) [m] from points (M, 2) outside their pieces (M,) to the nearest point of
     the piece (not grown), and the vector (dx, dy) (M,) from that point to them (elementwise)."""
-    a, b = walls.starts, walls.ends
-    ex, ey = b[:, 0] - a[:, 0], b[:, 1] - a[:, 1]
+    a, e = walls.starts, walls.edges
     px, py = points[:, 0:1] - a[:, 0], points[:, 1:2] - a[:, 1]  # (M, edges)
-    t = np.clip((px * ex + py * ey) / np.maximum(ex * ex + ey * ey, DIRECTION_EPS**2), 0.0, 1.0)
-    dx, dy = px - t * ex, py - t * ey
-    d = np.where(walls.edge_piece == piece[:, None], np.hypot(dx, dy), np.inf)
-    rows, k = np.arange(len(points)), np.argmin(d, axis=1)
-    return d[rows, k], dx[rows, k], dy[rows, k]
+    t = np.clip((px * e[:, 0] + py * e[:, 1]) / walls.length2, 0.0, 1.0)
+    dx, dy = px - t * e[:, 0], py - t * e[:, 1]
+    d2 = np.where(walls.edge_piece == piece[:, None], dx * dx + dy * dy, np.inf)
+    rows, k = np.arange(len(points)), np.argmin(d2, axis=1)
+    dx, dy = dx[rows, k], dy[rows, k]
+    return np.hypot(dx, dy), dx, dy
 
 
-def _in_piece(points: np.ndarray, deepest: np.ndarray, piece: np.ndarray, walls: Walls):
-    """(M,) whether points (M, 2) are within the walker's radius of their pieces (M,), given
-    ``deepest`` (M,), the largest s of each point over its piece's edges."""
+def _in_pieces(points: np.ndarray, deepest: np.ndarray, walls: Walls,
+               first: int = 0) -> np.ndarray:
+    """(..., P) whether points (..., 2) are within the walker's radius of the pieces first ..
+    first + P - 1, given ``deepest`` (..., P): the largest s of each point over each piece's
+    edges (elementwise)."""
     inside = deepest < 0.0  # inside the grown outline; only past the piece itself
-    corner = np.flatnonzero(inside & (deepest > -walls.radius))  # can its corners be round
-    if len(corner):
-        inside[corner] = _gap(points[corner], piece[corner], walls)[0] < walls.radius
+    corner = np.nonzero(inside & (deepest > -walls.radius))  # can its corners be round there
+    if len(corner[0]):
+        inside[corner] = _gap(points[corner[:-1]], corner[-1] + first, walls)[0] < walls.radius
     return inside
 
 
@@ -221,11 +228,7 @@ def _beyond(points: np.ndarray, s: np.ndarray, walls: Walls) -> np.ndarray:
     hit = s[..., :b].max(axis=-1) > 0.0 if b else np.zeros(points.shape[:-1], dtype=bool)
     if len(walls.piece_starts):
         deepest = np.maximum.reduceat(s[..., b:], walls.piece_starts, axis=-1)  # (..., P)
-        flat = deepest.reshape(-1, deepest.shape[-1])
-        pts = np.broadcast_to(points[..., None, :], (*deepest.shape, 2)).reshape(-1, 2)
-        piece = np.broadcast_to(np.arange(flat.shape[1]), flat.shape).reshape(-1)
-        inside = _in_piece(pts, flat.reshape(-1), piece, walls).reshape(deepest.shape)
-        hit |= inside.any(axis=-1)
+        hit |= _in_pieces(points, deepest, walls).any(axis=-1)
     if len(walls.circles):
         c = walls.circles
         dx, dy = points[..., 0:1] - c[:, 0], points[..., 1:2] - c[:, 1]
@@ -259,12 +262,11 @@ def _reflect(p: np.ndarray, v: np.ndarray, walls: Walls) -> None:
                                                      start=-1 if walls.boundary else 0):
         sk = s[:, lo:hi]
         deepest = sk.max(axis=1)
-        if inside_is_free:
-            hit = deepest > 0.0
-        else:
-            hit = _in_piece(p, deepest, np.full(len(p), piece), walls)
+        hit = deepest > 0.0 if inside_is_free else deepest < 0.0
         if not hit.any():
             continue
+        if not inside_is_free:  # inside the grown outline: off its round corners?
+            hit = _in_pieces(p, deepest[:, None], walls, piece)[:, 0]
         n = walls.normals[lo:hi]
         for i in np.flatnonzero(hit).tolist():
             if not inside_is_free and deepest[i] > -walls.radius:  # outside the piece itself
