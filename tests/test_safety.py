@@ -1,6 +1,7 @@
-"""The walkers' paths of the safety score: exactly the step-by-step billiard of the first
-implementation (kept here as the reference), whatever the shortcuts of `safety.walker_paths`;
-and the escape manoeuvres a robot pinned at a wall still has."""
+"""The walkers' paths of the safety score: the step-by-step billiard off the world's walls
+(the reference here, with shapely's nearest points), whatever the shortcuts of
+`safety.walker_paths`, and the world's own walkers; and the escape manoeuvres a robot pinned
+at a wall still has."""
 
 from __future__ import annotations
 
