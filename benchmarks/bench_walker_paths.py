@@ -29,7 +29,7 @@ from hmpcc.contract.scenario import load_scenario, resolve, with_overrides  # no
 from hmpcc.model.geometry import convex_halfplanes  # noqa: E402
 from world.sim import Simulation  # noqa: E402
 
-STEPS = 30  # traced steps (3 s at dt 0.1)
+STEPS = 30  # traced steps (3 s at the built-in scenarios' dt of 0.1 s)
 EVERY = 5  # a trace from every EVERY-th step
 
 
@@ -68,7 +68,7 @@ def main() -> None:
     if not len(e):
         print("no walker paths (no humans, or the run is shorter than 3 s)")
         return
-    print(f"{args.scenario}: {len(e)} walker paths of {STEPS * 0.1:g} s, seeds 0-{args.seeds - 1}")
+    print(f"{args.scenario}: {len(e)} walker paths of {STEPS} steps, seeds 0-{args.seeds - 1}")
     print(f"largest error per path [m]: p50 {np.median(e):.3f}  p90 {np.percentile(e, 90):.3f}"
           f"  p99 {np.percentile(e, 99):.3f}  max {e.max():.3f};"
           f"  more than 0.3 m off: {np.mean(e > 0.3):.1%}")

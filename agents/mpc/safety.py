@@ -209,16 +209,19 @@ def _gap(points: np.ndarray, piece: np.ndarray, walls: Walls):
     return np.hypot(dx, dy), dx, dy
 
 
-def _in_pieces(points: np.ndarray, deepest: np.ndarray, walls: Walls,
-               first: int = 0) -> np.ndarray:
+def _in_pieces(points: np.ndarray, deepest: np.ndarray, walls: Walls, first: int = 0):
     """(..., P) whether points (..., 2) are within the walker's radius of the pieces first ..
     first + P - 1, given ``deepest`` (..., P): the largest s of each point over each piece's
-    edges (elementwise)."""
+    edges (elementwise); and where a piece's round corners were looked at (the index arrays
+    of ``np.nonzero``: points past the piece itself, inside its grown outline) with the
+    `_gap` of each of those points from its piece."""
     inside = deepest < 0.0  # inside the grown outline; only past the piece itself
     corner = np.nonzero(inside & (deepest > -walls.radius))  # can its corners be round there
-    if len(corner[0]):
-        inside[corner] = _gap(points[corner[:-1]], corner[-1] + first, walls)[0] < walls.radius
-    return inside
+    if not len(corner[0]):
+        return inside, corner, (np.zeros(0),) * 3
+    gap = _gap(points[corner[:-1]], corner[-1] + first, walls)
+    inside[corner] = gap[0] < walls.radius
+    return inside, corner, gap
 
 
 def _beyond(points: np.ndarray, s: np.ndarray, walls: Walls) -> np.ndarray:
@@ -228,7 +231,7 @@ def _beyond(points: np.ndarray, s: np.ndarray, walls: Walls) -> np.ndarray:
     hit = s[..., :b].max(axis=-1) > 0.0 if b else np.zeros(points.shape[:-1], dtype=bool)
     if len(walls.piece_starts):
         deepest = np.maximum.reduceat(s[..., b:], walls.piece_starts, axis=-1)  # (..., P)
-        hit |= _in_pieces(points, deepest, walls).any(axis=-1)
+        hit |= _in_pieces(points, deepest, walls)[0].any(axis=-1)
     if len(walls.circles):
         c = walls.circles
         dx, dy = points[..., 0:1] - c[:, 0], points[..., 1:2] - c[:, 1]
@@ -265,15 +268,17 @@ def _reflect(p: np.ndarray, v: np.ndarray, walls: Walls) -> None:
         hit = deepest > 0.0 if inside_is_free else deepest < 0.0
         if not hit.any():
             continue
+        past = {}  # walker -> its gap from the piece, when past the piece itself
         if not inside_is_free:  # inside the grown outline: off its round corners?
-            hit = _in_pieces(p, deepest[:, None], walls, piece)[:, 0]
+            inside, corner, (d, dx, dy) = _in_pieces(p, deepest[:, None], walls, piece)
+            hit = inside[:, 0]
+            past = {i: j for j, i in enumerate(corner[0].tolist())}
         n = walls.normals[lo:hi]
         for i in np.flatnonzero(hit).tolist():
-            if not inside_is_free and deepest[i] > -walls.radius:  # outside the piece itself
-                d, dx, dy = _gap(p[i:i + 1], np.array([piece]), walls)
-                if d[0] > DIRECTION_EPS:
-                    _bounce(p[i], v[i], np.array([dx[0], dy[0]]) / d[0], walls.radius - d[0])
-                    continue
+            j = past.get(i)
+            if j is not None and d[j] > DIRECTION_EPS:  # off the nearest point of the piece
+                _bounce(p[i], v[i], np.array([dx[j], dy[j]]) / d[j], walls.radius - d[j])
+                continue
             e = int(np.argmax(sk[i]))  # the edge crossed (the shallowest, for a piece)
             _bounce(p[i], v[i], -n[e] if inside_is_free else n[e],
                     sk[i, e] if inside_is_free else -sk[i, e])
