@@ -1,5 +1,5 @@
 """`python launch.py …` (or `hmpcc …`): run, add, kill, stop, list, echo, hz, router,
-experiment, plot, certs, view, record.
+experiment, sweep, plot, certs, view, record.
 
 argparse lives here and only here: each subcommand's adapter turns the parsed flags into typed
 values and calls a function that takes them (as zenoh-python's examples do).
@@ -28,6 +28,8 @@ from hmpcc.contract.scenario import (
 from hmpcc.contract.scenario.plugins import short_name
 from hmpcc.transport.zenoh_io import add_zenoh_args
 from hmpcc_launch import tools
+from hmpcc_launch.batch.command import add_sweep_parser
+from hmpcc_launch.batch.engine import ClusterError
 from hmpcc_launch.certs import add_certs_parser
 from hmpcc_launch.children import experiment_argv
 from hmpcc_launch.distributed import DistributedOptions, run_distributed
@@ -245,8 +247,9 @@ def cmd_experiment(args) -> int:
             figures=not args.no_figures,
             progress=not args.quiet,
             command=command,
+            cluster=args.cluster,
         )
-    except ValueError as e:
+    except (ValueError, ClusterError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     for t in result.timings:
@@ -307,6 +310,8 @@ def add_experiment_parsers(sub) -> None:
                    help="set a scenario field in every run, e.g. controller.horizon=8 "
                         "(repeatable, as for run)")
     p.add_argument("--jobs", type=int, default=2, help="concurrent runs (default 2)")
+    p.add_argument("--cluster", metavar="ADDRESS",
+                   help="tcp://HOST:PORT of a Dask scheduler that runs the runs (docs/sweeps.md)")
     p.add_argument(
         "--inprocess",
         action="store_true",
@@ -344,6 +349,7 @@ def make_parser(prog: str = "launch.py") -> argparse.ArgumentParser:
     add_run_parser(sub)
     add_tool_parsers(sub)
     add_experiment_parsers(sub)
+    add_sweep_parser(sub)
     add_certs_parser(sub)
     add_view_parsers(sub)
     return parser

@@ -6,9 +6,8 @@ the command recorded beside it (``experiment.json``, and ``DIR/runs.csv`` for al
 
 - `catalog`: the sets, the controllers compared, and the paper's numbers to compare with;
 - `planning`: the runs of an experiment (`RunSpec`) and the scenario of each;
-- `scheduler`: ``--jobs`` tasks at a time, a failed one retried once (`run_tasks`);
-- `runner`: one run, a ``launch.py run`` subprocess on the distributed runtime (its own run id
-  and port) or, with ``--inprocess``, the in-process loop in a worker process;
+- the runs themselves go through `hmpcc_launch.batch` (the executor every batch shares: local
+  ``--jobs`` workers or a Dask cluster with ``--cluster``; a failed run retried once);
 - `folders`: the run folders' bookkeeping (``experiment.json``) and reading them back;
 - `stats`: one row per (set, configuration, controller) (`aggregate`);
 - `report`: ``results.csv``, ``results.md`` and ``runs.csv``;

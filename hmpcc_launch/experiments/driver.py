@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -13,12 +12,12 @@ from pathlib import Path
 
 from hmpcc.contract.scenario import check_plugins
 from hmpcc.progress import Progress
+from hmpcc_launch.batch.engine import open_executor, run_tasks
+from hmpcc_launch.batch.runner import RunTask, run_task, unique_run_id, write_files
 from hmpcc_launch.experiments.catalog import SETS
 from hmpcc_launch.experiments.folders import collect, prepare_run, write_meta
 from hmpcc_launch.experiments.planning import RunSpec, make_scenario, plan_runs
 from hmpcc_launch.experiments.report import write_manifest, write_results
-from hmpcc_launch.experiments.runner import RunTask, executor, run_task
-from hmpcc_launch.experiments.scheduler import run_tasks
 from hmpcc_launch.experiments.stats import SetTiming, aggregate
 
 log = logging.getLogger("hmpcc.experiment")
@@ -40,15 +39,17 @@ class ExperimentResult:
         return 1 if self.failed else 0
 
 
-def _tasks(root: Path, todo: Sequence[RunSpec], inprocess: bool) -> list[RunTask]:
-    stamp = f"{os.getpid()}-{int(time.time())}"
+def _tasks(root: Path, todo: Sequence[RunSpec], inprocess: bool, ship: bool) -> list[RunTask]:
+    """One task per run; `ship`: the scenario travels with it (a cluster's worker may not see
+    this file system) and the run's files come back in its outcome."""
     return [
         RunTask(
             str(root / s.path),
             inprocess,
             s.record_plans,
-            f"exp-{stamp}-{s.set}-{s.config}-{s.controller}-{s.seed}",
+            unique_run_id("exp"),
             timeout=max(300.0, 60.0 * s.duration),
+            scenario_text=(root / s.path / "scenario.toml").read_text() if ship else None,
         )
         for s in todo
     ]
@@ -63,12 +64,14 @@ def run_set(
     resume: bool,
     progress: bool,
     label: str,
+    cluster: str | None = None,
 ) -> SetTiming:
-    """Prepare and run the runs of one set; record every outcome in its experiment.json."""
+    """Prepare and run the runs of one set (on the Dask scheduler `cluster` if given); record
+    every outcome in its experiment.json."""
     timing = SetTiming(label, runs=len(specs))
     t0 = time.perf_counter()
     todo = [s for s in specs if prepare_run(root, s, inprocess, resume)]
-    tasks = _tasks(root, todo, inprocess)
+    tasks = _tasks(root, todo, inprocess, ship=cluster is not None)
     skipped = len(specs) - len(todo)
     if skipped:
         log.warning("%s: %d runs already done (--resume), %d to run", label, skipped, len(todo))
@@ -86,6 +89,7 @@ def run_set(
     def on_done(i, outcome, used):
         nonlocal done
         done += 1
+        outcome = write_files(root / todo[i].path, outcome)
         status = "ok" if outcome.ok else "failed"
         run_id = tasks[i].run_id if not inprocess else None
         write_meta(root / todo[i].path, todo[i], inprocess, status, used, outcome, run_id)
@@ -103,7 +107,8 @@ def run_set(
 
     bar.update(done)
     if tasks:
-        with executor(inprocess, max(1, min(jobs, len(tasks)))) as ex:
+        workers = max(1, min(jobs, len(tasks)))
+        with open_executor(workers, cluster, threads=not inprocess) as ex:
             run_tasks(tasks, run_task, ex, on_done=on_done, on_retry=on_retry)
     bar.close()
     timing.wall_s = time.perf_counter() - t0
@@ -111,7 +116,7 @@ def run_set(
 
 
 def _run_sets(out: Path, specs: list[RunSpec], *, inprocess: bool, jobs: int, resume: bool,
-              progress: bool) -> list[tuple[str, SetTiming]]:
+              progress: bool, cluster: str | None) -> list[tuple[str, SetTiming]]:
     """Run every set of `specs`; (set name, timing) of each, wall time kept in timing.json."""
     # wall time per set, kept across --resume (a resumed set adds its new wall time)
     timing_file = out / "timing.json"
@@ -129,6 +134,7 @@ def _run_sets(out: Path, specs: list[RunSpec], *, inprocess: bool, jobs: int, re
             resume=resume,
             progress=progress,
             label=f"set {SETS[set_name].paper} ({set_name})",
+            cluster=cluster,
         )
         t.wall_s += saved.get(set_name, {}).get("wall_s", 0.0)
         saved[set_name] = {"label": t.name, "runs": t.runs, "wall_s": t.wall_s}
@@ -164,8 +170,12 @@ def run_experiment(
     figures: bool = True,
     progress: bool = True,
     command: str = "",
+    cluster: str | None = None,
 ) -> ExperimentResult:
     """Run experiment `name` into `out`, write results and figures (duration [s]).
+
+    `cluster`: the ``tcp://HOST:PORT`` of a Dask scheduler that runs the runs (`jobs` is then
+    unused); else `jobs` local workers.
 
     `controllers` replaces the sets' controllers (labels or a user's package.module:Name, each
     with its own rows in the results), `settings` (``--set`` pairs) apply to every run.  Raises
@@ -180,7 +190,7 @@ def run_experiment(
         check_plugins(make_scenario(spec).controller)
     out.mkdir(parents=True, exist_ok=True)
     named = _run_sets(out, specs, inprocess=inprocess, jobs=jobs, resume=resume,
-                      progress=progress)
+                      progress=progress, cluster=cluster)
     records, failed = collect(out)
     wanted = {(s.set, s.config, s.controller, s.seed) for s in specs}
     records = [r for r in records if (r["set"], r["config"], r["controller"], r["seed"]) in wanted]
@@ -193,6 +203,8 @@ def run_experiment(
     figs = _figures(out, records, rows) if figures else []
     write_manifest(out, records, failed)
     mode = "in-process" if inprocess else "distributed (one process per robot over Zenoh)"
+    if cluster is not None:
+        mode += f" on the Dask cluster {cluster}"
     csv_path, md_path = write_results(
         out, rows, timings, command=command, mode=mode, failed=failed, figures=figs
     )

@@ -7,10 +7,10 @@ import json
 from pathlib import Path
 
 from hmpcc.contract.scenario import dump_scenario, load_scenario
+from hmpcc_launch.batch.runner import RunOutcome
 from hmpcc_launch.children import run_argv
 from hmpcc_launch.experiments.catalog import SETS
 from hmpcc_launch.experiments.planning import RunSpec, make_scenario
-from hmpcc_launch.experiments.scheduler import RunOutcome
 
 
 def prepare_run(root: Path, spec: RunSpec, inprocess: bool, resume: bool) -> bool:

@@ -1,0 +1,115 @@
+"""The one executor every batch of runs goes through (`open_executor`), and the loop that
+submits the runs to it (`run_tasks`).
+
+Locally, a standard-library pool: spawned processes for in-process runs (a clean interpreter
+each, no forked threads), threads for runs that are ``launch.py run`` subprocesses of their own.
+With a cluster address, a Dask distributed client's `concurrent.futures` executor: the same
+interface, so that a batch does not know where its runs go.  Dask is imported only then (the
+optional extra ``cluster``).  Why the local default is not Dask's LocalCluster: docs/sweeps.md.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import multiprocessing
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import FIRST_COMPLETED, Executor, Future, wait
+from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
+
+from hmpcc_launch.batch.runner import RunOutcome
+
+ATTEMPTS = 2  # a failed run is retried once (a lost Dask worker's runs are re-run by Dask)
+CONNECT_TIMEOUT = 30.0  # [s] to reach a cluster's scheduler
+
+
+class ClusterError(RuntimeError):
+    """The cluster cannot be used: Dask missing, or its scheduler unreachable."""
+
+
+@contextlib.contextmanager
+def open_executor(jobs: int, cluster: str | None = None, *, threads: bool = False
+                  ) -> Iterator[Executor]:
+    """An executor for a batch: `cluster` (``tcp://HOST:PORT`` of a Dask scheduler), else
+    `jobs` local workers, threads if `threads` (each waits on a subprocess) else processes.
+
+    Every task submitted to a cluster gets a key of its own (``pure=False``): two batches on
+    one scheduler never share a result.
+    """
+    if cluster is not None:
+        client = _dask_client(cluster)
+        try:
+            yield client.get_executor(pure=False)
+        finally:
+            client.close()
+        return
+    if jobs < 1:
+        raise ValueError(f"--jobs must be at least 1, got {jobs}")
+    if threads:
+        pool: Executor = ThreadPoolExecutor(jobs)
+    else:
+        pool = ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn"))
+    with pool:
+        yield pool
+
+
+def _dask_client(address: str):
+    try:
+        from distributed import Client
+    except ImportError:
+        raise ClusterError("--cluster needs Dask: pip install -e '.[cluster]'") from None
+    try:
+        return Client(address, timeout=CONNECT_TIMEOUT)
+    except (OSError, TimeoutError) as e:
+        raise ClusterError(f"--cluster {address}: no Dask scheduler answers there "
+                           f"({type(e).__name__}: {e})") from None
+
+
+def run_tasks(
+    tasks: Sequence,
+    worker: Callable,
+    executor: Executor,
+    *,
+    attempts: int = ATTEMPTS,
+    on_done: Callable | None = None,
+    on_retry: Callable | None = None,
+) -> list:
+    """Run every task through `executor`, retrying a failed one up to `attempts` times in all.
+
+    worker(task) -> an outcome with a bool ``ok`` (`runner.RunOutcome`); an exception in the
+    worker (a worker process that died, Dask's KilledWorker) becomes a failed RunOutcome.
+    `on_done(index, outcome, attempts_used)` is called once per task as soon as it is final (in
+    the order they finish), `on_retry(index, outcome)` before a retry.  Returns [(final
+    outcome, attempts used)] in the order of `tasks`.
+    """
+    results: list = [None] * len(tasks)
+    used = [0] * len(tasks)
+    pending: dict[Future, int] = {}
+
+    def submit(i):
+        used[i] += 1
+        pending[executor.submit(worker, tasks[i])] = i
+
+    for i in range(len(tasks)):
+        submit(i)
+    try:
+        while pending:
+            done, _ = wait(list(pending), return_when=FIRST_COMPLETED)
+            for fut in done:
+                i = pending.pop(fut)
+                try:
+                    outcome = fut.result()
+                except Exception as e:  # noqa: BLE001 - e.g. a worker process that died
+                    outcome = RunOutcome(False, -1, f"{type(e).__name__}: {e}", 0.0)
+                if not outcome.ok and used[i] < attempts:
+                    if on_retry is not None:
+                        on_retry(i, outcome)
+                    submit(i)
+                    continue
+                results[i] = (outcome, used[i])
+                if on_done is not None:
+                    on_done(i, outcome, used[i])
+    except BaseException:  # Ctrl-C: start nothing more (the runs in flight get SIGINT too)
+        for fut in pending:
+            fut.cancel()
+        raise
+    return results
