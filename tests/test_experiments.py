@@ -18,7 +18,8 @@ import numpy as np
 import pytest
 
 from hmpcc.contract.scenario import load_scenario
-from hmpcc_launch.experiments import catalog, driver, planning, scheduler
+from hmpcc_launch.batch.runner import RunOutcome
+from hmpcc_launch.experiments import catalog, driver, planning
 from hmpcc_launch.plots import canvas
 from hmpcc_launch.plots.figures import plot_run
 
@@ -282,36 +283,12 @@ def test_distributed_experiment_reproduces_inprocess(small, tmp_path):
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)  # lockstep = in-process
 
 
-def test_scheduler_retries_a_failed_run_once():
-    from concurrent.futures import ThreadPoolExecutor
-
-    calls: dict[str, int] = {}
-
-    def worker(name):
-        calls[name] = calls.get(name, 0) + 1
-        ok = name == "good" or (name == "flaky" and calls[name] == 2)
-        return scheduler.RunOutcome(ok, 0 if ok else 1, "" if ok else "boom", 0.0)
-
-    retried, done = [], []
-    with ThreadPoolExecutor(2) as pool:
-        res = scheduler.run_tasks(
-            ["good", "flaky", "bad"],
-            worker,
-            pool,
-            on_retry=lambda i, o: retried.append(i),
-            on_done=lambda i, o, n: done.append(i),
-        )
-    assert [(o.ok, n) for o, n in res] == [(True, 1), (True, 2), (False, 2)]
-    assert calls == {"good": 1, "flaky": 2, "bad": 2}
-    assert sorted(retried) == [1, 2] and sorted(done) == [0, 1, 2]
-
-
 def test_a_run_that_fails_twice_is_reported_not_counted(tmp_path, monkeypatch):
     real = driver.run_task
 
     def worker(task):
         if "baseline/seed01" in task.run_dir:
-            return scheduler.RunOutcome(False, 1, "boom", 0.0)
+            return RunOutcome(False, 1, "boom", 0.0)
         return real(replace(task, inprocess=True))  # threads, in-process: quick
 
     monkeypatch.setattr(driver, "run_task", worker)
