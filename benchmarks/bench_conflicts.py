@@ -16,6 +16,11 @@ a perturbed walker can start too close for any escape, which the battery's cases
     python benchmarks/bench_conflicts.py --variants 10 --jobs 2          # ~5 min here
     python benchmarks/bench_conflicts.py --variants 10 --spread 2.5 --controllers hmpcc
     python benchmarks/bench_conflicts.py --variants 5 --dynamics unicycle --detail
+    python benchmarks/bench_conflicts.py --variants 10 --cluster tcp://HOST:8786  # on Dask
+
+The runs go through the batch engine (`hmpcc_launch.batch.engine`): ``--jobs`` local
+processes, or a Dask scheduler with ``--cluster`` (workers with this repository on their
+PYTHONPATH: the cases live in tests/conflict_cases.py).
 """
 
 from __future__ import annotations
@@ -25,13 +30,13 @@ import logging
 import math
 import statistics
 import sys
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from benchmarks.bench_safety import TOLERANCE, wilson  # noqa: E402
+from hmpcc_launch.batch.engine import open_executor  # noqa: E402
 from tests.conflict_cases import CASES, SAFETY_DISTANCE, scenario_table, variant  # noqa: E402
 
 
@@ -73,6 +78,7 @@ def main() -> int:
     ap.add_argument("--controllers", nargs="+", default=["hmpcc", "baseline"])
     ap.add_argument("--cases", nargs="+", default=[c.name for c in CASES])
     ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--cluster", metavar="ADDRESS", help="tcp://HOST:PORT of a Dask scheduler")
     ap.add_argument("--detail", action="store_true", help="list the variants inside D_s")
     a = ap.parse_args()
     names = [c.name for c in CASES]
@@ -86,7 +92,7 @@ def main() -> int:
           "| closest min / median [m] |")
     print("|---|---|---|---|---|---|", flush=True)
     rows = []
-    with ProcessPoolExecutor(a.jobs) as pool:
+    with open_executor(a.jobs, a.cluster) as pool:
         for dyn in a.dynamics:
             for c in a.controllers:  # the baseline has no risk level: once, alpha "-"
                 for al in a.alpha if c == "hmpcc" else a.alpha[:1]:

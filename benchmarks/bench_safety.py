@@ -15,9 +15,12 @@ and a classification of every contact from states.csv:
     python benchmarks/bench_safety.py --scenario hall --set robots.count=10 --set duration=20
     python benchmarks/bench_safety.py --humans 9 --alpha 0.01 --controllers hmpcc --no-escape
     python benchmarks/bench_safety.py --seeds 20 --humans 9 --controllers hmpcc --runs
+    python benchmarks/bench_safety.py --seeds 30 --cluster tcp://HOST:8786   # on a Dask cluster
 
 Another built-in scenario (``--scenario``, with ``--set KEY=VALUE`` as `launch.py run` takes
-them) is measured the same way; contact and intrusion then use its radii and D_s.
+them) is measured the same way; contact and intrusion then use its radii and D_s.  The runs
+go through the batch engine (`hmpcc_launch.batch.engine`): ``--jobs`` local processes, or a
+Dask scheduler with ``--cluster`` (workers with this repository on their PYTHONPATH).
 """
 
 from __future__ import annotations
@@ -29,7 +32,6 @@ import math
 import statistics
 import sys
 import tempfile
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -37,18 +39,10 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-TOLERANCE = 1e-3  # [m] the solver's on D_s: an intrusion is closer than D_s - TOLERANCE
+from hmpcc_launch.batch.engine import open_executor  # noqa: E402
+from hmpcc_launch.batch.tables import TOLERANCE, wilson  # noqa: E402, F401 - bench_conflicts
+
 WINDOW = 5  # steps of motion looked at before a contact
-
-
-def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
-    """Wilson score 95 % interval of a rate k / n."""
-    if n == 0:
-        return (0.0, 1.0)
-    p = k / n
-    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
-    return (max(0.0, centre - half), min(1.0, centre + half))
 
 
 def _tracks(states_csv: Path) -> tuple[dict, dict]:
@@ -153,6 +147,7 @@ def main() -> int:
     ap.add_argument("--alpha", type=float, nargs="+", default=[0.1, 0.01])
     ap.add_argument("--controllers", nargs="+", default=["hmpcc", "baseline"])
     ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--cluster", metavar="ADDRESS", help="tcp://HOST:PORT of a Dask scheduler")
     ap.add_argument("--scenario", default="crowd", help="a built-in scenario (default crowd)")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="a scenario field, as `launch.py run --set` (repeatable)")
@@ -170,7 +165,7 @@ def main() -> int:
              for al in (a.alpha if c == "hmpcc" else a.alpha[:1])]
     rows = []
     print_header()
-    with ProcessPoolExecutor(a.jobs) as pool:
+    with open_executor(a.jobs, a.cluster) as pool:
         for h, al, c in cells:  # a row as soon as its cell is done
             seeds = range(a.first_seed, a.first_seed + a.seeds)
             jobs = [(h, s, al, c, a.scenario, settings, not a.no_escape) for s in seeds]
