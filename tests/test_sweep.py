@@ -183,6 +183,36 @@ def test_a_worker_killed_mid_sweep_costs_only_its_runs(local, cluster, tmp_path)
     assert state_files(tmp_path / "k") == state_files(out)
 
 
+def _pool_workers(pid: int) -> list[int]:
+    """The spawned pool processes among the children of `pid`."""
+    kids = Path(f"/proc/{pid}/task/{pid}/children").read_text().split()
+    return [int(k) for k in kids
+            if b"spawn_main" in Path(f"/proc/{k}/cmdline").read_bytes()]
+
+
+def test_a_local_worker_killed_mid_sweep_costs_only_its_runs(local, tmp_path):
+    out, _ = local
+    target = tmp_path / "p"
+    sweep = subprocess.Popen([sys.executable, LAUNCH, "sweep", *SWEEP, "--jobs", "2", "--out",
+                              str(target)], cwd=ROOT, stdout=subprocess.DEVNULL,
+                             stderr=subprocess.PIPE, text=True)
+    try:
+        assert wait_until(lambda: any(target.rglob("summary.json")), timeout=120, every=0.01)
+        workers = _pool_workers(sweep.pid)
+        assert workers, "no pool worker found"
+        os.kill(workers[0], signal.SIGKILL)
+        _, err = sweep.communicate(timeout=300)
+    finally:
+        if sweep.poll() is None:
+            sweep.kill()
+            sweep.wait()
+    assert sweep.returncode == 0, err
+    assert "retrying once" in err  # the killed worker's run (and its pool's) ran again
+    assert deterministic(read_rows(target / "runs.csv")) == \
+        deterministic(read_rows(out / "runs.csv"))
+    assert state_files(target) == state_files(out)
+
+
 def test_resume_after_an_interrupted_sweep_runs_only_what_is_missing(local, tmp_path):
     out, _ = local
     target = tmp_path / "r"

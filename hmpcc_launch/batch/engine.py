@@ -21,6 +21,7 @@ from concurrent.futures import (
     ThreadPoolExecutor,
     wait,
 )
+from concurrent.futures.process import BrokenProcessPool
 
 from hmpcc_launch.batch.runner import RunOutcome
 
@@ -50,12 +51,34 @@ def open_executor(jobs: int, cluster: str | None = None, *, threads: bool = Fals
         return
     if jobs < 1:
         raise ValueError(f"--jobs must be at least 1, got {jobs}")
-    if threads:
-        pool: Executor = ThreadPoolExecutor(jobs)
-    else:
-        pool = ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn"))
+    pool: Executor = ThreadPoolExecutor(jobs) if threads else RenewingProcessPool(jobs)
     with pool:
         yield pool
+
+
+class RenewingProcessPool(Executor):
+    """`jobs` spawned processes (a clean interpreter each, no forked threads) that outlive the
+    death of one of them: the standard pool then fails every run in flight (BrokenProcessPool)
+    and refuses new ones, so the next submit starts a fresh pool and the failed runs are
+    retried there (`run_tasks`)."""
+
+    def __init__(self, jobs: int):
+        self.jobs = jobs
+        self._pool = self._new()
+
+    def _new(self) -> ProcessPoolExecutor:
+        return ProcessPoolExecutor(self.jobs, mp_context=multiprocessing.get_context("spawn"))
+
+    def submit(self, fn, /, *args, **kwargs) -> Future:
+        try:
+            return self._pool.submit(fn, *args, **kwargs)
+        except BrokenProcessPool:
+            self._pool.shutdown(wait=False, cancel_futures=True)
+            self._pool = self._new()
+            return self._pool.submit(fn, *args, **kwargs)
+
+    def shutdown(self, wait: bool = True, *, cancel_futures: bool = False) -> None:
+        self._pool.shutdown(wait=wait, cancel_futures=cancel_futures)
 
 
 def _dask_client(address: str):
