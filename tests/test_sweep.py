@@ -297,6 +297,7 @@ def test_an_unreachable_cluster_is_a_clear_error(tmp_path, capsys):
     finally:
         engine.CONNECT_TIMEOUT = old
     assert code == 2 and f"--cluster {address}: no Dask scheduler" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()
 
 
 def test_seeds_values_and_folders():

@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import logging
 from collections.abc import Sequence
+from concurrent.futures import Executor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -61,13 +62,16 @@ def run_sweep(source: str, out: Path, *, axes: Sequence[Axis] = (),
     planned = plan_sweep(source, axes, controllers, seeds, settings)
     for _, scenario in {run.controller: (run, s) for run, s in planned}.values():
         check_plugins(scenario.controller)  # a user's controller imports, before any run
-    with folders.hold(out):
+    # the executor first: an unreachable cluster is refused before anything is written (a
+    # local pool starts its processes only at the first run)
+    with open_executor(min(jobs, len(planned)), cluster) as ex, folders.hold(out):
         _write_plan(out, source, axes, controllers, seeds, settings, command)
         todo = [(run, s) for run, s in planned if folders.prepare_run(out, run, s, resume)]
         if len(todo) < len(planned):
             log.warning("%d runs already done (--resume), %d to run", len(planned) - len(todo),
                         len(todo))
-        failed = _run(out, todo, len(planned), jobs=jobs, cluster=cluster, progress=progress)
+        failed = _run(out, todo, len(planned), ex, ship=cluster is not None,
+                      progress=progress)
         return _write_tables(out, planned, axes, ran=len(todo), failed=failed)
 
 
@@ -78,10 +82,11 @@ def _write_plan(out: Path, source: str, axes, controllers, seeds, settings, comm
     (out / PLAN).write_text(json.dumps(plan, indent=2) + "\n")
 
 
-def _run(out: Path, todo: list[tuple[SweepRun, Scenario]], total: int, *, jobs: int,
-         cluster: str | None, progress: bool) -> int:
-    """Run `todo`, each result written as it arrives; the number that failed twice."""
-    ship = cluster is not None  # a cluster's worker may not see this file system
+def _run(out: Path, todo: list[tuple[SweepRun, Scenario]], total: int, ex: Executor, *,
+         ship: bool, progress: bool) -> int:
+    """Run `todo` on `ex`, each result written as it arrives; the number that failed twice.
+    `ship`: the scenarios travel with the tasks (a cluster's worker may not see this file
+    system) and the run folders' files come back in the outcomes."""
     tasks = [RunTask(str(out / run.path), True, False, unique_run_id("sweep"), timeout=0.0,
                      scenario_text=(out / run.path / "scenario.toml").read_text()
                      if ship else None) for run, _ in todo]
@@ -105,9 +110,7 @@ def _run(out: Path, todo: list[tuple[SweepRun, Scenario]], total: int, *, jobs: 
         bar.update(done, f"failed {failed}" if failed else "")
 
     bar.update(done)
-    if tasks:
-        with open_executor(max(1, min(jobs, len(tasks))), cluster) as ex:
-            run_tasks(tasks, run_task, ex, on_done=on_done, on_retry=on_retry)
+    run_tasks(tasks, run_task, ex, on_done=on_done, on_retry=on_retry)
     bar.close()
     return failed
 
