@@ -150,13 +150,19 @@ def test_a_run_folder_reproduces_its_run(local, tmp_path):
 
 
 def test_the_cluster_gives_the_local_rows(local, cluster, tmp_path):
+    """Two identical sweeps at once on one scheduler: neither takes the other's results."""
     out, _ = local
-    r = launch("sweep", *SWEEP, "--cluster", cluster.address, "--out", tmp_path / "c")
-    assert r.returncode == 0, r.stderr
-    assert deterministic(read_rows(tmp_path / "c" / "runs.csv")) == \
-        deterministic(read_rows(out / "runs.csv"))
-    assert state_files(tmp_path / "c") == state_files(out)
-    assert (tmp_path / "c" / "cells.csv").read_text() == (out / "cells.csv").read_text()
+    sweeps = [subprocess.Popen([sys.executable, LAUNCH, "sweep", *SWEEP, "--cluster",
+                                cluster.address, "--out", str(tmp_path / name)], cwd=ROOT,
+                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+              for name in ("c1", "c2")]
+    errors = [p.communicate(timeout=300)[1] for p in sweeps]
+    assert [p.returncode for p in sweeps] == [0, 0], errors
+    for name in ("c1", "c2"):
+        assert deterministic(read_rows(tmp_path / name / "runs.csv")) == \
+            deterministic(read_rows(out / "runs.csv"))
+        assert state_files(tmp_path / name) == state_files(out)
+        assert (tmp_path / name / "cells.csv").read_text() == (out / "cells.csv").read_text()
 
 
 def test_a_worker_killed_mid_sweep_costs_only_its_runs(local, cluster, tmp_path):
@@ -298,6 +304,15 @@ def test_an_unreachable_cluster_is_a_clear_error(tmp_path, capsys):
         engine.CONNECT_TIMEOUT = old
     assert code == 2 and f"--cluster {address}: no Dask scheduler" in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
+
+
+def test_run_ids_and_default_folders_are_unique():
+    from hmpcc_launch.batch.command import default_out
+    from hmpcc_launch.batch.runner import unique_run_id
+
+    assert len({unique_run_id("sweep") for _ in range(1000)}) == 1000
+    assert default_out("crowd") != default_out("crowd")
+    assert default_out("my/scen.toml").parent == Path("runs", "sweeps")
 
 
 def test_seeds_values_and_folders():
