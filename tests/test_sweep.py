@@ -281,14 +281,22 @@ def test_a_folder_another_sweep_holds_is_refused(tmp_path, capsys):
 
 
 def test_an_experiment_runs_on_the_cluster(cluster, tmp_path):
+    """In-process here, and on the cluster both in-process and distributed (each run a
+    `launch.py run` of its own on a worker, one process per robot): the same trajectories."""
     args = ["experiment", "convex", "--runs", 1, "--duration", 1.0, "--robots", 2,
-            "--no-figures", "--quiet", "--inprocess"]
-    here = launch(*args, "--out", tmp_path / "here")
-    there = launch(*args, "--out", tmp_path / "there", "--cluster", cluster.address)
-    assert here.returncode == 0 and there.returncode == 0, here.stderr + there.stderr
-    for ctrl in ("hmpcc", "baseline"):
-        run = Path("convex", "n2", ctrl, "seed00", "states.csv")
-        assert (tmp_path / "there" / run).read_bytes() == (tmp_path / "here" / run).read_bytes()
+            "--no-figures", "--quiet"]
+    here = launch(*args, "--inprocess", "--out", tmp_path / "here")
+    assert here.returncode == 0, here.stderr
+    for mode in ("inprocess", "distributed"):
+        flags = ["--inprocess"] if mode == "inprocess" else []
+        there = launch(*args, *flags, "--out", tmp_path / mode, "--cluster", cluster.address)
+        assert there.returncode == 0, there.stderr
+        for ctrl in ("hmpcc", "baseline"):
+            run = Path("convex", "n2", ctrl, "seed00")
+            meta = json.loads((tmp_path / mode / run / "experiment.json").read_text())
+            assert (meta["mode"], meta["status"]) == (mode, "ok")
+            assert (tmp_path / mode / run / "states.csv").read_bytes() == \
+                (tmp_path / "here" / run / "states.csv").read_bytes()
 
 
 def test_an_unreachable_cluster_is_a_clear_error(tmp_path, capsys):
