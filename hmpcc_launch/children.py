@@ -10,7 +10,9 @@ keep the order of the flags.
 from __future__ import annotations
 
 import ctypes
+import hashlib
 import os
+import re
 import shlex
 import signal
 import sys
@@ -26,6 +28,20 @@ LAUNCH = ROOT / "launch.py"
 # by default): two robots cut off together stalled all routing for 10 s (measured, zenoh 1.10.2).
 ZENOH_RUNTIME = "(rx: (worker_threads: 8))"
 RECORDED = ("python", "launch.py")  # how a recorded command starts (from the repository root)
+
+
+RUN_ID_MAX = 64  # characters of a run id (hmpcc.contract.protocol.Keys)
+
+
+def safe_run_id(text: str) -> str:
+    """A valid run id ``[A-Za-z0-9_.-]{1,64}`` made from any text (a user's controller name
+    ``package.module:Name`` included): other characters become ``-``; a longer text keeps its
+    start and a hash of the whole, so that two different texts stay two different ids."""
+    cleaned = re.sub(r"[^A-Za-z0-9_.-]+", "-", text).strip("-") or "run"
+    if len(cleaned) <= RUN_ID_MAX and cleaned == text:
+        return cleaned
+    digest = hashlib.sha1(text.encode()).hexdigest()[:8]
+    return f"{cleaned[:RUN_ID_MAX - 9]}-{digest}"
 
 
 PR_SET_PDEATHSIG = 1  # linux/prctl.h
@@ -93,7 +109,9 @@ def world_argv(scenario_file: Path, out: Path, *, run_id: str, start_timeout: fl
 
     start_timeout, step_timeout [s]; unbounded: run until stopped.
     """
-    argv = [sys.executable, "-m", "world", str(scenario_file), "--out", str(out),
+    # the world starts in ROOT: paths as the user wrote them would point elsewhere
+    argv = [sys.executable, "-m", "world", str(Path(scenario_file).absolute()),
+            "--out", str(Path(out).absolute()),
             "--run-id", run_id, "--start-timeout", str(start_timeout),
             "--step-timeout", str(step_timeout), *zenoh.argv()]
     argv += _switches(realtime=realtime, record_plans=record_plans, unbounded=unbounded,
@@ -120,7 +138,10 @@ def run_argv(scenario_file: Path, out: Path, *, run_id: str | None = None,
              listen: str | None = None, inprocess: bool = False, quiet: bool = False,
              json: bool = False, record_plans: bool = False, recorded: bool = False) -> list[str]:
     """``launch.py run SCENARIO_FILE --out OUT …``; `recorded`: as written down for a person
-    (``python launch.py``), else this interpreter and the absolute launch.py."""
+    (``python launch.py``), else this interpreter and the absolute launch.py, with the paths
+    made absolute (the child starts in ROOT, not in the caller's working directory)."""
+    if not recorded:
+        scenario_file, out = Path(scenario_file).absolute(), Path(out).absolute()
     argv = [*_launch_py(recorded), "run", str(scenario_file)]
     if run_id is not None:
         argv += ["--run-id", run_id]

@@ -8,6 +8,7 @@ values and calls a function that takes them (as zenoh-python's examples do).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import logging
 import sys
@@ -43,10 +44,13 @@ DEFAULT_SCENARIO = "default"
 def _zenoh(args: argparse.Namespace) -> ZenohFlags:
     """The flags of `add_zenoh_args` (with --secure), parsed; exit 2 when they do not fit."""
     try:
-        return ZenohFlags.from_args(args)
+        flags = ZenohFlags.from_args(args)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         raise SystemExit(2) from None
+    if flags.config:  # the children start in the repository root, not in this directory
+        flags = dataclasses.replace(flags, config=str(Path(flags.config).expanduser().absolute()))
+    return flags
 
 
 # -- run -------------------------------------------------------------------------------------
@@ -363,3 +367,7 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+
+
+if __name__ == "__main__":  # `python -m hmpcc_launch.cli …`, as the `hmpcc` command
+    sys.exit(main())

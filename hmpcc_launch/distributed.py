@@ -241,7 +241,7 @@ def run_distributed(scenario: Scenario, out: Path, options: DistributedOptions) 
     """Spawn the world and the robots, wait for the end, stop every child; the summary (None
     when the run failed, after saying why on stderr)."""
     o = options
-    out = Path(out)
+    out = Path(out).absolute()  # the world starts in ROOT, not in the caller's directory
     if not check_listen_endpoints(o):
         return None
     created = not out.exists()

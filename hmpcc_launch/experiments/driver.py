@@ -13,6 +13,7 @@ from pathlib import Path
 
 from hmpcc.contract.scenario import check_plugins
 from hmpcc.progress import Progress
+from hmpcc_launch.children import safe_run_id
 from hmpcc_launch.experiments.catalog import SETS
 from hmpcc_launch.experiments.folders import collect, prepare_run, write_meta
 from hmpcc_launch.experiments.planning import RunSpec, make_scenario, plan_runs
@@ -47,7 +48,7 @@ def _tasks(root: Path, todo: Sequence[RunSpec], inprocess: bool) -> list[RunTask
             str(root / s.path),
             inprocess,
             s.record_plans,
-            f"exp-{stamp}-{s.set}-{s.config}-{s.controller}-{s.seed}",
+            safe_run_id(f"exp-{stamp}-{s.set}-{s.config}-{s.controller}-{s.seed}"),
             timeout=max(300.0, 60.0 * s.duration),
         )
         for s in todo
