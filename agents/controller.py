@@ -193,6 +193,21 @@ def make_controller(robot: int, spec: RobotSpec):
     return controller
 
 
+ERROR_TEXT_MAX = 1000  # [characters] of an exception's text carried in a command
+
+
+def error_command(view: SensedView, spec: RobotSpec, error: BaseException) -> Command:
+    """The command of a robot whose controller raised `error` on `view`: the dynamics' stop
+    input, and ``"Type: message"`` in ``stats.error``, so that the world records the failure
+    and ends the run (docs/design.md §7) instead of waiting for a command that never comes."""
+    u = make_dynamics(spec.dynamics).stopped_input(view.state, spec.u_min, spec.u_max, spec.dt)
+    text = f"{type(error).__name__}: {error}"[:ERROR_TEXT_MAX]
+    return Command(robot=view.robot, step=view.step, u=np.asarray(u, float),
+                   plan=np.zeros((0, 2)), prediction_ids=np.zeros(0, int),
+                   prediction_means=np.zeros((0, 0, 2)), prediction_covs=np.zeros((0, 0, 2, 2)),
+                   stats=SolverStats(status="controller_error", error=text))
+
+
 def make_predictor(cfg: ControllerConfig, dt: float):
     """A user's predictor, ``Name(controller, dt)`` for `controller.predictor` =
     ``package.module:Name`` (dt [s]); None for a built-in predictor (`HumanPredictor`)."""

@@ -7,11 +7,14 @@ the world's liveliness token: when that token goes and does not come back within
 
 A view or control that does not fit this robot (another robot's, a state of the wrong size, an
 obstacle that is no convex polygon, a step it answered already or one absurdly far ahead) is
-dropped and counted, never applied and never fatal; so is a view on which the controller raises.
-The counts travel in the commands' stats (`SolverStats.dropped`), so the world's summary.json has
-them.  A robot that was dropped from the run while it still lives — its link was lost (SIGSTOP,
-a short partition: the world's token went and came back) or it missed too many lockstep steps
-(the world says `dropped`) — joins again as a new member (docs/design.md §3).
+dropped and counted, never applied and never fatal.  A controller that raises on a view is a
+failure of the run, not of a message: the robot sends the stop input with the exception's text in
+``stats.error`` (`agents.controller.error_command`), and the world records it and ends the run
+(docs/design.md §7).  The counts travel in the commands' stats (`SolverStats.dropped`), so
+the world's summary.json has them.  A robot that was dropped from the run while it still
+lives — its link was lost (SIGSTOP, a short partition: the world's token went and came back) or
+it missed too many lockstep steps (the world says `dropped`) — joins again as a new member
+(docs/design.md §3).
 
 `RobotNode` is one membership without Zenoh: its handlers of raw payloads (`on_sense`,
 `on_control`) and `answer` are what the callbacks and the loop call, and what
@@ -31,7 +34,7 @@ import time
 import numpy as np
 import zenoh
 
-from agents.controller import make_controller
+from agents.controller import error_command, make_controller
 from hmpcc.contract import protocol as proto
 from hmpcc.contract.messages import Command, RobotSpec, SensedView
 from hmpcc.contract.scenario.limits import MAX_COORD
@@ -153,6 +156,7 @@ class RobotNode:
         self.dropped = threading.Event()  # the world dropped this membership
         self.world_lost = threading.Event()  # the world's token went (latched)
         self.failures = 0  # consecutive views the controller failed on
+        self.controller_errors = 0  # views the controller raised on (each told to the world)
         self._good_pieces: set[bytes] = set()
         self.last_state: np.ndarray | None = None
         self.served = 0
@@ -210,12 +214,21 @@ class RobotNode:
         if view.step == self.gate.last:  # a copy taken while the first one was being answered
             self.drops.drop("sense: step already answered")
             return None
+        raised = False
         try:
-            cmd = self.controller.step(view)
+            try:
+                cmd = self.controller.step(view)
+            except Exception as e:  # noqa: BLE001 - told to the world, which fails the run
+                raised = True
+                self.controller_errors += 1
+                if self.controller_errors == 1:
+                    self.log.exception("step %d: the controller raised; telling the world",
+                                       view.step)
+                cmd = error_command(view, self.spec, e)
             if not (np.isfinite(cmd.u).all() and np.isfinite(cmd.plan).all()):
                 raise ValueError("a non-finite input or plan")
             payload = proto.encode(self._with_drops(cmd))
-        except Exception as e:  # a view the checks let through but the controller cannot take
+        except Exception as e:  # a command that cannot be sent as it is
             self.failures += 1
             if self.drops.drop("sense: the controller failed on this view") == 1:
                 self.log.exception("step %d: the controller failed", view.step)
@@ -223,7 +236,7 @@ class RobotNode:
                 raise ControllerBroken(f"the controller failed on {self.failures} views in a "
                                        f"row, the last with {type(e).__name__}: {e}") from e
             return None
-        self.failures = 0
+        self.failures = self.failures + 1 if raised else 0
         self.gate.answered(view.step)
         self.last_state = view.state
         self.served += 1

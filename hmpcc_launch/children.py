@@ -104,10 +104,12 @@ def child_env() -> dict:
 
 def world_argv(scenario_file: Path, out: Path, *, run_id: str, start_timeout: float,
                step_timeout: float, zenoh: ZenohFlags, realtime: bool, record_plans: bool,
-               unbounded: bool, quiet: bool, verbose: int) -> list[str]:
+               unbounded: bool, quiet: bool, verbose: int,
+               keep_going: bool = False) -> list[str]:
     """``python -m world``: the world of a run, writing its outputs to `out`.
 
-    start_timeout, step_timeout [s]; unbounded: run until stopped.
+    start_timeout, step_timeout [s]; unbounded: run until stopped; keep_going: a robot's
+    controller error does not end the run.
     """
     # the world starts in ROOT: paths as the user wrote them would point elsewhere
     argv = [sys.executable, "-m", "world", str(Path(scenario_file).absolute()),
@@ -115,7 +117,7 @@ def world_argv(scenario_file: Path, out: Path, *, run_id: str, start_timeout: fl
             "--run-id", run_id, "--start-timeout", str(start_timeout),
             "--step-timeout", str(step_timeout), *zenoh.argv()]
     argv += _switches(realtime=realtime, record_plans=record_plans, unbounded=unbounded,
-                      quiet=quiet)
+                      quiet=quiet, keep_going=keep_going)
     return argv + ["-v"] * verbose
 
 

@@ -13,6 +13,7 @@ import json
 import logging
 import sys
 import time
+import traceback
 from math import inf
 from pathlib import Path
 
@@ -95,16 +96,20 @@ def cmd_run(args) -> int:
     record_plans = args.record_plans or args.mcap  # run.mcap carries the plans too
     if args.inprocess:
         # here, not at the top: the distributed runtime's launcher never loads the simulation
-        from hmpcc_launch.inprocess import run_inprocess
+        from hmpcc_launch.inprocess import ControllerFailed, run_inprocess
 
-        summary = run_inprocess(scenario, out, record_plans=record_plans,
-                                progress=not args.quiet)
+        try:
+            summary = run_inprocess(scenario, out, record_plans=record_plans,
+                                    progress=not args.quiet, keep_going=args.keep_going)
+        except ControllerFailed as e:
+            summary = e.summary
+            traceback.print_exception(e.__cause__, file=sys.stderr)
     else:
         options = DistributedOptions(
             run_id=args.run_id, zenoh=_zenoh(args), realtime=args.realtime,
             world_only=args.world_only, start_timeout=args.start_timeout,
             step_timeout=args.step_timeout, record_plans=record_plans, unbounded=unbounded,
-            quiet=args.quiet, verbose=args.verbose)
+            quiet=args.quiet, verbose=args.verbose, keep_going=args.keep_going)
         summary = run_distributed(scenario, out, options)
         if summary is None:
             return 1
@@ -113,6 +118,10 @@ def cmd_run(args) -> int:
         print(json.dumps(summary))
     else:
         print_summary(summary, out)
+    if summary["solver"].get("controller_errors") and not args.keep_going:
+        print(f"error: {summary['error']}; the run stopped there (--keep-going runs on with "
+              "the stop input for each failed step)", file=sys.stderr)
+        return 1
     return 0
 
 
@@ -138,6 +147,10 @@ def add_run_parser(sub) -> None:
                    help="also write plans.csv and predictions.csv")
     p.add_argument("--quiet", action="store_true", help="no progress display")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.add_argument("--keep-going", action="store_true",
+                   help="a robot whose controller raises gets the stop input for that step and "
+                        "the run goes on (default: the run ends there, exit code 1; either way "
+                        "summary.json says success false and why)")
     add_mcap_argument(p)
     p.set_defaults(func=cmd_run)
     # the distributed runtime's flags

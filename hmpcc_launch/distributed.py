@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import errno
 import json
+import os
 import shutil
 import signal
 import socket
@@ -54,6 +55,7 @@ class DistributedOptions:
     unbounded: bool  # the world runs until stopped
     quiet: bool  # no progress display
     verbose: int  # -v count passed to the children
+    keep_going: bool = False  # a robot's controller error does not end the run
 
 
 def _stop(procs, sig, grace: float) -> None:
@@ -76,7 +78,7 @@ def _start_world(scenario_file: Path, out: Path, o: DistributedOptions, env: dic
     argv = world_argv(scenario_file, out, run_id=o.run_id, start_timeout=o.start_timeout,
                       step_timeout=o.step_timeout, zenoh=o.zenoh, realtime=o.realtime,
                       record_plans=o.record_plans, unbounded=o.unbounded, quiet=o.quiet,
-                      verbose=o.verbose)
+                      verbose=o.verbose, keep_going=o.keep_going)
     return subprocess.Popen(argv, cwd=ROOT, env=env, preexec_fn=die_with_parent())
 
 
@@ -237,6 +239,17 @@ def _watch(world: subprocess.Popen, out: Path, team: _Team | None) -> int:
                 team.restart_failed()
 
 
+def _add_startup(out: Path, elapsed: float) -> None:
+    """summary.json gets ``startup_s``: what the launch took [s] beyond its ``wall_s`` (step 0
+    to the end): the processes starting, importing and joining, and the world's exit."""
+    path = out / "summary.json"
+    summary = json.loads(path.read_text())
+    summary["startup_s"] = round(max(0.0, elapsed - summary.get("wall_s", 0.0)), 3)
+    tmp = out / "summary.json.tmp"
+    tmp.write_text(json.dumps(summary, indent=2) + "\n")
+    os.replace(tmp, path)
+
+
 def run_distributed(scenario: Scenario, out: Path, options: DistributedOptions) -> dict | None:
     """Spawn the world and the robots, wait for the end, stop every child; the summary (None
     when the run failed, after saying why on stderr)."""
@@ -254,6 +267,7 @@ def run_distributed(scenario: Scenario, out: Path, options: DistributedOptions) 
     robots: list[subprocess.Popen] = []
     robot_zenoh = o.zenoh.for_clients()  # with --secure each robot shows the robot certificate
     code = None
+    launched, elapsed = time.monotonic(), None
     with _StopHandlers() as handlers:
         world = None
         try:
@@ -267,6 +281,7 @@ def run_distributed(scenario: Scenario, out: Path, options: DistributedOptions) 
                 robots = team.procs
                 team.start()
             code = _watch(world, out, None if o.world_only else team)
+            elapsed = time.monotonic() - launched
         except KeyboardInterrupt:
             handlers.raised = True  # from here on a signal does not interrupt the shutdown
             if world is not None:
@@ -286,6 +301,8 @@ def run_distributed(scenario: Scenario, out: Path, options: DistributedOptions) 
         return None
     if not (out / "summary.json").exists():
         salvage_run(out, scenario, _describe(code), "realtime" if o.realtime else "lockstep")
+    if elapsed is not None and code == 0 and not o.world_only:  # world-only: it waits for `add`
+        _add_startup(out, elapsed)
     summary = json.loads((out / "summary.json").read_text())
     if code != 0 or not summary.get("complete", False):
         print(f"error: {_describe(code)}", file=sys.stderr)

@@ -5,16 +5,32 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from agents.controller import make_controller
+from agents.controller import error_command, make_controller
+from hmpcc.contract.messages import Command
 from hmpcc.contract.scenario import Scenario
 from hmpcc.progress import Progress
 from world.recorder import RunRecorder
 from world.sim import Simulation
 
 
+class ControllerFailed(RuntimeError):
+    """A robot's controller raised: the run ended after that step, its summary (written, with
+    ``success: false``, the failure of kind controller_error and the ``error``) is `summary`;
+    the controller's exception is the cause."""
+
+    def __init__(self, summary: dict):
+        super().__init__(summary["error"])
+        self.summary = summary
+
+
 def run_inprocess(scenario: Scenario, out: str | Path | None, *, record_plans: bool = False,
-                  progress: bool = True) -> dict:
-    """Run a resolved scenario to its end; write the run outputs to `out`; return the summary."""
+                  progress: bool = True, keep_going: bool = False) -> dict:
+    """Run a resolved scenario to its end; write the run outputs to `out`; return the summary.
+
+    A robot whose controller raises gets the stop input for that step (as a robot process
+    does, `agents.controller.error_command`); the run then ends after the step and raises
+    `ControllerFailed`, or with `keep_going` goes on (the summary still says success false).
+    """
     wall0 = time.perf_counter()
     sim = Simulation(scenario)
     for rid in range(scenario.robots.count):
@@ -24,15 +40,27 @@ def run_inprocess(scenario: Scenario, out: str | Path | None, *, record_plans: b
     rec = RunRecorder(out, sim, record_plans=record_plans)
     rec.record_state()
     bar = Progress(scenario.steps, enabled=progress)
+    first_error: BaseException | None = None
     for _ in range(scenario.steps):
         views = sim.sense_all()
-        commands = {rid: controllers[rid].step(views[rid]) for rid in sorted(sim.robots)}
+        commands: dict[int, Command] = {}
+        for rid in sorted(sim.robots):
+            try:
+                commands[rid] = controllers[rid].step(views[rid])
+            except Exception as e:  # noqa: BLE001 - a failure of the run, recorded
+                first_error = first_error or e
+                commands[rid] = error_command(views[rid], spec, e)
         rec.record_commands(sim.step, commands)
         sim.advance({rid: c.u for rid, c in commands.items()})
         row = rec.record_state()
         bar.update(sim.step, f"H {row['H']:.3f}  E {row['E']:.3f}")
+        if first_error is not None and not keep_going:
+            break
     bar.close()
     wall = time.perf_counter() - wall0
-    robot_steps = max(1, scenario.steps * scenario.robots.count)
-    return rec.finish({"mode": "inprocess", "wall_s": wall,
-                       "wall_ms_per_robot_step": 1e3 * wall / robot_steps})
+    robot_steps = max(1, sim.step * scenario.robots.count)
+    summary = rec.finish({"mode": "inprocess", "wall_s": wall,
+                          "wall_ms_per_robot_step": 1e3 * wall / robot_steps})
+    if first_error is not None and not keep_going:
+        raise ControllerFailed(summary) from first_error
+    return summary

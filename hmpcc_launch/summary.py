@@ -59,6 +59,34 @@ def _ending(summary: dict) -> list[str]:
     return lines
 
 
+def _errors(summary: dict) -> list[str]:
+    """The robots whose controller raised (failures of kind controller_error)."""
+    n = summary["solver"].get("controller_errors", 0)
+    if not n:
+        return []
+    first = [f for f in summary["failures"] if f["kind"] == "controller_error"]
+    said = "; ".join(f"robot {f['robot']} at step {f['step']}: {f['error']}" for f in first[:3])
+    return [f"controller errors {n} (robot-steps whose controller raised; each got the stop "
+            f"input): {said}"]
+
+
+def wall_line(summary: dict) -> str:
+    """The wall time as what it is: in real time the run's own clock (so per robot-step it
+    says nothing); else the time from step 0 to the end, the process start-up said apart."""
+    wall = summary["wall_s"]
+    startup = summary.get("startup_s")
+    start = (f"; {startup:.1f} s more for the processes to start and end" if startup is not None
+             else "")
+    if summary.get("mode") == "realtime":
+        return (f"wall {wall:.1f} s from step 0 to the end, on the wall clock (real time: one "
+                f"step per dt){start}")
+    per = summary.get("wall_ms_per_robot_step")
+    rate = f", {per:.2f} ms per robot-step" if per is not None else ""
+    what = "in this process, set-up included" if summary.get("mode") == "inprocess" \
+        else "from step 0 to the end"
+    return f"wall {wall:.1f} s {what}{rate}{start}"
+
+
 def print_summary(summary: dict, out, file=sys.stdout) -> None:
     """Print `summary` (a summary.json dict) for a person; `out` is the run folder or None."""
     sv = summary["solver"]
@@ -72,11 +100,10 @@ def print_summary(summary: dict, out, file=sys.stdout) -> None:
         f"max {sv['step_ms_max']:.2f}  fallbacks {sv['fallbacks']}  "
         f"escapes {sv.get('escapes', 0)}",
     ]
+    lines += _errors(summary)
     lines += _ending(summary)
     if "wall_s" in summary:
-        per = summary.get("wall_ms_per_robot_step")
-        lines.append(f"wall {summary['wall_s']:.1f} s"
-                     + (f" ({per:.2f} ms per robot-step)" if per is not None else ""))
+        lines.append(wall_line(summary))
     if out is not None:
         lines.append(f"outputs in {out}")
     print("\n".join(lines), file=file)

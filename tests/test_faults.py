@@ -249,7 +249,8 @@ def test_the_start_wait_says_who_is_in_and_ends_once_every_robot_that_joined_is_
     run_id, port, out = "gone", free_port(), tmp_path / "run"
     s = crowd(5.0, robots=2, humans=0)
     dump_scenario(s, tmp_path / "s.toml")
-    joined = "waiting for step 0: 1 of 2 robots joined; slots 1 not asked for"
+    joined = ("waiting for step 0: 1 of 2 robots joined; robot 1 not started: no robot process "
+              "has asked to join for it")
     with launched(run_id, "run", tmp_path / "s.toml", "--run-id", run_id, "--listen",
                   endpoint(port), "--out", out, "--world-only", "--start-timeout", "600") as p:
         assert wait_until(lambda: listening(port), 60)

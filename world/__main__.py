@@ -18,7 +18,8 @@ import sys  # noqa: E402
 
 
 def main(source: str, out: str | None, run_id: str, realtime: bool, record_plans: bool,
-         unbounded: bool, start_timeout: float, step_timeout: float, quiet: bool, zargs) -> int:
+         unbounded: bool, start_timeout: float, step_timeout: float, quiet: bool, zargs,
+         keep_going: bool = False) -> int:
     from hmpcc.contract.scenario import ScenarioError, load_scenario, resolve
     from hmpcc.profiling import profiled
     from hmpcc.progress import Progress
@@ -47,7 +48,8 @@ def main(source: str, out: str | None, run_id: str, realtime: bool, record_plans
             node = WorldNode(session, scenario, out, run_id, realtime=realtime,
                              record_plans=record_plans, start_timeout=start_timeout,
                              step_timeout=step_timeout, progress=progress, unbounded=unbounded,
-                             stop_requested=STOP, status=None if quiet else say)
+                             stop_requested=STOP, status=None if quiet else say,
+                             keep_going=keep_going)
             with profiled("world"):
                 summary = node.run()
     except (ConnectionError, ValueError) as e:
@@ -77,10 +79,12 @@ if __name__ == "__main__":
     p.add_argument("--step-timeout", type=float, default=60.0,
                    help="[s] lockstep: wait this long for a robot's command")
     p.add_argument("--quiet", action="store_true")
+    p.add_argument("--keep-going", action="store_true",
+                   help="a robot whose controller raises does not end the run")
     p.add_argument("-v", "--verbose", action="count", default=0)
     add_zenoh_args(p)
     a = p.parse_args()
     logging.basicConfig(level=logging.WARNING - 10 * a.verbose,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
     sys.exit(main(a.scenario, a.out, a.run_id, a.realtime, a.record_plans, a.unbounded,
-                  a.start_timeout, a.step_timeout, a.quiet, a))
+                  a.start_timeout, a.step_timeout, a.quiet, a, a.keep_going))

@@ -129,14 +129,21 @@ class Membership:
             parts = [f"{joined} of {self.count} robots joined"]
             reserved = sorted(r for r in self.pending if r < self.count)
             if reserved:
-                parts.append(f"slots {_ranges(reserved)} reserved, their liveliness token not "
-                             "seen yet")
+                parts.append(f"{_robots(reserved)} joining (given an id, not yet seen alive)")
             if self.free_slots:
-                parts.append(f"slots {_ranges(self.free_slots)} not asked for")
+                parts.append(f"{_robots(self.free_slots)} not started: no robot process has "
+                             "asked to join for")
+                parts[-1] += " them" if len(self.free_slots) > 1 else " it"
             extra = sorted(r for r in self.sim.robots if r >= self.count)
             if extra:
                 parts.append(f"robots {_ranges(extra)} joined beyond the scenario's slots")
             return "; ".join(parts)
+
+
+def _robots(ids) -> str:
+    """ "robot 3" or "robots 0-2, 5"."""
+    ids = sorted(ids)
+    return f"robot{'s' if len(ids) > 1 else ''} {_ranges(ids)}"
 
 
 def _ranges(ids) -> str:

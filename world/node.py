@@ -54,7 +54,8 @@ class WorldNode:
                  run_id: str, *, realtime: bool = False, record_plans: bool = False,
                  start_timeout: float = 120.0, step_timeout: float = 60.0,
                  progress=None, unbounded: bool = False,
-                 stop_requested: threading.Event | None = None, status=None):
+                 stop_requested: threading.Event | None = None, status=None,
+                 keep_going: bool = False):
         self.session = session
         self.scenario = scenario
         self.keys = proto.keys(run_id)
@@ -65,6 +66,7 @@ class WorldNode:
         self.status = status  # status(text): what the start wait says (None: quiet)
         self.start_failure = ""
         self.unbounded = unbounded  # run until stopped (Ctrl-C, `stop`), whatever the duration
+        self.keep_going = keep_going  # a robot's controller error does not end the run
         self.sim = Simulation(scenario)
         self.nu = self.sim.dynamics.nu
         self.spec = dataclasses.replace(self.sim.spec(), realtime=realtime)
@@ -388,7 +390,8 @@ class WorldNode:
         row = self.rec.record_state()
         tick0 = time.monotonic()
         robot_steps = 0
-        while (steps is None or self.sim.step < steps) and not self.stop_requested.is_set():
+        while (steps is None or self.sim.step < steps) and not self.stop_requested.is_set() \
+                and not self._failed():
             if self.realtime:
                 commands = self._realtime_inputs(tick0)
             else:
@@ -408,6 +411,11 @@ class WorldNode:
             if self.progress is not None:
                 self.progress(self.sim.step, steps, row)
         return self.rec.finish(self._extra(time.perf_counter() - wall0, robot_steps))
+
+    def _failed(self) -> bool:
+        """A robot's controller raised (its command said so) and the run is not to go on: it
+        ends after the step that recorded it, as the in-process loop does."""
+        return bool(self.rec.controller_errors) and not self.keep_going
 
     def _realtime_inputs(self, tick0: float) -> dict[int, Command]:
         """Real time: sleep to the next tick, then the newest command per robot (DESIGN §3).

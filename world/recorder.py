@@ -144,6 +144,10 @@ class RunRecorder:
         self.step_ms: list[float] = []
         self.per_robot: dict[int, dict] = {}
         self.missed = 0
+        # robot-steps whose controller raised (a command with stats.error), and the first
+        # error of each robot, which summary.json lists among the failures
+        self.controller_errors = 0
+        self.first_errors: dict[int, dict] = {}
         self.took_part: set[int] = set()  # robots present at some recorded step
         self.last_metrics: dict = {}
         self.out = Path(out) if out is not None else None
@@ -218,6 +222,11 @@ class RunRecorder:
         for rid in sorted(commands):
             c = commands[rid]
             st = c.stats
+            if st.error:
+                self.controller_errors += 1
+                self.first_errors.setdefault(rid, {"step": step, "robot": rid,
+                                                   "kind": "controller_error", "other": None,
+                                                   "error": st.error})
             self.step_ms.append(st.solve_ms)
             r = self.per_robot.setdefault(rid, {"steps": 0, "fallbacks": 0, "escapes": 0,
                                                 "solve_ms": [], "iterations": 0, "slack": 0.0})
@@ -243,6 +252,7 @@ class RunRecorder:
         s = self.sim.scenario
         fails = [{"step": f.step, "robot": f.robot, "kind": f.kind, "other": f.other}
                  for f in self.safety.failures]
+        fails += [self.first_errors[r] for r in sorted(self.first_errors)]
         per_robot = {
             str(rid): {"steps": r["steps"], "fallbacks": r["fallbacks"], "escapes": r["escapes"],
                        "step_ms_p50": percentile(r["solve_ms"], 50),
@@ -260,7 +270,7 @@ class RunRecorder:
             "scenario_robots": s.robots.count,  # the scenario's team at step 0
             "humans": s.humans.count,
             "dynamics": s.robots.dynamics,
-            "success": self.safety.success,
+            "success": self.safety.success and not self.controller_errors,
             "safe": self.safety.safe,
             "failures": fails,
             "final": {"H": self.last_metrics.get("H"), "E": self.last_metrics.get("E"),
@@ -274,11 +284,15 @@ class RunRecorder:
                 "fallbacks": sum(r["fallbacks"] for r in self.per_robot.values()),
                 "escapes": sum(r["escapes"] for r in self.per_robot.values()),
                 "missed_commands": self.missed,
+                "controller_errors": self.controller_errors,
                 "per_robot": per_robot,
             },
         }
         if extra:
             summary.update(extra)
+        if self.first_errors:
+            first = min(self.first_errors.values(), key=lambda e: (e["step"], e["robot"]))
+            summary.setdefault("error", controller_error_text(first, self.controller_errors))
         if "wall_ms_per_robot_step" in summary and not self.step_ms:
             summary["wall_ms_per_robot_step"] = None  # no robot-step to divide by
         return summary
@@ -305,6 +319,14 @@ class RunRecorder:
         if self.out is not None:
             write_summary(self.out, summary)
         return summary
+
+
+def controller_error_text(first: dict, count: int) -> str:
+    """What ended a run whose controllers raised: the first error (a failures entry of kind
+    controller_error) and how many robot-steps raised in all."""
+    more = f" ({count} robot-steps raised in all)" if count > 1 else ""
+    return (f"robot {first['robot']}'s controller raised at step {first['step']}: "
+            f"{first['error']}{more}")
 
 
 def write_summary(out: Path, summary: dict) -> None:

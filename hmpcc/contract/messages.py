@@ -174,6 +174,10 @@ class SolverStats:
     # the robot's dropped messages so far in this membership, by reason (docs/design.md §2);
     # left out of the message while there are none
     dropped: dict = counts(omit=True)
+    # the controller raised on this view: "ExceptionType: message" (the input is then the
+    # dynamics' stop input); the world records it as a failure and ends the run unless told to
+    # keep going (docs/design.md §7).  Left out of the message while empty
+    error: str = text(default="", omit=True)
 
 
 @dataclass(frozen=True, slots=True)
