@@ -11,9 +11,11 @@ import argparse
 import dataclasses
 import json
 import logging
+import platform
 import sys
 import time
 import traceback
+from importlib import metadata
 from math import inf
 from pathlib import Path
 
@@ -198,16 +200,22 @@ def add_tool_parsers(sub) -> None:
     tool("list", "the live world and robots, with each robot's last solve time",
          lambda a: tools.list_run(a.run_id, _zenoh(a)))
     p = tool("echo", "print the messages on KEYEXPR decoded, one line each",
-             lambda a: tools.echo(a.keyexpr, _zenoh(a), a.count, a.timeout, a.full))
-    p.add_argument("keyexpr", help="absolute key expression, e.g. 'hmpcc/default/**'")
+             lambda a: tools.echo(a.keyexpr, a.run_id, _zenoh(a), a.count, a.timeout, a.full))
+    p.add_argument("keyexpr", help="key expression relative to the run, e.g. 'world/metrics', "
+                                   "'robot/0/**' or '**' (a full 'hmpcc/RUN/…' works too)")
     p.add_argument("--count", type=int, default=0, help="stop after N messages")
     p.add_argument("--timeout", type=float, default=0, help="[s] stop after this long")
     p.add_argument("--full", action="store_true", help="do not shorten long messages")
     p = tool("hz", "message rates on KEYEXPR, per key",
-             lambda a: tools.hz(a.keyexpr, _zenoh(a), a.window, a.windows))
-    p.add_argument("keyexpr", help="absolute key expression, e.g. 'hmpcc/default/robot/*/cmd'")
+             lambda a: tools.hz(a.keyexpr, a.run_id, _zenoh(a), a.window, a.windows))
+    p.add_argument("keyexpr", help="key expression relative to the run, e.g. 'robot/*/cmd' "
+                                   "(a full 'hmpcc/RUN/…' works too)")
     p.add_argument("--window", type=float, default=1.0, help="[s] averaging window")
     p.add_argument("--windows", type=int, default=0, help="stop after N windows")
+    p = tool("keys", "the live keys of the run with their message types and rates "
+                     "(as `ros2 topic list -t`)",
+             lambda a: tools.list_keys(a.run_id, _zenoh(a), a.window))
+    p.add_argument("--window", type=float, default=2.0, help="[s] how long to listen")
     p = sub.add_parser("router", help="a Zenoh router for a fleet over several hosts",
                        description="A Zenoh session in router mode (Zenoh's own routing).")
     add_zenoh_args(p)
@@ -352,11 +360,25 @@ def add_experiment_parsers(sub) -> None:
 # -- main ------------------------------------------------------------------------------------
 
 
+def version_text() -> str:
+    """``hmpcc 0.1.0 (eclipse-zenoh 1.x, osqp 1.x, Python 3.x)``, from the installed packages."""
+    def installed(name: str) -> str:
+        try:
+            return metadata.version(name)
+        except metadata.PackageNotFoundError:
+            return "not installed"
+
+    deps = ", ".join(f"{n} {installed(n)}" for n in ("eclipse-zenoh", "osqp"))
+    return f"hmpcc {installed('hmpcc')} ({deps}, Python {platform.python_version()})"
+
+
 def make_parser(prog: str = "launch.py") -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog=prog, description="HMPCC: human-aware model predictive coverage control, "
                                       "one process per robot over Eclipse Zenoh.")
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more logging")
+    parser.add_argument("--version", action="version", version=version_text(),
+                        help="the versions of hmpcc, zenoh, OSQP and Python, then exit")
     sub = parser.add_subparsers(dest="command", required=True)
     add_run_parser(sub)
     add_tool_parsers(sub)

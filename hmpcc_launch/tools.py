@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -28,6 +29,15 @@ from hmpcc.transport.zenoh_io import alive_keys, open_session, wait_alive
 from hmpcc_launch.children import ROOT, child_env, robot_argv
 from hmpcc_launch.endpoints import ZenohFlags
 
+# where zenoh's Rust source says it failed ("  at /root/.cargo/…/orchestrator.rs:447."): no
+# help to a user, so left out of the messages
+_RUST_PLACE = re.compile(r"\s+at\s+\S+\.rs:\d+\.?")
+
+
+def plain_error(text: str) -> str:
+    """A zenoh error without the Rust source path it names."""
+    return _RUST_PLACE.sub("", str(text)).strip()
+
 
 def _client(flags: ZenohFlags):
     try:
@@ -37,7 +47,10 @@ def _client(flags: ZenohFlags):
     try:
         return open_session(conf)
     except ConnectionError as e:
-        raise SystemExit(f"error: {e} — is a run live? (start one with `launch.py run`)") from None
+        where = ", ".join(flags.tool_connect())
+        raise SystemExit(f"error: nothing answers at {where}: is a run live there? (start one "
+                         "with `hmpcc run`; a run elsewhere: --connect ITS_ENDPOINT)\n"
+                         f"({plain_error(e)})") from None
 
 
 # -- add / kill ------------------------------------------------------------------------------
@@ -184,7 +197,52 @@ def list_run(run_id: str, flags: ZenohFlags) -> int:
     return 0
 
 
-# -- echo / hz ---------------------------------------------------------------------------------
+# -- echo / hz / keys -------------------------------------------------------------------------
+
+WAIT_FOR_TRAFFIC = 3.0  # [s] echo and hz say so, and fail, when nothing came on the key by then
+# every key of a run, relative to hmpcc/<run>/, and what travels on it (docs/design.md §2)
+RUN_KEYS = {
+    "world/state": "WorldState", "world/metrics": "Metrics", "world/control": "Control",
+    "world/map": "RobotSpec (queryable)", "world/join": "JoinRequest -> JoinReply (queryable)",
+    "robot/*/sense": "SensedView", "robot/*/cmd": "Command", "robot/*/control": "Control",
+    "alive/world": "liveliness token", "alive/robot/*": "liveliness token",
+}
+
+
+def run_key(keyexpr: str, run_id: str) -> str:
+    """The key expression `keyexpr` of run `run_id`: relative to ``hmpcc/<run>/``
+    (``world/metrics``, ``robot/0/**``) unless it starts with ``hmpcc/`` already.  SystemExit
+    (code 2) for a key expression zenoh cannot take, or one that matches no key of a run."""
+    prefix = proto.keys(run_id).prefix
+    full = keyexpr if keyexpr.split("/", 1)[0] == proto.ROOT else f"{prefix}/{keyexpr.strip('/')}"
+    try:
+        expr = zenoh.KeyExpr(full)
+    except zenoh.ZError as e:
+        raise SystemExit(f"error: {keyexpr!r} is not a key expression: {plain_error(e)}") from None
+    run_of = full.split("/")[1] if full.count("/") else "*"
+    patterns = [f"{proto.ROOT}/{run_of if '*' not in run_of else '*'}/{k}" for k in RUN_KEYS]
+    if not any(expr.intersects(zenoh.KeyExpr(p)) for p in patterns):
+        known = ", ".join(RUN_KEYS)
+        raise SystemExit(f"error: {full} matches no key of a run; the keys (relative to "
+                         f"{proto.ROOT}/<run-id>/, as echo and hz take them) are: {known}")
+    return full
+
+
+def _has_liveliness(full: str) -> bool:
+    return zenoh.KeyExpr(full).intersects(zenoh.KeyExpr(f"{proto.ROOT}/*/alive/**"))
+
+
+def _has_data(full: str) -> bool:
+    expr = zenoh.KeyExpr(full)
+    return any(expr.intersects(zenoh.KeyExpr(f"{proto.ROOT}/*/{k}"))
+               for k in RUN_KEYS if not k.startswith("alive"))
+
+
+def _nothing_on(full: str, run_id: str) -> None:
+    print(f"error: nothing on {full} within {WAIT_FOR_TRAFFIC:g} s. Is the run {run_id!r} live "
+          "and past step 0? `hmpcc keys` lists the keys that carry messages now, `hmpcc list` "
+          "the run.", file=sys.stderr)
+
 
 def _line(key: str, payload: bytes, full: bool) -> str:
     try:
@@ -197,9 +255,12 @@ def _line(key: str, payload: bytes, full: bool) -> str:
     return f"{key} {kind} {text}"
 
 
-def echo(keyexpr: str, flags: ZenohFlags, count: int, timeout: float, full: bool) -> int:
-    """Print the messages on `keyexpr` decoded, one line each; stop after `count` messages or
-    `timeout` [s] (0: never); not `full`: long messages shortened."""
+def echo(keyexpr: str, run_id: str, flags: ZenohFlags, count: int, timeout: float,
+         full: bool) -> int:
+    """Print the messages on `keyexpr` (relative to the run, `run_key`) decoded, one line each;
+    stop after `count` messages or `timeout` [s] (0: never); not `full`: long messages
+    shortened.  Nothing within WAIT_FOR_TRAFFIC s: say so, exit code 1."""
+    key = run_key(keyexpr, run_id)
     stop = threading.Event()
     seen = [0]
 
@@ -214,30 +275,44 @@ def echo(keyexpr: str, flags: ZenohFlags, count: int, timeout: float, full: bool
 
     signal.signal(signal.SIGINT, lambda *a: stop.set())
     with _client(flags) as s:
-        if "/alive/" in keyexpr or keyexpr.endswith("/alive"):
-            sub = s.liveliness().declare_subscriber(keyexpr, on_sample, history=True)
-        else:
-            sub = s.declare_subscriber(keyexpr, on_sample)
-        stop.wait(timeout if timeout else None)
-        sub.undeclare()
-    return 0 if seen[0] or not count else 1
+        subs = []
+        if _has_liveliness(key):
+            subs.append(s.liveliness().declare_subscriber(key, on_sample, history=True))
+        if _has_data(key):
+            subs.append(s.declare_subscriber(key, on_sample))
+        first = WAIT_FOR_TRAFFIC if not timeout else min(timeout, WAIT_FOR_TRAFFIC)
+        stopped = stop.wait(first)
+        if not stopped and seen[0] == 0:
+            for sub in subs:
+                sub.undeclare()
+            _nothing_on(key, run_id)
+            return 1
+        if not stopped:
+            stop.wait(None if not timeout else max(0.0, timeout - first))
+        for sub in subs:
+            sub.undeclare()
+    return 0 if seen[0] else 1
 
 
-def hz(keyexpr: str, flags: ZenohFlags, window: float, windows: int) -> int:
-    """Print the message rate of every key under `keyexpr` each `window` [s]; stop after
-    `windows` windows (0: never)."""
+def hz(keyexpr: str, run_id: str, flags: ZenohFlags, window: float, windows: int) -> int:
+    """Print the message rate of every key under `keyexpr` (relative to the run) each `window`
+    [s]; stop after `windows` windows (0: never).  Nothing within WAIT_FOR_TRAFFIC s (or the
+    first window, if longer): say so, exit code 1."""
+    key = run_key(keyexpr, run_id)
     stop = threading.Event()
     lock = threading.Lock()
     counts: dict[str, int] = defaultdict(int)
+    total = [0]
 
     def on_sample(sample):
         with lock:
             counts[str(sample.key_expr)] += 1
+            total[0] += 1
 
     signal.signal(signal.SIGINT, lambda *a: stop.set())
     with _client(flags) as s:
-        sub = s.declare_subscriber(keyexpr, on_sample)
-        t0 = time.monotonic()
+        sub = s.declare_subscriber(key, on_sample)
+        t0 = began = time.monotonic()
         done = 0
         while not stop.wait(window):
             with lock:
@@ -245,14 +320,74 @@ def hz(keyexpr: str, flags: ZenohFlags, window: float, windows: int) -> int:
                 counts.clear()
             dt = time.monotonic() - t0
             t0 = time.monotonic()
+            if not total[0] and t0 - began >= WAIT_FOR_TRAFFIC:
+                sub.undeclare()
+                _nothing_on(key, run_id)
+                return 1
             if not snap:
-                print(f"no messages on {keyexpr}", flush=True)
-            for key in sorted(snap):
-                print(f"{key}: {snap[key] / dt:.1f} Hz ({snap[key]} in {dt:.1f} s)", flush=True)
+                print(f"no messages on {key}", flush=True)
+            for k in sorted(snap):
+                print(f"{k}: {snap[k] / dt:.1f} Hz ({snap[k]} in {dt:.1f} s)", flush=True)
             done += 1
             if windows and done >= windows:
                 break
         sub.undeclare()
+    return 0 if total[0] else 1
+
+
+def _message_type(key: str, payload: bytes) -> str:
+    """The class name of the message a sample carries (``?`` if it does not decode)."""
+    try:
+        name, _ = proto.decode_any(key, payload)
+    except proto.ProtocolError:
+        return "?"
+    cls = proto.MESSAGE_TYPES.get(name)
+    return cls.__name__ if cls is not None else name
+
+
+def list_keys(run_id: str, flags: ZenohFlags, window: float) -> int:
+    """Print the live keys of run `run_id` (relative to ``hmpcc/<run>/``) with their message
+    types, rates over `window` [s] and mean sizes, as ``ros2 topic list -t`` does; the world's
+    queryables and the liveliness tokens too.  Exit code 1 when nothing of the run is live."""
+    keys = proto.keys(run_id)
+    lock = threading.Lock()
+    seen: dict[str, list] = {}  # key -> [count, bytes, type]
+
+    def on_sample(sample):
+        key, payload = str(sample.key_expr), sample.payload.to_bytes()
+        with lock:
+            entry = seen.get(key)
+            if entry is None:
+                seen[key] = [1, len(payload), _message_type(key, payload)]
+            else:
+                entry[0] += 1
+                entry[1] += len(payload)
+
+    with _client(flags) as s:
+        sub = s.declare_subscriber(keys.all, on_sample)
+        t0 = time.monotonic()
+        alive = alive_keys(s, f"{keys.prefix}/alive/**", timeout=min(window, 2.0))
+        time.sleep(max(0.0, window - (time.monotonic() - t0)))
+        dt = time.monotonic() - t0
+        sub.undeclare()
+    if not alive and not seen:
+        print(f"error: nothing of run {run_id!r} is live at {', '.join(flags.tool_connect())} "
+              "(another run: --run-id ID; another host: --connect ENDPOINT)", file=sys.stderr)
+        return 1
+    cut = len(keys.prefix) + 1
+    rows = [(k[cut:], f"[{t}]", f"{n / dt:.1f} Hz", f"{b / n:.0f} B")
+            for k, (n, b, t) in sorted(seen.items())]
+    if keys.alive_world in alive:
+        rows += [(k, f"[{RUN_KEYS[k].removesuffix(' (queryable)')}]", "queryable", "")
+                 for k in ("world/map", "world/join")]
+    rows += [(k[cut:], "[liveliness token]", "alive", "") for k in alive]
+    width = [max(len(r[i]) for r in rows) for i in range(3)]
+    print(f"run {run_id!r}: keys under {keys.prefix}/ (as echo and hz take them), "
+          f"over {dt:.1f} s")
+    for r in rows:
+        print(f"{r[0]:<{width[0]}}  {r[1]:<{width[1]}}  {r[2]:>{width[2]}}  {r[3]}".rstrip())
+    if not seen:
+        print("(no messages yet: a world waiting for step 0 publishes nothing)")
     return 0
 
 
