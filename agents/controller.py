@@ -25,6 +25,7 @@ from hmpcc.contract.scenario import (
     PREDICTORS,
     ControllerConfig,
     PluginError,
+    check_dynamics,
     import_reference,
 )
 from hmpcc.model.dynamics import make_dynamics
@@ -184,9 +185,12 @@ def controller_factory(kind: str):
 
 def make_controller(robot: int, spec: RobotSpec):
     """The controller named by the map's `controller.kind`: a built-in, or a user's
-    ``package.module:Name`` called as ``Name(robot, spec)``; it must have ``step(view)``."""
+    ``package.module:Name`` called as ``Name(robot, spec)``; it must have ``step(view)``, and
+    handle the spec's dynamics if it declares which it handles (`check_dynamics`)."""
     kind = spec.controller.kind
-    controller = controller_factory(kind)(robot, spec)
+    factory = controller_factory(kind)
+    check_dynamics(factory, kind, spec.dynamics)
+    controller = factory(robot, spec)
     if not callable(getattr(controller, "step", None)):
         raise PluginError(f"controller.kind: {kind}(robot, spec) gave a "
                           f"{type(controller).__name__}, which has no step(view) method")

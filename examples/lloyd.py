@@ -21,6 +21,10 @@ GAIN = 1.0  # k [1/s]
 
 
 class LloydController:
+    # the robot models it handles (every one: `BaselineLaw.input` maps the velocity to each);
+    # a controller that declares fewer is refused on a scenario of another model
+    dynamics = ("single_integrator", "double_integrator", "unicycle")
+
     def __init__(self, robot, spec):
         self.robot, self.spec = robot, spec
         self.cells = CellModel(spec)

@@ -23,7 +23,10 @@ from hmpcc.contract.scenario import (
     CONTROLLER_KINDS,
     PluginError,
     ScenarioError,
+    check_dynamics,
     check_plugins,
+    import_reference,
+    is_reference,
     load_scenario,
     parse_setting,
     resolve,
@@ -84,6 +87,9 @@ def build_scenario(source: str | None, *, seed: int | None = None, robots: int |
     s = with_overrides(s, seed=seed, robots=robots, humans=humans, duration=duration,
                        controller=controller, settings=settings)
     check_plugins(s.controller)
+    if is_reference(s.controller.kind):  # before anything starts, not in every robot
+        check_dynamics(import_reference(s.controller.kind, "controller.kind"),
+                       s.controller.kind, s.robots.dynamics)
     return resolve(s)
 
 

@@ -40,7 +40,12 @@ from hmpcc.contract.scenario.io import (
     setting_text,
     with_overrides,
 )
-from hmpcc.contract.scenario.plugins import PluginError, import_reference, is_reference
+from hmpcc.contract.scenario.plugins import (
+    PluginError,
+    check_dynamics,
+    import_reference,
+    is_reference,
+)
 from hmpcc.contract.scenario.resolve import HUMAN_START_MARGIN, resolve
 from hmpcc.contract.scenario.validate import check_plugins, scenario_from_dict
 
@@ -68,6 +73,7 @@ __all__ = [
     "Scenario",
     "ScenarioError",
     "builtin_names",
+    "check_dynamics",
     "check_plugins",
     "controller_from_table",
     "default_input_bounds",

@@ -74,3 +74,20 @@ def import_reference(reference: str, key: str):
     if not callable(obj):
         raise PluginError(f"{key}: {reference!r} is not a class or a function, it cannot be built")
     return obj
+
+
+def check_dynamics(controller, kind: str, dynamics: str) -> None:
+    """PluginError when the user's `controller` (the class or function `kind` names) declares
+    the robot models it handles — a ``dynamics`` attribute, a tuple of names such as
+    ``("single_integrator",)`` — and the scenario's `dynamics` is not one of them.  A controller
+    that declares nothing is taken to handle every model."""
+    declared = getattr(controller, "dynamics", None)
+    if declared is None:
+        return
+    declared = (declared,) if isinstance(declared, str) else tuple(declared)
+    if dynamics not in declared:
+        raise PluginError(
+            f"controller.kind: {kind} handles {' and '.join(declared)} robots only (its "
+            f"`dynamics`), but the scenario's robots.dynamics is {dynamics!r}: choose a scenario "
+            f"of those robots, --set robots.dynamics={declared[0]}, or a controller for "
+            f"{dynamics} (docs/api.md, the state and input of each dynamics)")
