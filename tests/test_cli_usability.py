@@ -244,8 +244,8 @@ def test_an_experiment_counts_its_figures_in_words():
 
 @pytest.mark.parametrize("command, argument, words", [
     ("kill", "id", "the robot's id"),
-    ("hz", "keyexpr", "absolute key expression"),
-    ("echo", "keyexpr", "absolute key expression"),
+    ("hz", "keyexpr", "key expression relative to the run"),
+    ("echo", "keyexpr", "key expression relative to the run"),
 ])
 def test_positional_arguments_have_help(command, argument, words):
     r = launch(command, "--help", timeout=60)

@@ -28,13 +28,15 @@ TOOL = ["--run-id", *ZENOH]
 FLAGS = {
     "run": ["--controller", "--set", "--seed", "--robots", "--humans", "--duration", "--out",
             "--inprocess", "--record-plans", "--quiet", "--json", "--run-id", "--realtime",
-            "--world-only", "--start-timeout", "--step-timeout", "--mcap", *ZENOH],
+            "--world-only", "--start-timeout", "--step-timeout", "--mcap", "--keep-going",
+            *ZENOH],
     "add": [*TOOL, "--at", "--log"],
     "kill": [*TOOL, "--hard"],
     "stop": TOOL,
     "list": TOOL,
     "echo": [*TOOL, "--count", "--timeout", "--full"],
     "hz": [*TOOL, "--window", "--windows"],
+    "keys": [*TOOL, "--window"],
     "router": ZENOH,
     "experiment": ["--runs", "--out", "--duration", "--robots", "--controllers", "--set",
                    "--jobs", "--inprocess",
@@ -129,7 +131,9 @@ def test_world_command_line():
                                step_timeout=7.5, zenoh=flags, realtime=True, record_plans=True,
                                unbounded=True, quiet=True, verbose=2)
     assert argv == [
-        sys.executable, "-m", "world", "o/scenario.toml", "--out", "o", "--run-id", "r",
+        # absolute: the world starts in the repository root, not in the caller's directory
+        sys.executable, "-m", "world", str(Path("o/scenario.toml").absolute()),
+        "--out", str(Path("o").absolute()), "--run-id", "r",
         "--start-timeout", "5.0", "--step-timeout", "7.5", "--connect", "tcp/h:1",
         "--listen", "tcp/0.0.0.0:5", "--listen", "tcp/x:6", "--config", "z.json5",
         "--realtime", "--record-plans", "--unbounded", "--quiet", "-v", "-v",
@@ -174,8 +178,9 @@ def test_recorded_commands_parse_back_to_the_same_values():
     child = children.run_argv(Path("d/scenario.toml"), Path("d"), run_id="x",
                               listen="tcp/127.0.0.1:9", quiet=True, json=True)
     assert child[:2] == [sys.executable, str(ROOT / "launch.py")]
-    assert child[2:] == ["run", "d/scenario.toml", "--run-id", "x", "--listen", "tcp/127.0.0.1:9",
-                         "--out", "d", "--quiet", "--json"]
+    assert child[2:] == ["run", str(Path("d/scenario.toml").absolute()), "--run-id", "x",
+                         "--listen", "tcp/127.0.0.1:9", "--out", str(Path("d").absolute()),
+                         "--quiet", "--json"]
     exp = children.experiment_argv("maze", 3, Path("o"), duration=1.5, robots=(4, 6),
                                    inprocess=True)
     assert " ".join(exp) == ("python launch.py experiment maze --runs 3 --out o --duration 1.5 "

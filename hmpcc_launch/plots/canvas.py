@@ -15,8 +15,21 @@ FIGSIZE = {  # [in] width, height
 }
 DENSITY_GRID = 160  # density samples per axis of the background
 CONTROLLER_COLORS = {"hmpcc": "tab:blue", "baseline": "tab:orange", "hmpcc-static": "tab:green"}
+# a user's controllers, in the order of their names (purple is the humans')
+OTHER_COLORS = ("tab:red", "tab:brown", "tab:pink", "tab:olive", "tab:cyan", "tab:gray",
+                "black", "gold", "navy", "lime")
 HUMAN_COLOR = "tab:purple"
 PLAN_COLOR = "tab:green"
+
+
+def controller_colors(names) -> dict[str, str]:
+    """A distinct colour for each controller of one figure: the built-ins' own, then the
+    others (a user's ``package.module:Name``) by name, from OTHER_COLORS (cycled past ten,
+    a marker then tells them apart)."""
+    others = sorted({n for n in names if n not in CONTROLLER_COLORS})
+    colors = {n: CONTROLLER_COLORS[n] for n in names if n in CONTROLLER_COLORS}
+    colors.update({n: OTHER_COLORS[k % len(OTHER_COLORS)] for k, n in enumerate(others)})
+    return colors
 
 
 class PlotError(RuntimeError):

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from hmpcc_launch.plots.canvas import (
-    CONTROLLER_COLORS,
+    controller_colors,
     figure,
     pyplot,
     save,
@@ -40,10 +40,11 @@ def _mean_std(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def plot_convergence(groups: dict[str, Sequence[Path]], out: Path, title: str = "") -> Path:
     """H and E over time, mean ± sample std over the runs of each controller (paper Fig. 2)."""
     fig, (ax_h, ax_e) = figure("convergence", ncols=2)
+    colors = controller_colors(groups)
     for label, dirs in groups.items():
         if not dirs:
             continue
-        color = CONTROLLER_COLORS.get(label)
+        color = colors[label]
         for ax, col in ((ax_h, "H"), (ax_e, "E")):
             t, v = _stack(dirs, col)
             m, s = _mean_std(v)
@@ -77,6 +78,7 @@ def plot_vs_robots(rows: Sequence[dict], out: Path, title: str = "") -> Path:
     """Final H and E against the number of robots, mean ± std per controller (paper Fig. 4)."""
     fig, (ax_h, ax_e) = figure("vs_robots", ncols=2)
     controllers = sorted({r["controller"] for r in rows})
+    colors = controller_colors(controllers)
     for k, ctrl in enumerate(controllers):
         rs = sorted(
             (r for r in rows if r["controller"] == ctrl and r["runs"]), key=lambda r: r["robots"]
@@ -91,7 +93,7 @@ def plot_vs_robots(rows: Sequence[dict], out: Path, title: str = "") -> Path:
                 yerr=[r[f"{col}_std"] or 0.0 for r in rs],  # None: a single run
                 marker="o",
                 capsize=4,
-                color=CONTROLLER_COLORS.get(ctrl),
+                color=colors[ctrl],
                 label=ctrl,
             )
     ax_h.set(xlabel="robots", ylabel="final H", title="(a) coverage function H")

@@ -10,7 +10,9 @@ runtime), it reads as well as writes (the tests read the files back with it), an
 treats a JSON message whose schema is named ``foxglove.SceneUpdate`` exactly like the SDK's
 own.  Floats are written with ``repr`` (JSON), so /states holds the run's values bit for bit.
 
-Channels (log time = simulated time t of the step, in ns from 0):
+Channels (log and publish time, and every message's timestamp: the wall-clock time of the step,
+the run's start plus its simulated time t, in ns since 1970 as Foxglove expects; the payloads
+keep t itself):
 
   /map          foxglove.SceneUpdate  boundary, obstacles (again when more become known)
   /scene        foxglove.SceneUpdate  per step: robots (disk, heading, limited cell, plan, id,
@@ -26,6 +28,7 @@ from __future__ import annotations
 
 import json
 import math
+import time
 from pathlib import Path
 
 import numpy as np
@@ -52,8 +55,8 @@ def _ns(t: float) -> int:
     return max(0, int(round(t * 1e9)))
 
 
-def _stamp(t: float) -> dict:
-    ns = _ns(t)
+def _stamp(ns: int) -> dict:
+    """A foxglove Time of `ns` nanoseconds since 1970."""
     return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
 
 
@@ -66,8 +69,8 @@ def _pose(x=0.0, y=0.0, z=0.0, yaw=0.0) -> dict:
             "orientation": {"x": 0.0, "y": 0.0, "z": math.sin(yaw / 2), "w": math.cos(yaw / 2)}}
 
 
-def _entity(t: float, eid: str, **primitives) -> dict:
-    out = {"timestamp": _stamp(t), "frame_id": FRAME, "id": eid,
+def _entity(ns: int, eid: str, **primitives) -> dict:
+    out = {"timestamp": _stamp(ns), "frame_id": FRAME, "id": eid,
            "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": False, "metadata": []}
     for kind in ("arrows", "cubes", "spheres", "cylinders", "lines", "triangles", "texts",
                  "models"):
@@ -112,9 +115,14 @@ def _step_distances(m: SceneMap, robots: Agents, humans: Agents) -> dict:
 
 
 class McapRecorder:
-    """Writes one run into an MCAP file; `set_map` first, then `step` per step, then `close`."""
+    """Writes one run into an MCAP file; `set_map` first, then `step` per step, then `close`.
 
-    def __init__(self, path: str | Path, metadata: dict | None = None):
+    `start_ns`: the wall-clock time of t = 0 [ns since 1970]; None: now minus the t of the
+    first message (a live recording)."""
+
+    def __init__(self, path: str | Path, metadata: dict | None = None,
+                 start_ns: int | None = None):
+        self.start_ns = start_ns
         writer = _mcap_writer()
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -136,33 +144,40 @@ class McapRecorder:
         self.tracker = EventTracker()
         self.steps = 0
 
-    def _put(self, topic: str, t: float, message: dict) -> None:
+    def _time(self, t: float) -> int:
+        """The wall-clock time of simulated time t [s], in ns since 1970."""
+        if self.start_ns is None:
+            self.start_ns = max(0, time.time_ns() - _ns(t))
+        return self.start_ns + _ns(t)
+
+    def _put(self, topic: str, ns: int, message: dict) -> None:
         self._seq += 1
         data = json.dumps(message, separators=(",", ":"), allow_nan=False).encode()
-        self._w.add_message(self._channels[topic], log_time=_ns(t), data=data,
-                            publish_time=_ns(t), sequence=self._seq)
+        self._w.add_message(self._channels[topic], log_time=ns, data=data,
+                            publish_time=ns, sequence=self._seq)
 
     def set_map(self, scene_map: SceneMap, t: float = 0.0) -> None:
         """The fixed scene (/map); again whenever it grows (obstacles sensed later)."""
         self.map = scene_map
         self.builder = FrameBuilder(scene_map)
+        ns = self._time(t)
         gray = rgba01(OBSTACLE)
         tris = []
         for piece in scene_map.pieces:  # convex: a fan of triangles
             for k in range(1, len(piece) - 1):
                 tris += [piece[0], piece[k], piece[k + 1]]
-        entities = [_entity(t, "boundary", lines=[_line(scene_map.boundary, rgba01("#111111"),
+        entities = [_entity(ns, "boundary", lines=[_line(scene_map.boundary, rgba01("#111111"),
                                                         True, 0.05)])]
         if tris:
-            entities.append(_entity(t, "obstacles", triangles=[{
+            entities.append(_entity(ns, "obstacles", triangles=[{
                 "pose": _pose(), "points": [{"x": float(x), "y": float(y), "z": 0.0}
                                             for x, y in tris],
                 "color": gray, "colors": [], "indices": []}]))
         if len(scene_map.circles):
-            entities.append(_entity(t, "circles", cylinders=[
+            entities.append(_entity(ns, "circles", cylinders=[
                 _disk(cx, cy, 2 * r, gray, height=0.3, z=0.15) for cx, cy, r in scene_map.circles]))
-        self._put("/map", t, {"deletions": [{"timestamp": _stamp(t), "type": 1, "id": ""}],
-                              "entities": entities})
+        self._put("/map", ns, {"deletions": [{"timestamp": _stamp(ns), "type": 1, "id": ""}],
+                               "entities": entities})
 
     def step(self, step: int, t: float, robots: Agents, humans: Agents, metrics: dict,
              plans: dict | None = None, predictions=(), failures=()) -> None:
@@ -171,35 +186,36 @@ class McapRecorder:
         if self.map is None:
             raise RuntimeError("set_map before the first step")
         plans = plans or {}
-        ts = _stamp(t)
+        ns = self._time(t)
+        ts = _stamp(ns)
         agents = {kind: [{"id": int(i), "x": float(p[0]), "y": float(p[1]), "theta": float(th)}
                          for i, p, th in zip(a.ids, a.xy, a.theta, strict=True)]
                   for kind, a in (("robots", robots), ("humans", humans))}
-        self._put("/states", t, {"timestamp": ts, "step": int(step), "t": float(t), **agents})
-        self._put("/metrics", t, {
+        self._put("/states", ns, {"timestamp": ts, "step": int(step), "t": float(t), **agents})
+        self._put("/metrics", ns, {
             "timestamp": ts, "step": int(step), "t": float(t),
             **{k: _finite(metrics.get(k)) for k in ("H", "E", "Hr")},
             "robots": len(robots.ids), **_step_distances(self.map, robots, humans)})
-        self._put("/plans", t, {"timestamp": ts, "step": int(step), "plans": [
+        self._put("/plans", ns, {"timestamp": ts, "step": int(step), "plans": [
             {"robot": int(r), "points": [{"x": float(x), "y": float(y)} for x, y in plans[r]]}
             for r in sorted(plans)]})
-        self._put("/predictions", t, {"timestamp": ts, "step": int(step), "predictions": [
+        self._put("/predictions", ns, {"timestamp": ts, "step": int(step), "predictions": [
             {"robot": p.robot, "human": p.human, "horizon": [
                 {"j": j + 1, "x": float(mu[0]), "y": float(mu[1]), "sxx": float(S[0, 0]),
                  "sxy": float(S[0, 1]), "syy": float(S[1, 1])}
                 for j, (mu, S) in enumerate(zip(p.means, p.covs, strict=True))]}
             for p in predictions]})
         intr = self.builder.intrusions(robots, humans)
-        self._scene(t, robots, humans, plans, predictions, intr)
+        self._scene(ns, robots, humans, plans, predictions, intr)
         for e in self.tracker.update(step, t, robots, intr, failures):
             where = "" if e["x"] is None else f" at ({e['x']:.2f}, {e['y']:.2f})"
-            self._put("/events", t, {
+            self._put("/events", ns, {
                 "timestamp": ts, "level": _LOG_LEVEL[e["kind"]],
                 "message": f"step {step}: robot {e['robot']} {e['kind']} {e['what']}{where}",
                 "name": "hmpcc", "file": "", "line": 0})
         self.steps += 1
 
-    def _scene(self, t, robots: Agents, humans: Agents, plans, predictions, intr) -> None:
+    def _scene(self, ns: int, robots: Agents, humans: Agents, plans, predictions, intr) -> None:
         m = self.map
         entities = []
         cells = self.builder.cells(robots.xy)
@@ -218,24 +234,24 @@ class McapRecorder:
                 arrows.append({"pose": _pose(x, y, 0.06, float(robots.theta[k])),
                                "shaft_length": 0.25, "shaft_diameter": 0.04, "head_length": 0.1,
                                "head_diameter": 0.1, "color": rgba01("#222222")})
-            entities.append(_entity(t, f"robot/{rid}", lines=lines, arrows=arrows,
+            entities.append(_entity(ns, f"robot/{rid}", lines=lines, arrows=arrows,
                                     cylinders=[_disk(x, y, max(2 * m.robot_radius, 0.15), color,
                                                      z=0.025)],
                                     texts=[_text(x, y, str(rid), color)]))
         purple = rgba01(HUMAN)
         for hid, (x, y) in zip(humans.ids.tolist(), humans.xy, strict=True):
-            entities.append(_entity(t, f"human/{hid}", cylinders=[
+            entities.append(_entity(ns, f"human/{hid}", cylinders=[
                 _disk(x, y, 2 * m.human_radius, purple, height=0.1, z=0.05)],
                 texts=[_text(x, y, f"h{hid}", purple)]))
         for p in predictions:
             axes = ellipse_axes(p.covs)
             n = max(len(axes) - 1, 1)
-            entities.append(_entity(t, f"prediction/{p.robot}/{p.human}", cylinders=[
+            entities.append(_entity(ns, f"prediction/{p.robot}/{p.human}", cylinders=[
                 _disk(mu[0], mu[1], 2 * a, rgba01(HUMAN, 0.35 - 0.25 * j / n), height=0.01,
                       yaw=ang, minor=2 * b)
                 for j, (mu, (a, b, ang)) in enumerate(zip(p.means, axes, strict=True))]))
-        self._put("/scene", t, {"deletions": [{"timestamp": _stamp(t), "type": 1, "id": ""}],
-                                "entities": entities})
+        self._put("/scene", ns, {"deletions": [{"timestamp": _stamp(ns), "type": 1, "id": ""}],
+                                 "entities": entities})
 
     def close(self) -> None:
         if self._file.closed:
@@ -256,6 +272,15 @@ def _parts(geom) -> list:
     return [p for p in shapely.get_parts(geom) if not p.is_empty and shapely.get_type_id(p) == 3]
 
 
+def run_start_ns(run_dir: str | Path) -> int:
+    """When the run of a folder started [ns since 1970]: its scenario.toml is written as the
+    run starts (the time now if it is missing)."""
+    try:
+        return (Path(run_dir) / "scenario.toml").stat().st_mtime_ns
+    except OSError:
+        return time.time_ns()
+
+
 def write_run_mcap(run_dir: str | Path, out: str | Path | None = None) -> Path:
     """Convert a run folder into an MCAP file (default RUN_DIR/run.mcap); its path."""
     from hmpcc_launch.view.scene import scene_map_from_scenario
@@ -266,7 +291,7 @@ def write_run_mcap(run_dir: str | Path, out: str | Path | None = None) -> Path:
     meta = {"scenario": s.name, "controller": s.controller.kind, "seed": s.seed, "dt": s.dt,
             "source": str(run_dir)}
     failures = run.failures()
-    with McapRecorder(out, meta) as rec:
+    with McapRecorder(out, meta, start_ns=run_start_ns(run_dir)) as rec:
         steps = run.steps
         rec.set_map(scene_map_from_scenario(s), run.t(steps[0]))
         for step in steps:

@@ -404,6 +404,25 @@ function seek(step) {
   S.pendingSeek = Math.floor(S.clock);
 }
 
+// A replayed run without plans.csv / predictions.csv (run without --record-plans) has nothing
+// for those boxes to draw: they are turned off and greyed, and a note says why.
+function markNotRecorded() {
+  const missing = [["t-plans", "plans", S.info.has_plans], ["t-preds", "predictions", S.info.has_predictions]]
+    .filter(([, , has]) => has === false);
+  for (const [id] of missing) {
+    const box = $(id);
+    box.checked = false; box.disabled = true;
+    box.parentElement.classList.add("off");
+    box.parentElement.title = "not recorded in this run";
+  }
+  const note = $("not-recorded");
+  if (missing.length) {
+    note.textContent = `${missing.map(([, what]) => what).join(" and ")} not recorded in this run `
+      + "(run it with --record-plans to see them)";
+    note.hidden = false;
+  }
+}
+
 function setupControls() {
   const replay = S.info.mode === "replay";
   $("scrub").style.display = replay ? "" : "none";
@@ -417,6 +436,7 @@ function setupControls() {
   for (const el of document.querySelectorAll("fieldset input[type=checkbox]")) {
     el.onchange = () => draw();
   }
+  markNotRecorded();
   window.addEventListener("resize", () => draw());
   window.addEventListener("keydown", (e) => {
     if (e.target.tagName === "SELECT") return;
