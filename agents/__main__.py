@@ -21,7 +21,8 @@ RECONNECT = {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_fact
 
 
 def main(run_id: str, at, realtime: bool, join_timeout: float, announce: bool, zargs) -> int:
-    from agents.node import run_robot
+    from agents.node import ControllerUnbuilt, run_robot
+    from hmpcc.contract.protocol import EXIT_NO_CONTROLLER
     from hmpcc.profiling import profiled
     from hmpcc.transport.zenoh_io import config_from_args, open_session
 
@@ -40,6 +41,9 @@ def main(run_id: str, at, realtime: bool, join_timeout: float, announce: bool, z
             with profiled("robot"):
                 return run_robot(session, run_id, at=at, realtime=realtime,
                                  join_timeout=join_timeout, announce=say_joined, stop=STOP)
+    except ControllerUnbuilt as e:
+        print(f"robot: {e}", file=sys.stderr)
+        return EXIT_NO_CONTROLLER
     except (ConnectionError, ValueError) as e:
         print(f"robot: {e}", file=sys.stderr)
         return 1

@@ -114,6 +114,11 @@ class StepGate:
             self._older = []
 
 
+class ControllerUnbuilt(RuntimeError):
+    """The controller the map names could not be built for this robot (its constructor raised,
+    or `make_controller` refused it): the process ends with `proto.EXIT_NO_CONTROLLER`."""
+
+
 class ControllerBroken(RuntimeError):
     """The controller failed on MAX_CONTROLLER_FAILURES views in a row: a fault, not a message."""
 
@@ -387,7 +392,12 @@ def run_robot(session: zenoh.Session, run_id: str, *, at=None, realtime: bool = 
             log.error("could not join again: %s", e)
             return 1
         first = False
-        node = RobotNode(reply.robot, reply.spec)
+        try:
+            node = RobotNode(reply.robot, reply.spec)
+        except Exception as e:  # noqa: BLE001 - the user's constructor: say so, end
+            log.exception("robot %d: building the controller failed", reply.robot)
+            raise ControllerUnbuilt(f"the controller {reply.spec.controller.kind!r} could not be "
+                                    f"built: {type(e).__name__}: {e}") from e
         try:
             why = _serve(session, keys, node, realtime or reply.spec.realtime, stop, announce)
         except ControllerBroken as e:

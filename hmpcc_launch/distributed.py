@@ -21,7 +21,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from hmpcc.contract.protocol import DEFAULT_RUN
+from hmpcc.contract.protocol import DEFAULT_RUN, EXIT_NO_CONTROLLER
 from hmpcc.contract.scenario import Scenario, dump_scenario
 from hmpcc.transport.zenoh_io import DEFAULT_ENDPOINT
 from hmpcc_launch.children import (
@@ -206,6 +206,7 @@ class _Team:
         self.argv, self.env, self.count = argv, env, count
         self.procs: list[subprocess.Popen] = []
         self.restarts_left = count
+        self.no_controller = False  # a robot could not build its controller: the run stops
 
     def start(self) -> None:
         self.procs += [self._spawn() for _ in range(self.count)]
@@ -217,7 +218,9 @@ class _Team:
     def restart_failed(self) -> None:
         for i, p in enumerate(self.procs):
             code = p.poll()
-            if code is None or code == 0 or self.restarts_left == 0:
+            if code == EXIT_NO_CONTROLLER:  # another start would fail the same way
+                self.no_controller = True
+            if code is None or code == 0 or self.restarts_left == 0 or self.no_controller:
                 continue
             self.restarts_left -= 1
             print(f"warning: a robot process ended with code {code} before step 0; starting "
@@ -225,8 +228,9 @@ class _Team:
             self.procs[i] = self._spawn()
 
 
-def _watch(world: subprocess.Popen, out: Path, team: _Team | None) -> int:
-    """Wait for the world to end; until step 0, replace robots that failed (`_Team`)."""
+def _watch(world: subprocess.Popen, out: Path, team: _Team | None) -> int | None:
+    """Wait for the world to end; until step 0, replace robots that failed (`_Team`).  None
+    (the world still running) when a robot could not build its controller."""
     started = team is None
     while True:
         try:
@@ -237,6 +241,8 @@ def _watch(world: subprocess.Popen, out: Path, team: _Team | None) -> int:
             started = step0_recorded(out)
             if not started:
                 team.restart_failed()
+                if team.no_controller:
+                    return None
 
 
 def _add_startup(out: Path, elapsed: float) -> None:
@@ -267,7 +273,7 @@ def run_distributed(scenario: Scenario, out: Path, options: DistributedOptions) 
     robots: list[subprocess.Popen] = []
     robot_zenoh = o.zenoh.for_clients()  # with --secure each robot shows the robot certificate
     code = None
-    launched, elapsed = time.monotonic(), None
+    launched, elapsed, team = time.monotonic(), None, None
     with _StopHandlers() as handlers:
         world = None
         try:
@@ -294,6 +300,12 @@ def run_distributed(scenario: Scenario, out: Path, options: DistributedOptions) 
                 code = world.returncode
             # the world is gone: the robots would stop by themselves; do not wait for it
             _stop(robots, signal.SIGTERM, ROBOT_GRACE)
+    if team is not None and team.no_controller:
+        print("error: a robot process could not build its controller (its error is above); "
+              "the run was stopped before step 0", file=sys.stderr)
+        (out / "summary.json").unlink(missing_ok=True)  # nothing ran
+        _remove_unstarted(out, created)
+        return None
     if code == 3 and not (out / "summary.json").exists():
         print(f"error: {_describe(code)} before step 0: not every robot joined in time, or it "
               "was stopped", file=sys.stderr)

@@ -26,7 +26,7 @@ from tests.distributed_util import endpoint, free_port, listening, wait_for_step
 ROOT = Path(__file__).resolve().parents[1]
 
 # a user's package next to them: a controller that raises at robot 1's step 2, one that halves
-# the Lloyd speed, and one that handles single integrators only
+# the Lloyd speed, one that handles single integrators only, one whose constructor raises
 USER_MODULES = {
     "mylab/__init__.py": "",
     "mylab/ctrl.py": """
@@ -50,6 +50,11 @@ USER_MODULES = {
 
         class OnlySingle(LloydController):
             dynamics = ("single_integrator",)
+
+
+        class BadInit(LloydController):
+            def __init__(self, robot, spec):
+                raise RuntimeError("no init for you")
         """,
 }
 
@@ -166,6 +171,17 @@ def test_keep_going_runs_on_with_the_stop_input_and_still_fails_the_run(user_dir
     assert [f["step"] for f in summary["failures"] if f["kind"] == "controller_error"] == [2]
 
 
+def test_a_controller_that_cannot_be_built_stops_a_distributed_run_before_step_0(user_dir):
+    """Not started again and again while step 0 waits for the team (120 s by default)."""
+    r = hmpcc(user_dir, "run", "mine.toml", "--out", "bad", "--controller",
+              "mylab.ctrl:BadInit", *distributed("fh-badinit"))
+    assert r.returncode == 1
+    assert "could not be built: RuntimeError: no init for you" in r.stderr
+    assert "a robot process could not build its controller" in r.stderr
+    assert "not every robot joined in time" not in r.stderr
+    assert not (user_dir / "bad").exists()  # nothing ran
+
+
 def test_a_controller_for_other_dynamics_is_refused_before_anything_starts(user_dir):
     r = hmpcc(user_dir, "run", "default", "--controller", "mylab.ctrl:OnlySingle",
               "--duration", "0.2", "--out", "no", "--quiet")
@@ -264,3 +280,47 @@ def test_mcap_log_times_are_wall_clock(tmp_path):
     assert len(times) == 6
     assert before - 5e9 < times[0] <= time.time_ns()  # the run's start, not 1970
     assert [b - a for a, b in zip(times, times[1:], strict=False)] == [100_000_000] * 5
+
+
+def test_the_replay_view_says_plans_were_not_recorded_and_its_legend_fits_the_team(tmp_path):
+    """A run without --record-plans: the plans and predictions boxes are off with a note; the
+    legend shows every robot of a 12-robot team inside the panel."""
+    import re
+
+    from tests.browser_util import Browser, find_chromium
+
+    pytest.importorskip("mcap")
+    if find_chromium() is None:
+        pytest.skip("no chromium (apt-get install chromium)")
+    r = hmpcc(tmp_path, "run", "crowd", "--robots", "12", "--duration", "0.3", "--inprocess",
+              "--out", "crowd", "--quiet")
+    assert r.returncode == 0, r.stderr
+    log = tmp_path / "view.log"
+    with open(log, "wb") as f:
+        env = {**os.environ, "PYTHONPATH": str(ROOT)}
+        view = subprocess.Popen([sys.executable, "-m", "hmpcc_launch.cli", "view", "crowd",
+                                 "--no-browser", "--port", "0"], cwd=tmp_path, env=env,
+                                stdout=f, stderr=subprocess.STDOUT)
+    try:
+        assert wait_until(lambda: re.search(r"http://127\.0\.0\.1:\d+/", log.read_text()), 60)
+        url = re.search(r"http://127\.0\.0\.1:\d+/", log.read_text()).group(0)
+        with Browser(1280, 720) as b:
+            b.goto(url)
+            b.wait_for("window.hmpccView && hmpccView.shown()")
+            for box in ("t-plans", "t-preds"):
+                assert b.evaluate(f"document.getElementById('{box}').disabled") is True
+                assert b.evaluate(f"document.getElementById('{box}').checked") is False
+            note = b.evaluate("document.getElementById('not-recorded').textContent")
+            assert "plans and predictions not recorded" in note and "--record-plans" in note
+            b.wait_for("document.querySelectorAll('#robots > div').length === 12")
+            inside = b.evaluate("""(() => {
+                const box = document.getElementById('robots').getBoundingClientRect();
+                return [...document.querySelectorAll('#robots > div')].map((d) => {
+                    const r = d.getBoundingClientRect();
+                    return r.left >= box.left - 0.5 && r.right <= box.right + 0.5 && r.width > 30;
+                });
+            })()""")
+            assert inside == [True] * 12
+    finally:
+        view.terminate()
+        view.wait(30)

@@ -79,6 +79,10 @@ SCHEMA_VERSION = 2
 
 ROOT = "hmpcc"
 DEFAULT_RUN = "default"
+# the exit code of a robot process whose controller could not be built (its constructor raised,
+# or it does not fit the map): `launch.py run` then stops the run instead of starting the robot
+# again and waiting for step 0
+EXIT_NO_CONTROLLER = 4
 _RUN_RE = re.compile(r"[A-Za-z0-9_.-]{1,64}")
 FailureRecord = Failure  # its former name (world/node.py)
 
