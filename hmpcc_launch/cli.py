@@ -1,4 +1,4 @@
-"""`python launch.py …` (or `hmpcc …`): run, add, kill, stop, list, echo, hz, router,
+"""`python launch.py …` (or `hmpcc …`): run, add, kill, stop, list, echo, hz, keys, router,
 experiment, plot, certs, view, record.
 
 argparse lives here and only here: each subcommand's adapter turns the parsed flags into typed

@@ -1,4 +1,4 @@
-"""The launcher's live tools: add, kill, stop, list, echo, hz, router (client sessions, one
+"""The launcher's live tools: add, kill, stop, list, echo, hz, keys, router (client sessions, one
 router).
 
 Every tool is a client of the world (or of a router) at the default endpoint unless told
