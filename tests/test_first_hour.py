@@ -159,6 +159,10 @@ def test_a_raising_controller_fails_a_distributed_run_and_says_why(user_dir, mod
         assert summary_of(user_dir / "boom-in")["failures"] == summary["failures"]
         assert (user_dir / "boom-in/states.csv").read_bytes() == \
             (user_dir / "boom/states.csv").read_bytes()
+        pytest.importorskip("mcap")
+        from hmpcc_launch.view.mcap_io import write_run_mcap
+
+        assert write_run_mcap(user_dir / "boom").stat().st_size > 0  # the folder still replays
 
 
 def test_keep_going_runs_on_with_the_stop_input_and_still_fails_the_run(user_dir):

@@ -225,7 +225,7 @@ class RunRecorder:
             if st.error:
                 self.controller_errors += 1
                 self.first_errors.setdefault(rid, {"step": step, "robot": rid,
-                                                   "kind": "controller_error", "other": None,
+                                                   "kind": "controller_error", "other": -1,
                                                    "error": st.error})
             self.step_ms.append(st.solve_ms)
             r = self.per_robot.setdefault(rid, {"steps": 0, "fallbacks": 0, "escapes": 0,

@@ -127,8 +127,10 @@ class RunFolder:
                 if col.dtype.kind == "f"}
 
     def failures(self) -> list[dict]:
-        """The contacts of summary.json ({step, robot, kind, other}); none without a summary."""
-        return list((self.summary or {}).get("failures", []))
+        """The contacts of summary.json ({step, robot, kind, other}); none without a summary (a
+        controller's error is a failure of the run, not a contact to draw)."""
+        return [f for f in (self.summary or {}).get("failures") or []
+                if f.get("kind") != "controller_error"]
 
 
 def load_run_folder(path: str | Path) -> RunFolder:
