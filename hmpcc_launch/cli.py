@@ -1,4 +1,4 @@
-"""`python launch.py …` (or `hmpcc …`): run, add, kill, stop, list, echo, hz, router,
+"""`python launch.py …` (or `hmpcc …`): run, add, kill, stop, list, echo, hz, keys, router,
 experiment, sweep, plot, certs, view, record.
 
 argparse lives here and only here: each subcommand's adapter turns the parsed flags into typed
@@ -8,10 +8,14 @@ values and calls a function that takes them (as zenoh-python's examples do).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import logging
+import platform
 import sys
 import time
+import traceback
+from importlib import metadata
 from math import inf
 from pathlib import Path
 
@@ -19,7 +23,10 @@ from hmpcc.contract.scenario import (
     CONTROLLER_KINDS,
     PluginError,
     ScenarioError,
+    check_dynamics,
     check_plugins,
+    import_reference,
+    is_reference,
     load_scenario,
     parse_setting,
     resolve,
@@ -45,10 +52,13 @@ DEFAULT_SCENARIO = "default"
 def _zenoh(args: argparse.Namespace) -> ZenohFlags:
     """The flags of `add_zenoh_args` (with --secure), parsed; exit 2 when they do not fit."""
     try:
-        return ZenohFlags.from_args(args)
+        flags = ZenohFlags.from_args(args)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         raise SystemExit(2) from None
+    if flags.config:  # the children start in the repository root, not in this directory
+        flags = dataclasses.replace(flags, config=str(Path(flags.config).expanduser().absolute()))
+    return flags
 
 
 # -- run -------------------------------------------------------------------------------------
@@ -79,6 +89,9 @@ def build_scenario(source: str | None, *, seed: int | None = None, robots: int |
     s = with_overrides(s, seed=seed, robots=robots, humans=humans, duration=duration,
                        controller=controller, settings=settings)
     check_plugins(s.controller)
+    if is_reference(s.controller.kind):  # before anything starts, not in every robot
+        check_dynamics(import_reference(s.controller.kind, "controller.kind"),
+                       s.controller.kind, s.robots.dynamics)
     return resolve(s)
 
 
@@ -93,16 +106,20 @@ def cmd_run(args) -> int:
     record_plans = args.record_plans or args.mcap  # run.mcap carries the plans too
     if args.inprocess:
         # here, not at the top: the distributed runtime's launcher never loads the simulation
-        from hmpcc_launch.inprocess import run_inprocess
+        from hmpcc_launch.inprocess import ControllerFailed, run_inprocess
 
-        summary = run_inprocess(scenario, out, record_plans=record_plans,
-                                progress=not args.quiet)
+        try:
+            summary = run_inprocess(scenario, out, record_plans=record_plans,
+                                    progress=not args.quiet, keep_going=args.keep_going)
+        except ControllerFailed as e:
+            summary = e.summary
+            traceback.print_exception(e.__cause__, file=sys.stderr)
     else:
         options = DistributedOptions(
             run_id=args.run_id, zenoh=_zenoh(args), realtime=args.realtime,
             world_only=args.world_only, start_timeout=args.start_timeout,
             step_timeout=args.step_timeout, record_plans=record_plans, unbounded=unbounded,
-            quiet=args.quiet, verbose=args.verbose)
+            quiet=args.quiet, verbose=args.verbose, keep_going=args.keep_going)
         summary = run_distributed(scenario, out, options)
         if summary is None:
             return 1
@@ -111,6 +128,10 @@ def cmd_run(args) -> int:
         print(json.dumps(summary))
     else:
         print_summary(summary, out)
+    if summary["solver"].get("controller_errors") and not args.keep_going:
+        print(f"error: {summary['error']}; the run stopped there (--keep-going runs on with "
+              "the stop input for each failed step)", file=sys.stderr)
+        return 1
     return 0
 
 
@@ -136,6 +157,10 @@ def add_run_parser(sub) -> None:
                    help="also write plans.csv and predictions.csv")
     p.add_argument("--quiet", action="store_true", help="no progress display")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.add_argument("--keep-going", action="store_true",
+                   help="a robot whose controller raises gets the stop input for that step and "
+                        "the run goes on (default: the run ends there, exit code 1; either way "
+                        "summary.json says success false and why)")
     add_mcap_argument(p)
     p.set_defaults(func=cmd_run)
     # the distributed runtime's flags
@@ -183,16 +208,22 @@ def add_tool_parsers(sub) -> None:
     tool("list", "the live world and robots, with each robot's last solve time",
          lambda a: tools.list_run(a.run_id, _zenoh(a)))
     p = tool("echo", "print the messages on KEYEXPR decoded, one line each",
-             lambda a: tools.echo(a.keyexpr, _zenoh(a), a.count, a.timeout, a.full))
-    p.add_argument("keyexpr", help="absolute key expression, e.g. 'hmpcc/default/**'")
+             lambda a: tools.echo(a.keyexpr, a.run_id, _zenoh(a), a.count, a.timeout, a.full))
+    p.add_argument("keyexpr", help="key expression relative to the run, e.g. 'world/metrics', "
+                                   "'robot/0/**' or '**' (a full 'hmpcc/RUN/…' works too)")
     p.add_argument("--count", type=int, default=0, help="stop after N messages")
     p.add_argument("--timeout", type=float, default=0, help="[s] stop after this long")
     p.add_argument("--full", action="store_true", help="do not shorten long messages")
     p = tool("hz", "message rates on KEYEXPR, per key",
-             lambda a: tools.hz(a.keyexpr, _zenoh(a), a.window, a.windows))
-    p.add_argument("keyexpr", help="absolute key expression, e.g. 'hmpcc/default/robot/*/cmd'")
+             lambda a: tools.hz(a.keyexpr, a.run_id, _zenoh(a), a.window, a.windows))
+    p.add_argument("keyexpr", help="key expression relative to the run, e.g. 'robot/*/cmd' "
+                                   "(a full 'hmpcc/RUN/…' works too)")
     p.add_argument("--window", type=float, default=1.0, help="[s] averaging window")
     p.add_argument("--windows", type=int, default=0, help="stop after N windows")
+    p = tool("keys", "the live keys of the run with their message types and rates "
+                     "(as `ros2 topic list -t`)",
+             lambda a: tools.list_keys(a.run_id, _zenoh(a), a.window))
+    p.add_argument("--window", type=float, default=2.0, help="[s] how long to listen")
     p = sub.add_parser("router", help="a Zenoh router for a fleet over several hosts",
                        description="A Zenoh session in router mode (Zenoh's own routing).")
     add_zenoh_args(p)
@@ -340,11 +371,25 @@ def add_experiment_parsers(sub) -> None:
 # -- main ------------------------------------------------------------------------------------
 
 
+def version_text() -> str:
+    """``hmpcc 0.1.0 (eclipse-zenoh 1.x, osqp 1.x, Python 3.x)``, from the installed packages."""
+    def installed(name: str) -> str:
+        try:
+            return metadata.version(name)
+        except metadata.PackageNotFoundError:
+            return "not installed"
+
+    deps = ", ".join(f"{n} {installed(n)}" for n in ("eclipse-zenoh", "osqp"))
+    return f"hmpcc {installed('hmpcc')} ({deps}, Python {platform.python_version()})"
+
+
 def make_parser(prog: str = "launch.py") -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog=prog, description="HMPCC: human-aware model predictive coverage control, "
                                       "one process per robot over Eclipse Zenoh.")
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more logging")
+    parser.add_argument("--version", action="version", version=version_text(),
+                        help="the versions of hmpcc, zenoh, OSQP and Python, then exit")
     sub = parser.add_subparsers(dest="command", required=True)
     add_run_parser(sub)
     add_tool_parsers(sub)
@@ -369,3 +414,7 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+
+
+if __name__ == "__main__":  # `python -m hmpcc_launch.cli …`, as the `hmpcc` command
+    sys.exit(main())

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import errno
 import json
+import os
 import shutil
 import signal
 import socket
@@ -20,7 +21,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from hmpcc.contract.protocol import DEFAULT_RUN
+from hmpcc.contract.protocol import DEFAULT_RUN, EXIT_NO_CONTROLLER
 from hmpcc.contract.scenario import Scenario, dump_scenario
 from hmpcc.transport.zenoh_io import DEFAULT_ENDPOINT
 from hmpcc_launch.children import (
@@ -54,6 +55,7 @@ class DistributedOptions:
     unbounded: bool  # the world runs until stopped
     quiet: bool  # no progress display
     verbose: int  # -v count passed to the children
+    keep_going: bool = False  # a robot's controller error does not end the run
 
 
 def _stop(procs, sig, grace: float) -> None:
@@ -76,7 +78,7 @@ def _start_world(scenario_file: Path, out: Path, o: DistributedOptions, env: dic
     argv = world_argv(scenario_file, out, run_id=o.run_id, start_timeout=o.start_timeout,
                       step_timeout=o.step_timeout, zenoh=o.zenoh, realtime=o.realtime,
                       record_plans=o.record_plans, unbounded=o.unbounded, quiet=o.quiet,
-                      verbose=o.verbose)
+                      verbose=o.verbose, keep_going=o.keep_going)
     return subprocess.Popen(argv, cwd=ROOT, env=env, preexec_fn=die_with_parent())
 
 
@@ -204,6 +206,7 @@ class _Team:
         self.argv, self.env, self.count = argv, env, count
         self.procs: list[subprocess.Popen] = []
         self.restarts_left = count
+        self.no_controller = False  # a robot could not build its controller: the run stops
 
     def start(self) -> None:
         self.procs += [self._spawn() for _ in range(self.count)]
@@ -215,7 +218,9 @@ class _Team:
     def restart_failed(self) -> None:
         for i, p in enumerate(self.procs):
             code = p.poll()
-            if code is None or code == 0 or self.restarts_left == 0:
+            if code == EXIT_NO_CONTROLLER:  # another start would fail the same way
+                self.no_controller = True
+            if code is None or code == 0 or self.restarts_left == 0 or self.no_controller:
                 continue
             self.restarts_left -= 1
             print(f"warning: a robot process ended with code {code} before step 0; starting "
@@ -223,8 +228,9 @@ class _Team:
             self.procs[i] = self._spawn()
 
 
-def _watch(world: subprocess.Popen, out: Path, team: _Team | None) -> int:
-    """Wait for the world to end; until step 0, replace robots that failed (`_Team`)."""
+def _watch(world: subprocess.Popen, out: Path, team: _Team | None) -> int | None:
+    """Wait for the world to end; until step 0, replace robots that failed (`_Team`).  None
+    (the world still running) when a robot could not build its controller."""
     started = team is None
     while True:
         try:
@@ -235,13 +241,26 @@ def _watch(world: subprocess.Popen, out: Path, team: _Team | None) -> int:
             started = step0_recorded(out)
             if not started:
                 team.restart_failed()
+                if team.no_controller:
+                    return None
+
+
+def _add_startup(out: Path, elapsed: float) -> None:
+    """summary.json gets ``startup_s``: what the launch took [s] beyond its ``wall_s`` (step 0
+    to the end): the processes starting, importing and joining, and the world's exit."""
+    path = out / "summary.json"
+    summary = json.loads(path.read_text())
+    summary["startup_s"] = round(max(0.0, elapsed - summary.get("wall_s", 0.0)), 3)
+    tmp = out / "summary.json.tmp"
+    tmp.write_text(json.dumps(summary, indent=2) + "\n")
+    os.replace(tmp, path)
 
 
 def run_distributed(scenario: Scenario, out: Path, options: DistributedOptions) -> dict | None:
     """Spawn the world and the robots, wait for the end, stop every child; the summary (None
     when the run failed, after saying why on stderr)."""
     o = options
-    out = Path(out)
+    out = Path(out).absolute()  # the world starts in ROOT, not in the caller's directory
     if not check_listen_endpoints(o):
         return None
     created = not out.exists()
@@ -254,6 +273,7 @@ def run_distributed(scenario: Scenario, out: Path, options: DistributedOptions) 
     robots: list[subprocess.Popen] = []
     robot_zenoh = o.zenoh.for_clients()  # with --secure each robot shows the robot certificate
     code = None
+    launched, elapsed, team = time.monotonic(), None, None
     with _StopHandlers() as handlers:
         world = None
         try:
@@ -267,6 +287,7 @@ def run_distributed(scenario: Scenario, out: Path, options: DistributedOptions) 
                 robots = team.procs
                 team.start()
             code = _watch(world, out, None if o.world_only else team)
+            elapsed = time.monotonic() - launched
         except KeyboardInterrupt:
             handlers.raised = True  # from here on a signal does not interrupt the shutdown
             if world is not None:
@@ -279,6 +300,12 @@ def run_distributed(scenario: Scenario, out: Path, options: DistributedOptions) 
                 code = world.returncode
             # the world is gone: the robots would stop by themselves; do not wait for it
             _stop(robots, signal.SIGTERM, ROBOT_GRACE)
+    if team is not None and team.no_controller:
+        print("error: a robot process could not build its controller (its error is above); "
+              "the run was stopped before step 0", file=sys.stderr)
+        (out / "summary.json").unlink(missing_ok=True)  # nothing ran
+        _remove_unstarted(out, created)
+        return None
     if code == 3 and not (out / "summary.json").exists():
         print(f"error: {_describe(code)} before step 0: not every robot joined in time, or it "
               "was stopped", file=sys.stderr)
@@ -286,6 +313,8 @@ def run_distributed(scenario: Scenario, out: Path, options: DistributedOptions) 
         return None
     if not (out / "summary.json").exists():
         salvage_run(out, scenario, _describe(code), "realtime" if o.realtime else "lockstep")
+    if elapsed is not None and code == 0 and not o.world_only:  # world-only: it waits for `add`
+        _add_startup(out, elapsed)
     summary = json.loads((out / "summary.json").read_text())
     if code != 0 or not summary.get("complete", False):
         print(f"error: {_describe(code)}", file=sys.stderr)
