@@ -24,6 +24,7 @@ import numpy as np  # noqa: E402
 from agents.cell import CellModel  # noqa: E402
 from hmpcc.contract.messages import RobotSpec, SensedView  # noqa: E402
 from hmpcc.contract.scenario import EnvironmentConfig  # noqa: E402
+from hmpcc.contract.scenario.model import environment_from  # noqa: E402
 from hmpcc.model.density import Density  # noqa: E402
 from hmpcc.model.geometry import (  # noqa: E402
     QUAD_SEGS,
@@ -100,7 +101,7 @@ def main(evaluations: int, seed: int, quad_segs: int) -> None:
         ("no obstacle", EnvironmentConfig(), False),
         ("wall cutting the cell", EnvironmentConfig(obstacles=(WALL,)), True),
     ):
-        env = Environment.from_config(cfg)
+        env = environment_from(cfg)
         views = _views(env, rng, evaluations, near)
         geometry, integrals, total, by_k = [], [], [], {}
         cut = 0
@@ -124,7 +125,7 @@ def main(evaluations: int, seed: int, quad_segs: int) -> None:
 
 def world_metrics(rng: np.random.Generator, repeats: int = 20) -> None:
     """The world's per-step coverage work: unlimited and limited cells of N robots, batched."""
-    env = Environment.from_config(EnvironmentConfig(obstacles=(WALL,)))
+    env = environment_from(EnvironmentConfig(obstacles=(WALL,)))
     density = Density.from_arrays([0.5, 0.5], rng.uniform(1, 9, (2, 2)), [1.75 * np.eye(2)] * 2)
     for n in (6, 30):
         cells_ms, moments_ms = [], []

@@ -11,8 +11,8 @@ from scipy.special import roots_legendre
 from agents.cell import Cell, CellModel
 from hmpcc.contract.messages import RobotSpec, SensedView
 from hmpcc.contract.scenario import Circle, EnvironmentConfig
+from hmpcc.contract.scenario.model import environment_from
 from hmpcc.model.density import Density
-from hmpcc.model.geometry import Environment
 
 SQUARE = np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0], [0.0, 10.0]])
 R = 5.0  # [m] sensing range: cells of radius 2.5 m
@@ -116,7 +116,7 @@ def test_a_neighbour_halves_the_cell_and_moves_the_centroid():
 
 
 def test_sensed_obstacles_and_circles_are_cut_out():
-    env = Environment.from_config(
+    env = environment_from(
         EnvironmentConfig(
             obstacles=(((4.0, 0.0), (4.3, 0.0), (4.3, 6.0), (4.0, 6.0)),),
             circles=(Circle((3.0, 6.5), 0.4),),
@@ -180,7 +180,7 @@ def test_nonconvex_boundary_keeps_the_cell_inside():
     u_shape = np.array(
         [[0, 0], [10, 0], [10, 10], [7, 10], [7, 3], [3, 3], [3, 10], [0, 10]], dtype=float
     )
-    env = Environment.from_config(EnvironmentConfig(boundary=tuple(map(tuple, u_shape))))
+    env = environment_from(EnvironmentConfig(boundary=tuple(map(tuple, u_shape))))
     model = CellModel(spec([1.0], [[5.0, 8.0]], [2.0 * np.eye(2)], boundary=u_shape))
     p = np.array([2.0, 6.0])
     ids = env.pieces_within(p, R)

@@ -10,9 +10,9 @@ from scipy.special import roots_legendre
 from scipy.stats import multivariate_normal
 
 from hmpcc.contract.scenario import Circle, Component, DensityConfig, EnvironmentConfig
+from hmpcc.contract.scenario.model import density_from, environment_from
 from hmpcc.model.density import Density
 from hmpcc.model.geometry import (
-    Environment,
     convex_halfplanes,
     convex_pieces,
     disk_xy,
@@ -80,11 +80,11 @@ def test_density_from_config_and_validation():
             Component(weight=0.4, mean=(8.0, 2.0), cov=((1.5, 0.2), (0.2, 0.8))),
         )
     )
-    d = Density.from_config(cfg)
+    d = density_from(cfg)
     np.testing.assert_allclose(d.means, [[2.0, 8.0], [8.0, 2.0]], rtol=0, atol=0)
     np.testing.assert_allclose(d.weights.sum(), 1.0, rtol=0, atol=1e-15)
     with pytest.raises(ValueError, match="components"):
-        Density.from_config(DensityConfig())
+        density_from(DensityConfig())
     with pytest.raises(ValueError, match="positive definite"):
         gmm([1.0], [[0.0, 0.0]], [[[1.0, 2.0], [2.0, 1.0]]])
     with pytest.raises(ValueError, match="non-negative"):
@@ -129,7 +129,7 @@ def test_disk_mass_and_centroid_against_polar_dblquad():
 
 
 def test_cells_cut_by_obstacles_against_reference():
-    env = Environment.from_config(
+    env = environment_from(
         EnvironmentConfig(obstacles=(WALL, L_SHAPE), circles=(Circle((2.0, 7.0), 0.6),))
     )
     d = gmm([0.5, 0.5], [[3.5, 3.0], [7.0, 7.5]], [1.75 * np.eye(2), [[0.8, 0.2], [0.2, 0.6]]])
@@ -217,7 +217,7 @@ def test_symmetric_square_gives_congruent_cells():
 
 
 def test_limited_cells_partition_the_union_of_disks():
-    env = Environment.from_config(
+    env = environment_from(
         EnvironmentConfig(obstacles=(WALL, L_SHAPE), circles=(Circle((2.0, 7.0), 0.6),))
     )
     rng = np.random.default_rng(3)
@@ -266,7 +266,7 @@ def test_limited_cell_keeps_points_nearer_to_p_within_r():
 
 
 def test_unlimited_partition_covers_the_region_exactly():
-    env = Environment.from_config(
+    env = environment_from(
         EnvironmentConfig(obstacles=(WALL, L_SHAPE), circles=(Circle((2.0, 7.0), 0.6),))
     )
     rng = np.random.default_rng(5)
@@ -330,7 +330,7 @@ def test_nearest_on_convex_matches_shapely():
 
 def test_environment_halfplanes_distances_and_boundary():
     cfg = EnvironmentConfig(obstacles=(L_SHAPE,), circles=(Circle((2.0, 2.0), 0.5),))
-    env = Environment.from_config(cfg)
+    env = environment_from(cfg)
     assert env.boundary_convex and env.outside_pieces == ()
     assert len(env.obstacle_pieces) == 2 and len(env.all_pieces) == 2
     A, b = convex_halfplanes(cfg.boundary)
@@ -347,16 +347,16 @@ def test_environment_halfplanes_distances_and_boundary():
     np.testing.assert_allclose(env.obstacle_distance(q), ref, rtol=0, atol=1e-4)
     assert env.free.area == pytest.approx(100 - 5.0 - np.pi * 0.25, rel=1e-12)
     with pytest.raises(ValueError, match="obstacles\\[0\\]"):
-        Environment.from_config(EnvironmentConfig(obstacles=(((0, 0), (1, 1), (1, 0), (0, 1)),)))
+        environment_from(EnvironmentConfig(obstacles=(((0, 0), (1, 1), (1, 0), (0, 1)),)))
     with pytest.raises(ValueError, match="boundary"):
-        Environment.from_config(EnvironmentConfig(boundary=((0, 0), (1, 1))))
+        environment_from(EnvironmentConfig(boundary=((0, 0), (1, 1))))
     with pytest.raises(ValueError, match="circles"):
-        Environment.from_config(EnvironmentConfig(circles=(Circle((1, 1), -1.0),)))
+        environment_from(EnvironmentConfig(circles=(Circle((1, 1), -1.0),)))
 
 
 def test_nonconvex_boundary_outside_pieces_cover_hull_minus_boundary():
     u_shape = ((0, 0), (10, 0), (10, 10), (7, 10), (7, 3), (3, 3), (3, 10), (0, 10))
-    env = Environment.from_config(EnvironmentConfig(boundary=u_shape))
+    env = environment_from(EnvironmentConfig(boundary=u_shape))
     assert not env.boundary_convex and len(env.outside_pieces) >= 1
     assert all(is_convex(p) for p in env.outside_pieces)
     pocket = shapely.box(3, 3, 7, 10)
@@ -380,7 +380,7 @@ def test_pieces_circles_and_local_free_only_within_range():
         for c in rng.uniform(0.5, 9.0, (15, 2))
     )
     circles = tuple(Circle(tuple(c), 0.2) for c in rng.uniform(0.5, 9.5, (6, 2)))
-    env = Environment.from_config(EnvironmentConfig(obstacles=obstacles, circles=circles))
+    env = environment_from(EnvironmentConfig(obstacles=obstacles, circles=circles))
     R = 3.0
     for p in rng.uniform(0, 10, (10, 2)):
         ids = env.pieces_within(p, R)

@@ -5,8 +5,8 @@ import pytest
 import shapely
 
 from hmpcc.contract.scenario import Circle, EnvironmentConfig, HumansConfig, load_scenario, resolve
+from hmpcc.contract.scenario.model import environment_from
 from hmpcc.model.density import Density
-from hmpcc.model.geometry import Environment
 from world.humans import HumanCrowd
 from world.metrics import CoverageMetrics, SafetyMonitor
 from world.sensing import sense
@@ -21,7 +21,7 @@ MAZE = EnvironmentConfig(
 
 
 def test_humans_stay_in_free_space_and_keep_speed():
-    env = Environment.from_config(MAZE)
+    env = environment_from(MAZE)
     cfg = HumansConfig(count=9, radius=0.25, speed=1.0, turn_sigma=1.0,
                        initial=tuple((x, y, h) for x, y, h in zip(
                            np.linspace(-4, 4, 9), np.linspace(-3.5, 3.5, 9), np.linspace(0, 6, 9),
@@ -40,7 +40,7 @@ def test_humans_stay_in_free_space_and_keep_speed():
 
 
 def test_human_motion_is_reproducible_from_the_seed():
-    env = Environment.from_config(MAZE)
+    env = environment_from(MAZE)
     cfg = HumansConfig(count=2, initial=((0.0, 0.0, 0.0), (3.0, 3.0, 1.0)))
     a = HumanCrowd(cfg, env, np.random.default_rng(7))
     b = HumanCrowd(cfg, env, np.random.default_rng(7))
@@ -51,7 +51,7 @@ def test_human_motion_is_reproducible_from_the_seed():
 
 
 def test_sensing_returns_only_what_lies_within_range():
-    env = Environment.from_config(MAZE)
+    env = environment_from(MAZE)
     ids = np.array([0, 1, 2])
     states = np.array([[-3.0, 0.0], [-3.0, 4.9], [2.1, 0.0]])  # 4.9 m and 5.1 m away
     humans = np.array([[-3.0, 4.0], [2.5, 0.0]])  # 4 m and 5.5 m away
@@ -69,7 +69,7 @@ def test_sensing_returns_only_what_lies_within_range():
 
 
 def test_safety_monitor_flags_contacts_once_and_intrusions():
-    env = Environment.from_config(MAZE)
+    env = environment_from(MAZE)
     mon = SafetyMonitor(env, robot_radius=0.1, human_radius=0.25, safety_distance=0.5)
     mon.check(0, [0, 1], [[-3, 0], [3, 3]], [5], [[-3, 2]])
     assert mon.success and mon.safe
@@ -88,7 +88,7 @@ def test_safety_monitor_flags_contacts_once_and_intrusions():
 
 
 def test_coverage_metrics_against_a_grid_reference():
-    env = Environment.from_config(MAZE)
+    env = environment_from(MAZE)
     dens = Density.from_arrays([0.6, 0.4], [[-3, 2], [3, -2]],
                                [np.eye(2), [[1.5, 0.2], [0.2, 0.8]]])
     metrics = CoverageMetrics(env, dens, sensing_range=5.0)

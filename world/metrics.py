@@ -17,9 +17,7 @@ from hmpcc.model.density import Density
 from hmpcc.model.geometry import Environment, disk_xy, voronoi_partition
 from hmpcc.model.polygons import polygonal
 from hmpcc.model.quadrature import batch_moments, moments
-
-# [m] a D_s intrusion is judged with the solver's tolerance (docs/design.md §7, §9)
-SAFETY_TOLERANCE = 1e-3
+from hmpcc.model.tolerances import SAFETY_TOLERANCE  # noqa: F401  (world.metrics' public name)
 
 
 @dataclass(frozen=True, slots=True)

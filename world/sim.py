@@ -13,9 +13,8 @@ import shapely
 
 from hmpcc.contract.messages import RobotSpec, SensedView
 from hmpcc.contract.scenario import STREAM_HUMANS, STREAM_NOISE, Scenario, rng_for
-from hmpcc.model.density import Density
+from hmpcc.contract.scenario.model import density_from, environment_from
 from hmpcc.model.dynamics import make_dynamics
-from hmpcc.model.geometry import Environment
 from world.humans import HumanCrowd
 from world.sensing import sense, sense_all
 
@@ -28,8 +27,8 @@ class Simulation:
     def __init__(self, scenario: Scenario):
         self.scenario = scenario
         self.dt = float(scenario.dt)
-        self.env = Environment.from_config(scenario.environment)
-        self.density = Density.from_config(scenario.density)
+        self.env = environment_from(scenario.environment)
+        self.density = density_from(scenario.density)
         self.dynamics = make_dynamics(scenario.robots.dynamics)
         self.u_min = np.asarray(scenario.robots.u_min, float)
         self.u_max = np.asarray(scenario.robots.u_max, float)

@@ -18,8 +18,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from hmpcc.contract.scenario import DensityConfig
-
 # Covariances built by arithmetic (rotations, sums) are symmetric only up to rounding.
 _SYMMETRY_RTOL = 1e-9
 _SYMMETRY_ATOL = 1e-12  # [m^2]
@@ -33,7 +31,8 @@ class Density:
     means:   (K, 2) [m]
     covs:    (K, 2, 2) [m^2], symmetric positive definite
 
-    Use `Density.from_arrays` or `Density.from_config`; both validate and normalise.
+    Use `Density.from_arrays` (or `hmpcc.contract.scenario.model.density_from` for a scenario's
+    density); the constructor validates and normalises.
     """
 
     weights: np.ndarray
@@ -81,23 +80,6 @@ class Density:
     def from_arrays(cls, weights, means, covs) -> Density:
         """weights (K,), means (K, 2) [m], covs (K, 2, 2) [m^2]; the weights are normalised."""
         return cls(weights, means, covs)
-
-    @classmethod
-    def from_config(cls, cfg: DensityConfig) -> Density:
-        """The mixture of a resolved `DensityConfig` (its explicit `components`).
-
-        Random components are drawn when the scenario is resolved, not here: an empty
-        `components` raises ValueError.
-        """
-        if not cfg.components:
-            raise ValueError(
-                "density.components is empty: resolve the random components of the scenario first"
-            )
-        return cls(
-            [c.weight for c in cfg.components],
-            [c.mean for c in cfg.components],
-            [c.cov for c in cfg.components],
-        )
 
     def __len__(self) -> int:
         return len(self.weights)

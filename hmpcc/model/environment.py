@@ -1,8 +1,10 @@
 """The ground-truth environment the world simulates (docs/design.md §4, §7).
 
-The world builds one `Environment` from the scenario; a robot knows only the boundary and what it
-senses (see `hmpcc.model.regions.free_space`).  Obstacles are polygons, split once into convex
-pieces (the MPC linearizes the distance to each piece, exact only for convex ones), and circles.
+The world builds one `Environment` from the scenario's shapes (`Environment.from_shapes`; the
+contract's `hmpcc.contract.scenario.model.environment_from` reads them from its config); a robot
+knows only the boundary and what it senses (see `hmpcc.model.regions.free_space`).  Obstacles
+are polygons, split once into convex pieces (the MPC linearizes the distance to each piece,
+exact only for convex ones), and circles.
 """
 
 from __future__ import annotations
@@ -12,7 +14,6 @@ from dataclasses import dataclass, field
 import numpy as np
 import shapely
 
-from hmpcc.contract.scenario import EnvironmentConfig
 from hmpcc.model.convex_set import ConvexSet
 from hmpcc.model.polygons import (
     convex_pieces,
@@ -59,9 +60,18 @@ class Environment:
         object.__setattr__(self, "_obstacle_set", ConvexSet(self.obstacle_pieces))
 
     @classmethod
-    def from_config(cls, cfg: EnvironmentConfig, quad_segs: int = QUAD_SEGS) -> Environment:
-        """Validate an `EnvironmentConfig` and decompose its obstacles (once)."""
-        boundary = valid_polygon(cfg.boundary, "environment.boundary")
+    def from_shapes(
+        cls, boundary, obstacles=(), circles=(), quad_segs: int = QUAD_SEGS
+    ) -> Environment:
+        """Validate the shapes and decompose the obstacles (once).
+
+        boundary:  (V, 2) [m] the boundary's vertices, either orientation
+        obstacles: sequence of (V_k, 2) [m] polygons
+        circles:   (C, 3) [m] rows [cx, cy, r]
+        Bad shapes raise ValueError naming the scenario key they come from
+        (``environment.boundary``, ``environment.obstacles[k]``, ``environment.circles``).
+        """
+        boundary = valid_polygon(boundary, "environment.boundary")
         boundary = shapely.orient_polygons(boundary)
         boundary_xy = ring_of(boundary)
         convex = is_convex(boundary_xy, tol=RELATIVE_EPS * boundary.area)
@@ -74,13 +84,17 @@ class Environment:
                     outside += convex_pieces(pocket)
         pieces: tuple[np.ndarray, ...] = ()
         blocked = []
-        for k, obstacle in enumerate(cfg.obstacles):
+        for k, obstacle in enumerate(obstacles):
             poly = valid_polygon(obstacle, f"environment.obstacles[{k}]")
             pieces += convex_pieces(poly)
             blocked.append(poly)
-        circles = np.array(
-            [(c.center[0], c.center[1], c.radius) for c in cfg.circles], dtype=float
-        ).reshape(-1, 3)
+        circles = np.array(circles, dtype=float)
+        if circles.size == 0:
+            circles = circles.reshape(0, 3)
+        if circles.ndim != 2 or circles.shape[1] != 3:
+            raise ValueError(
+                f"environment.circles: rows [cx, cy, r] expected, got shape {circles.shape}"
+            )
         if not np.all(np.isfinite(circles)) or np.any(circles[:, 2] <= 0.0):
             raise ValueError("environment.circles: centers must be finite and radii positive")
         blocked += circle_polygons(circles, quad_segs)

@@ -6,8 +6,8 @@
 - `hmpcc.model.environment`: the world's ground-truth `Environment`;
 - `hmpcc.model.voronoi`: limited-range Voronoi cells and the Voronoi partition.
 
->>> from hmpcc.contract.scenario import EnvironmentConfig
->>> env = Environment.from_config(EnvironmentConfig(obstacles=(((4, 0), (6, 0), (6, 6), (4, 6)),)))
+>>> square = ((0, 0), (10, 0), (10, 10), (0, 10))
+>>> env = Environment.from_shapes(square, obstacles=(((4, 0), (6, 0), (6, 6), (4, 6)),))
 >>> round(env.free.area, 9)
 88.0
 >>> p = np.array([1.0, 1.0])

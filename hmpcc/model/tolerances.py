@@ -25,3 +25,7 @@ DEGENERATE_AREA_RTOL = 1e-15
 
 # [m^2] default slack of `is_convex` on a turn (a cross product of two edges).
 CONVEX_TOL = 1e-9
+
+# [m] a D_s intrusion is judged with the solver's tolerance (docs/design.md §7, §9): the world's
+# safety monitor and the view both count a robot inside D_s only beyond this depth.
+SAFETY_TOLERANCE = 1e-3

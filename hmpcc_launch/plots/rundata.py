@@ -10,6 +10,7 @@ import numpy as np
 import shapely
 
 from hmpcc.contract.scenario import Scenario, ScenarioError, load_scenario
+from hmpcc.contract.scenario.model import density_from, environment_from
 from hmpcc.model.density import Density
 from hmpcc.model.geometry import Environment
 from hmpcc_launch.plots.canvas import DENSITY_GRID, PlotError
@@ -80,8 +81,8 @@ def load_run(path: str | Path) -> RunData:
     return RunData(
         path=path,
         scenario=scenario,
-        env=Environment.from_config(scenario.environment),
-        density=Density.from_config(scenario.density),
+        env=environment_from(scenario.environment),
+        density=density_from(scenario.density),
         metrics=read_csv(path / "metrics.csv"),
         robots=_tracks(states, "robot"),
         humans=_tracks(states, "human"),
@@ -94,10 +95,10 @@ def load_run(path: str | Path) -> RunData:
 
 def _density_grid(scenario: Scenario) -> np.ndarray:
     """φ on a DENSITY_GRID² grid over the boundary's bounds, NaN outside the free space."""
-    env = Environment.from_config(scenario.environment)
+    env = environment_from(scenario.environment)
     x0, y0, x1, y1 = env.boundary.bounds
     X, Y = np.meshgrid(np.linspace(x0, x1, DENSITY_GRID), np.linspace(y0, y1, DENSITY_GRID))
-    phi = Density.from_config(scenario.density)(np.column_stack([X.ravel(), Y.ravel()]))
+    phi = density_from(scenario.density)(np.column_stack([X.ravel(), Y.ravel()]))
     phi = phi.reshape(X.shape)
     phi[~shapely.contains_xy(env.free, X, Y)] = np.nan  # φ = 0 inside obstacles (docs/design.md §7)
     return phi

@@ -17,11 +17,12 @@ import numpy as np
 import shapely
 
 from hmpcc.contract.scenario import HumansConfig, Scenario
+from hmpcc.contract.scenario.model import density_from, environment_from
 from hmpcc.model.convex_set import ConvexSet
 from hmpcc.model.density import Density
-from hmpcc.model.geometry import Environment, free_space, limited_voronoi_cells
+from hmpcc.model.geometry import free_space, limited_voronoi_cells
+from hmpcc.model.tolerances import SAFETY_TOLERANCE
 from hmpcc_launch.view.palette import robot_color
-from world.metrics import SAFETY_TOLERANCE
 
 DIGITS = 4  # decimals of the coordinates sent [m]: 0.1 mm
 CELL_SIMPLIFY = 0.01  # [m] tolerance of the cell outlines drawn
@@ -94,13 +95,13 @@ class SceneMap:
 
 def scene_map_from_scenario(s: Scenario) -> SceneMap:
     """The map of a resolved scenario (a run folder's scenario.toml)."""
-    env = Environment.from_config(s.environment)
+    env = environment_from(s.environment)
     return SceneMap(
         boundary=env.boundary_xy,
         polygons=tuple(np.asarray(p, float) for p in s.environment.obstacles),
         pieces=env.obstacle_pieces,
         circles=env.circles,
-        density=Density.from_config(s.density),
+        density=density_from(s.density),
         sensing_range=s.robots.sensing_range,
         robot_radius=s.robots.radius,
         human_radius=s.humans.radius,
