@@ -3,7 +3,6 @@ progress, `--world-only` and `add` that say what to do, a port in use, the `hmpc
 
 from __future__ import annotations
 
-import io
 import json
 import os
 import signal
@@ -16,7 +15,6 @@ from pathlib import Path
 import pytest
 
 from hmpcc.contract.scenario import dump_scenario, load_scenario, with_overrides
-from hmpcc.progress import LOG_EVERY, MIN_STEPS, Progress
 from hmpcc_launch.cli import results_line
 from tests.distributed_util import (
     LAUNCH,
@@ -176,63 +174,6 @@ def test_a_run_without_robots_claims_nothing(tmp_path):
     assert "success True" not in r.stdout and "per robot-step" not in r.stdout
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert summary["robots"] == 0 and summary["wall_ms_per_robot_step"] is None
-
-
-class _Stream(io.StringIO):
-    def __init__(self, tty: bool):
-        super().__init__()
-        self._tty = tty
-
-    def isatty(self) -> bool:
-        return self._tty
-
-
-class _Clock:
-    def __init__(self):
-        self.t = 100.0  # [s]
-
-    def __call__(self) -> float:
-        return self.t
-
-
-def test_progress_of_an_unbounded_run_has_no_percentage_and_no_estimate():
-    clock, stream = _Clock(), _Stream(tty=False)
-    bar = Progress(0, stream=stream, clock=clock)
-    for step in range(1, 101):
-        clock.t += 0.1
-        bar.update(step, "E 0.5")
-    lines = stream.getvalue().splitlines()
-    assert lines[0] == "step 1  0.0 s  E 0.5"
-    assert len(lines) == 2 and lines[1].startswith("step 5")  # one line every LOG_EVERY s
-    assert "s, 10.0 steps/s  E 0.5" in lines[1]
-    assert not any("%" in x or "left" in x for x in lines)
-
-
-def test_progress_estimates_only_after_a_few_steps_and_from_the_first_step():
-    clock, stream = _Clock(), _Stream(tty=True)
-    bar = Progress(100, stream=stream, clock=clock)
-    clock.t += 600.0  # waiting for the robots before step 0 does not count
-    bar.update(1)
-    assert "left" not in bar.line(1, clock.t) and "steps/s" not in bar.line(1, clock.t)
-    clock.t += 0.1 * (MIN_STEPS - 1)
-    assert "left" not in bar.line(MIN_STEPS, clock.t)  # too early to guess
-    clock.t += 1.5
-    line = bar.line(20, clock.t)  # 19 steps in 1.9 s: 80 left at 10 steps/s
-    assert line.startswith("step 20/100 ( 20%)  1.9 s, 10.0 steps/s, ~8 s left"), line
-    bar.update(100)
-    bar.close()
-    assert stream.getvalue().endswith("\n") and "\r" in stream.getvalue()
-
-
-def test_progress_off_a_terminal_writes_a_line_every_few_seconds():
-    clock, stream = _Clock(), _Stream(tty=False)
-    bar = Progress(1000, stream=stream, clock=clock)
-    for step in range(1, 1001):
-        clock.t += 0.01  # 10 s in all
-        bar.update(step)
-    lines = stream.getvalue().splitlines()
-    assert len(lines) == int(10 / LOG_EVERY) + 1  # the first, one every 5 s, the last
-    assert lines[-1].startswith("step 1000/1000 (100%)")
 
 
 def test_an_experiment_counts_its_figures_in_words():

@@ -164,6 +164,7 @@ class ErrorReply:
 
 @dataclass(frozen=True, slots=True)
 class SolverStats:
+    """How a controller step went, as a robot reports it with its command."""
     status: str = text(default="solved")  # OSQP status of the last solve, or "closed_form"
     iterations: int = integer(default=0)  # SQP iterations (HMPCC), 0 for the baseline
     qp_iterations: int = integer(default=0)  # OSQP iterations summed over the SQP iterations

@@ -68,6 +68,7 @@ class Where:
         self.path = path
 
     def __call__(self, problem: str, detail: str = "") -> ProtocolError:
+        """The error of `problem` with this field."""
         return ProtocolError(f"{self.path}: {problem}", detail)
 
 
@@ -83,9 +84,12 @@ class Kind:
     default: Callable[[], Any] | None = None  # the value of an omitted field
 
     def encode(self, value, owner) -> Any:
+        """The wire value of `value`, a field of `owner`."""
         raise NotImplementedError
 
     def decode(self, raw, got: dict, fail: Where) -> Any:
+        """The field's value from its wire value `raw` (`got`: the fields decoded so far); a bad
+        value raises `fail`'s error."""
         raise NotImplementedError
 
 

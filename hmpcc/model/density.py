@@ -43,6 +43,7 @@ class Density:
     sigma_min: np.ndarray = field(init=False, repr=False)  # (K,) [m] √(smallest eigenvalue)
 
     def __post_init__(self):
+        """Validate, symmetrise and normalise; precompute the precisions and norms."""
         w = np.array(self.weights, dtype=float).reshape(-1)
         m = np.array(self.means, dtype=float)
         c = np.array(self.covs, dtype=float)
@@ -82,6 +83,7 @@ class Density:
         return cls(weights, means, covs)
 
     def __len__(self) -> int:
+        """The number of components K."""
         return len(self.weights)
 
     def components(self, xy: np.ndarray) -> np.ndarray:

@@ -55,6 +55,7 @@ class Environment:
     _obstacle_set: ConvexSet = field(init=False, repr=False)
 
     def __post_init__(self):
+        """Gather the pieces and index them for distance queries."""
         object.__setattr__(self, "all_pieces", self.obstacle_pieces + self.outside_pieces)
         object.__setattr__(self, "_all_set", ConvexSet(self.all_pieces))
         object.__setattr__(self, "_obstacle_set", ConvexSet(self.obstacle_pieces))

@@ -53,12 +53,14 @@ class ScenarioError(ValueError):
 
 @dataclass(frozen=True, slots=True)
 class Circle:
+    """A round obstacle (``[[environment.circles]]``)."""
     center: Point = setting(parse=point)
     radius: float = setting(parse=number(gt=0))  # [m]
 
 
 @dataclass(frozen=True, slots=True)
 class Component:
+    """One Gaussian of the density (``[[density.components]]``)."""
     weight: float = setting(parse=number(gt=0))
     mean: Point = setting(parse=point)  # [m]
     cov: tuple[Point, Point] = setting(parse=cov)  # [m^2], symmetric positive definite
@@ -66,6 +68,7 @@ class Component:
 
 @dataclass(frozen=True, slots=True)
 class EnvironmentConfig:
+    """The map (``[environment]``): boundary, polygon obstacles, circles."""
     boundary: Polygon = setting(((0.0, 0.0), (10.0, 0.0), (10.0, 10.0), (0.0, 10.0)), polygon)
     obstacles: tuple[Polygon, ...] = setting((), list_of(polygon, "a list of polygons"))  # [m]
     circles: tuple[Circle, ...] = setting((), list_of(table(Circle)))
@@ -73,6 +76,7 @@ class EnvironmentConfig:
 
 @dataclass(frozen=True, slots=True)
 class DensityConfig:
+    """The density of interest (``[density]``): explicit or drawn from the seed."""
     components: tuple[Component, ...] = setting((), list_of(table(Component)))
     # used when `components` is empty: drawn from the seed
     random_components: int = setting(2, integer(0))
@@ -81,6 +85,7 @@ class DensityConfig:
 
 @dataclass(frozen=True, slots=True)
 class RobotsConfig:
+    """The team (``[robots]``): count, dynamics, sensing, starts, input bounds."""
     count: int = setting(6, integer(0))
     dynamics: str = setting("single_integrator", choice(DYNAMICS_NAMES))
     sensing_range: float = setting(5.0, number(gt=0))  # R [m]; cells have radius R/2
@@ -98,6 +103,7 @@ class RobotsConfig:
 
 @dataclass(frozen=True, slots=True)
 class HumansConfig:
+    """The walkers (``[humans]``): count, size, speed, heading noise, starts."""
     count: int = setting(0, integer(0))
     radius: float = setting(0.25, number(gt=0))  # [m]
     speed: float = setting(1.0, number(ge=0))  # [m/s]
@@ -110,6 +116,7 @@ class HumansConfig:
 
 @dataclass(frozen=True, slots=True)
 class ControllerConfig:
+    """The controller of every robot (``[controller]``) and its parameters."""
     # a built-in, or a user's "package.module:Name" built as Name(robot, spec) (docs/api.md)
     kind: str = setting("hmpcc", choice_or_reference(CONTROLLER_KINDS))
     horizon: int = setting(10, integer(1))  # T
@@ -153,6 +160,7 @@ class RuntimeConfig:
 
 @dataclass(frozen=True, slots=True)
 class Scenario:
+    """A whole scenario: its name, seed, time step, duration and sections."""
     name: str = setting("default", text)
     seed: int = setting(0, integer(0))
     dt: float = setting(0.1, number(gt=0))  # [s]

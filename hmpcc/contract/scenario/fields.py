@@ -72,6 +72,7 @@ def _is_list(v) -> bool:
 
 
 def integer(lo: int):
+    """A parser of an integer >= `lo`."""
     what = "a non-negative integer" if lo == 0 else f"an integer >= {lo}"
 
     def parse(key, v):
@@ -83,6 +84,7 @@ def integer(lo: int):
 
 
 def number(*, gt: float | None = None, ge: float | None = None, lt: float | None = None):
+    """A parser of a finite number, > `gt`, >= `ge` and < `lt` where given."""
     if gt == 0 and lt is None:
         what = "a positive number"
     elif ge == 0 and lt is None:
@@ -103,6 +105,7 @@ def number(*, gt: float | None = None, ge: float | None = None, lt: float | None
 
 
 def choice(options: tuple[str, ...]):
+    """A parser of one of the strings `options`."""
     def parse(key, v):
         if not isinstance(v, str) or v not in options:
             names = ", ".join(repr(o) for o in options)
@@ -127,6 +130,7 @@ def choice_or_reference(options: tuple[str, ...]):
 
 
 def text(key, v):
+    """A non-empty string."""
     if not isinstance(v, str) or not v:
         raise Invalid(key, f"must be a non-empty string, got {_show(v)}")
     return v
@@ -142,12 +146,14 @@ def optional(parse):
 
 
 def vector(key, v, what="a list of numbers") -> tuple[float, ...]:
+    """A list of finite numbers (`what` names it in the error)."""
     if not _is_list(v) or not all(_is_real(x) and math.isfinite(x) for x in v):
         raise Invalid(key, f"must be {what}, got {_show(v)}")
     return tuple(float(x) for x in v)
 
 
 def inputs(key, v) -> tuple[float, ...]:
+    """A non-empty list of numbers, one per input."""
     out = vector(key, v, "a list of numbers (one per input)")
     if not out:
         raise Invalid(key, "must not be empty")
@@ -155,6 +161,7 @@ def inputs(key, v) -> tuple[float, ...]:
 
 
 def point(key, v) -> Point:
+    """An [x, y] point [m]."""
     out = vector(key, v, "[x, y] (2 numbers)")
     if len(out) != 2:
         raise Invalid(key, f"must be [x, y] (2 numbers), got {_show(v)}")
@@ -162,6 +169,7 @@ def point(key, v) -> Point:
 
 
 def polygon(key, v) -> Polygon:
+    """A valid polygon of >= 3 [x, y] vertices with a positive area."""
     if not _is_list(v) or len(v) < 3:
         raise Invalid(key, f"must be a polygon, a list of >= 3 [x, y] vertices, got {_show(v)}")
     pts = tuple(point(f"{key}[{i}]", p) for i, p in enumerate(v))
@@ -174,6 +182,7 @@ def polygon(key, v) -> Polygon:
 
 
 def cov(key, v) -> tuple[Point, Point]:
+    """A symmetric positive definite 2 x 2 matrix [m^2]."""
     if not _is_list(v) or len(v) != 2:
         raise Invalid(key, f"must be a 2 x 2 matrix [[a, b], [b, c]], got {_show(v)}")
     (a, b), (c, d) = (point(f"{key}[{i}]", row) for i, row in enumerate(v))
@@ -185,6 +194,7 @@ def cov(key, v) -> tuple[Point, Point]:
 
 
 def rows(lengths: tuple[int, ...], what: str):
+    """A parser of a list of rows of numbers, each of one of the `lengths`."""
     def parse(key, v):
         if not _is_list(v):
             raise Invalid(key, f"must be a list of rows {what}, got {_show(v)}")
@@ -198,6 +208,7 @@ def rows(lengths: tuple[int, ...], what: str):
 
 
 def list_of(parse_item, what: str = "a list"):
+    """A parser of a list, each item read by `parse_item`."""
     def parse(key, v):
         if not _is_list(v):
             raise Invalid(key, f"must be {what}, got {_show(v)}")

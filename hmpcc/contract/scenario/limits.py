@@ -77,6 +77,7 @@ def _points(key: str, rows) -> None:
 
 
 def check_counts(key: str, items, limit: int, what: str) -> None:
+    """Refuse more than `limit` `items` at `key` (a stated limit, docs/design.md §8)."""
     if len(items) > limit:
         raise Invalid(key, f"must have at most {limit} {what} (a stated limit, "
                            f"docs/design.md §8), got {len(items)}")
