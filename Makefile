@@ -1,6 +1,7 @@
 # make demo   — set up (first time) and run the default scenario
 # make test   — set up (first time) and run the test suite
 # make bench  — the speed benchmarks (printed numbers)
+# make results — docs/results.md rendered from the tables in docs/results/*.json
 PYTHON ?= python3
 VENV   ?= .venv
 PY     := $(VENV)/bin/python
@@ -28,6 +29,10 @@ bench: setup
 
 lint: setup
 	$(PY) -m ruff check .
+
+.PHONY: results
+results: setup
+	$(PY) benchmarks/make_results.py
 
 clean:
 	rm -rf $(VENV) *.egg-info .pytest_cache

@@ -2,7 +2,10 @@
 
 Prints numbers, asserts nothing::
 
-    .venv/bin/python benchmarks/bench_progress.py [--steps 20000]
+    .venv/bin/python benchmarks/bench_progress.py [--steps 20000] [--results]
+
+With ``--results`` it also writes its table to docs/results/speed_progress.json (then
+``make results`` renders it into docs/results.md).
 
 Each case counts `--steps` updates on the real clock into an in-memory stream that says it is
 (or is not) a terminal, so the terminal case draws rich's live line every `TTY_EVERY` s as it
@@ -20,6 +23,15 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from hmpcc.progress import Progress  # noqa: E402
+from hmpcc_launch.results_io import MACHINE, write_table  # noqa: E402
+
+CASES = (  # (what, on a terminal, enabled, bounded)
+    ("disabled (--quiet)", False, False, True),
+    ("off a terminal, bounded", False, True, True),
+    ("off a terminal, unbounded", False, True, False),
+    ("terminal, bounded", True, True, True),
+    ("terminal, unbounded", True, True, False),
+)
 
 
 class _Stream(io.StringIO):
@@ -44,14 +56,26 @@ def per_update_us(steps: int, tty: bool, enabled: bool = True, total: int | None
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=20000)
+    ap.add_argument("--results", action="store_true", help="write docs/results/speed_progress.json")
     a = ap.parse_args()
     n = a.steps
+    rows = []
     print(f"{n} updates each; microseconds per update:")
-    print(f"  disabled (--quiet)        {per_update_us(n, tty=False, enabled=False):7.2f}")
-    print(f"  off a terminal, bounded   {per_update_us(n, tty=False, total=n):7.2f}")
-    print(f"  off a terminal, unbounded {per_update_us(n, tty=False):7.2f}")
-    print(f"  terminal, bounded         {per_update_us(n, tty=True, total=n):7.2f}")
-    print(f"  terminal, unbounded       {per_update_us(n, tty=True):7.2f}")
+    for what, tty, enabled, bounded in CASES:
+        us = per_update_us(n, tty=tty, enabled=enabled, total=n if bounded else None)
+        rows.append([what, round(us, 2)])
+        print(f"  {what:<26} {us:7.2f}")
+    if a.results:
+        path = write_table(
+            "speed_progress", command=f".venv/bin/python benchmarks/bench_progress.py --steps {n}"
+            " --results", machine=MACHINE, columns=["display", "per update [us]"], rows=rows,
+            formats={"per update [us]": ".2f"}, title="What the progress display costs a step",
+            section="speed", order=9,
+            notes=["Wall time of one `Progress.update` (the display of `run`, `experiment` and "
+                   "`sweep`), into an in-memory stream that is or is not a terminal; a controller "
+                   "step is 2–4 ms, so the display adds about a thousandth of it. One run; on this "
+                   "shared machine a run's numbers vary up to twofold from the next's."])
+        print(f"wrote {path}")
 
 
 if __name__ == "__main__":
