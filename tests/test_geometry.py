@@ -12,6 +12,7 @@ from scipy.stats import multivariate_normal
 from hmpcc.contract.scenario import Circle, Component, DensityConfig, EnvironmentConfig
 from hmpcc.contract.scenario.model import density_from, environment_from
 from hmpcc.model.density import Density
+from hmpcc.model.environment import Environment
 from hmpcc.model.geometry import (
     convex_halfplanes,
     convex_pieces,
@@ -352,6 +353,20 @@ def test_environment_halfplanes_distances_and_boundary():
         environment_from(EnvironmentConfig(boundary=((0, 0), (1, 1))))
     with pytest.raises(ValueError, match="circles"):
         environment_from(EnvironmentConfig(circles=(Circle((1, 1), -1.0),)))
+
+
+def test_the_model_takes_plain_values_as_the_scenario_gives_them():
+    """`Environment.from_shapes` on plain arrays is the environment of the same config."""
+    square = ((0, 0), (10, 0), (10, 10), (0, 10))
+    wall = ((4, 0), (6, 0), (6, 6), (4, 6))
+    plain = Environment.from_shapes(square, [wall], [[2.0, 8.0, 0.5]])
+    cfg = environment_from(EnvironmentConfig(obstacles=(wall,), circles=(Circle((2, 8), 0.5),)))
+    assert plain.free.equals(cfg.free)
+    np.testing.assert_array_equal(plain.circles, cfg.circles)
+    for a, b in zip(plain.all_pieces, cfg.all_pieces, strict=True):
+        np.testing.assert_array_equal(a, b)
+    with pytest.raises(ValueError, match="environment.circles: rows \\[cx, cy, r\\]"):
+        Environment.from_shapes(square, circles=[[1.0, 2.0]])
 
 
 def test_nonconvex_boundary_outside_pieces_cover_hull_minus_boundary():
