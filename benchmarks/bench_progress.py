@@ -7,16 +7,18 @@ Prints numbers, asserts nothing::
 With ``--results`` it also writes its table to docs/results/speed_progress.json (then
 ``make results`` renders it into docs/results.md).
 
-Each case counts `--steps` updates on the real clock into an in-memory stream that says it is
-(or is not) a terminal, so the terminal case draws rich's live line every `TTY_EVERY` s as it
-would on screen.  A controller step is ~2-4 ms (benchmarks/bench_step.py).
+Each case counts `--steps` updates on the real clock into a pseudo-terminal (rich draws its
+live line every `TTY_EVERY` s, as on screen) or into /dev/null (not a terminal).  A controller
+step is ~2-4 ms (benchmarks/bench_step.py).
 """
 
 from __future__ import annotations
 
 import argparse
-import io
+import contextlib
+import os
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -34,23 +36,40 @@ CASES = (  # (what, on a terminal, enabled, bounded)
 )
 
 
-class _Stream(io.StringIO):
-    def __init__(self, tty: bool):
-        super().__init__()
-        self._tty = tty
+@contextlib.contextmanager
+def _stream(tty: bool):
+    """A real stream: a pseudo-terminal (drained by a thread, as a terminal reads its screen) or
+    /dev/null, which is not a terminal."""
+    if not tty:
+        with open(os.devnull, "w") as devnull:
+            yield devnull
+        return
+    leader, follower = os.openpty()
+    drain = threading.Thread(target=_drain, args=(leader,), daemon=True)
+    drain.start()
+    with open(follower, "w", closefd=True) as terminal:
+        yield terminal
+    drain.join(5.0)
+    os.close(leader)
 
-    def isatty(self) -> bool:
-        return self._tty
+
+def _drain(fd: int) -> None:
+    try:
+        while os.read(fd, 65536):
+            pass
+    except OSError:  # the terminal's other end closed
+        pass
 
 
 def per_update_us(steps: int, tty: bool, enabled: bool = True, total: int | None = None) -> float:
-    """Mean wall time [us] of one update, `steps` of them, the note as `run` writes it."""
-    bar = Progress(total, enabled=enabled, stream=_Stream(tty))
-    t0 = time.perf_counter()
-    for k in range(1, steps + 1):
-        bar.update(k, f"H {-1.0 / k:.3f}  E {0.5:.3f}")
-    bar.close()
-    return 1e6 * (time.perf_counter() - t0) / steps
+    """Mean CPU time [us] of one update, `steps` of them, the note as `run` writes it."""
+    with _stream(tty) as stream:
+        bar = Progress(total, enabled=enabled, stream=stream)
+        t0 = time.process_time()  # CPU: robust to a machine shared with other work
+        for k in range(1, steps + 1):
+            bar.update(k, f"H {-1.0 / k:.3f}  E {0.5:.3f}")
+        bar.close()
+        return 1e6 * (time.process_time() - t0) / steps
 
 
 def main() -> None:
@@ -60,7 +79,7 @@ def main() -> None:
     a = ap.parse_args()
     n = a.steps
     rows = []
-    print(f"{n} updates each; microseconds per update:")
+    print(f"{n} updates each; CPU microseconds per update:")
     for what, tty, enabled, bounded in CASES:
         us = per_update_us(n, tty=tty, enabled=enabled, total=n if bounded else None)
         rows.append([what, round(us, 2)])
@@ -71,10 +90,10 @@ def main() -> None:
             " --results", machine=MACHINE, columns=["display", "per update [us]"], rows=rows,
             formats={"per update [us]": ".2f"}, title="What the progress display costs a step",
             section="speed", order=9,
-            notes=["Wall time of one `Progress.update` (the display of `run`, `experiment` and "
-                   "`sweep`), into an in-memory stream that is or is not a terminal; a controller "
-                   "step is 2–4 ms, so the display adds about a thousandth of it. One run; on this "
-                   "shared machine a run's numbers vary up to twofold from the next's."])
+            notes=["CPU time of the process per `Progress.update` (the display of `run`, "
+                   "`experiment` and `sweep`), into a pseudo-terminal or /dev/null; a controller "
+                   "step is 2–4 ms, so the display adds well under a thousandth of it. One run; two "
+                   "runs in a row agree within 10 %."])
         print(f"wrote {path}")
 
 

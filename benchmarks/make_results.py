@@ -37,13 +37,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from hmpcc_launch.results_io import (  # noqa: E402
-    CURRENT,
-    RESULTS_DIR,
-    SECTIONS,
-    ResultsError,
-    read_table,
-)
+from hmpcc_launch import results_io  # noqa: E402
+from hmpcc_launch.results_io import SECTIONS  # noqa: E402
 
 DOCUMENT = ROOT / "docs" / "results.md"
 
@@ -59,9 +54,9 @@ it ran on and the state of the code it was measured at. Each table is a file in
 """
 
 
-def load_tables(directory: Path = RESULTS_DIR) -> list[tuple[str, dict]]:
+def load_tables(directory: Path = results_io.RESULTS_DIR) -> list[tuple[str, dict]]:
     """Every table of `directory` as (name, table), in the document's order."""
-    tables = [(p.stem, read_table(p)) for p in sorted(directory.glob("*.json"))]
+    tables = [(p.stem, results_io.read_table(p)) for p in sorted(directory.glob("*.json"))]
     rank = {s: i for i, s in enumerate(SECTIONS)}
     return sorted(tables, key=lambda t: (rank[t[1]["section"]], t[1]["order"], t[0]))
 
@@ -85,7 +80,7 @@ def cell(value, spec: str | None) -> str:
 
 def render_table(name: str, t: dict) -> list[str]:
     """The lines of one table's subsection."""
-    measured = "with the current code" if t["measured"] == CURRENT else t["measured"]
+    measured = "with the current code" if t["measured"] == results_io.CURRENT else t["measured"]
     out = [f"### {t['title']}", "", f"`{t['command']}`", "",
            f"*{t['machine']}; measured {measured}. Data: [results/{name}.json]"
            f"(results/{name}.json).*", ""]
@@ -129,7 +124,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     try:
         text = render(load_tables())
-    except ResultsError as e:
+    except results_io.ResultsError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     if args.check:

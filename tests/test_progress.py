@@ -25,14 +25,19 @@ class _Clock:
         return self.t
 
 
-def test_an_unbounded_run_has_no_percentage_and_no_estimate():
-    clock, stream = _Clock(), _Stream(tty=False)
-    bar = Progress(0, stream=stream, clock=clock)
-    for step in range(1, 101):
-        clock.t += 0.1
-        bar.update(step, "E 0.5")
+def _count(total: int | None, steps: int, dt: float, tty: bool, note: str = "") -> str:
+    """What the display writes for `steps` updates `dt` [s] apart, then `close`."""
+    clock, stream = _Clock(), _Stream(tty)
+    bar = Progress(total, stream=stream, clock=clock)
+    for step in range(1, steps + 1):
+        clock.t += dt
+        bar.update(step, note)
     bar.close()
-    lines = stream.getvalue().splitlines()
+    return stream.getvalue()
+
+
+def test_an_unbounded_run_has_no_percentage_and_no_estimate():
+    lines = _count(0, 100, 0.1, tty=False, note="E 0.5").splitlines()
     assert lines[0] == "step 1  0.0 s  E 0.5"
     assert len(lines) == 3 and lines[1].startswith("step 5")  # one line every LOG_EVERY s
     assert "s, 10.0 steps/s  E 0.5" in lines[1]
@@ -62,24 +67,12 @@ def test_the_estimate_comes_after_a_few_steps_and_counts_from_the_first():
 
 
 def test_a_terminal_is_redrawn_at_most_every_tty_every():
-    clock, stream = _Clock(), _Stream(tty=True)
-    bar = Progress(1000, stream=stream, clock=clock)
-    for step in range(1, 1001):
-        clock.t += 0.001  # 1 s in all
-        bar.update(step)
-    bar.close()
-    draws = stream.getvalue().count("step ")
+    draws = _count(1000, 1000, 0.001, tty=True).count("step ")  # 1 s in all
     assert 2 <= draws <= 1.0 / TTY_EVERY + 3  # not one per step
 
 
 def test_off_a_terminal_a_line_every_few_seconds_and_no_control_codes():
-    clock, stream = _Clock(), _Stream(tty=False)
-    bar = Progress(1000, stream=stream, clock=clock)
-    for step in range(1, 1001):
-        clock.t += 0.01  # 10 s in all
-        bar.update(step)
-    bar.close()
-    out = stream.getvalue()
+    out = _count(1000, 1000, 0.01, tty=False)  # 10 s in all
     lines = out.splitlines()
     assert len(lines) == int(10 / LOG_EVERY) + 1  # the first, one every 5 s, the last
     assert lines[-1].startswith("step 1000/1000 (100%)")
