@@ -92,8 +92,8 @@ def main() -> None:
             section="speed", order=9,
             notes=["CPU time of the process per `Progress.update` (the display of `run`, "
                    "`experiment` and `sweep`), into a pseudo-terminal or /dev/null; a controller "
-                   "step is 2–4 ms, so the display adds well under a thousandth of it. One run; two "
-                   "runs in a row agree within 10 %."])
+                   "step is 2–4 ms, so the display adds well under a thousandth of it. One run; "
+                   "two runs in a row agree within 10 %."])
         print(f"wrote {path}")
 
 
