@@ -79,10 +79,11 @@ class Progress:
         self.tty = self.console.is_terminal and not self.console.is_dumb_terminal
         self._count, self._timing = _Count(), _Timing(unit)
         bar = [BarColumn(bar_width=20)] if self.tty and self.total is not None else []
-        redirect = self.stream is sys.stderr  # prints to stdout/stderr go above the live line
+        # what else is printed to stderr goes above the live line; stdout is left alone (rich
+        # would send it through this console, to stderr, away from a file it is piped to)
         self._rich = _RichProgress(
             self._count, *bar, self._timing, console=self.console, auto_refresh=False,
-            get_time=clock, redirect_stdout=redirect, redirect_stderr=redirect,
+            get_time=clock, redirect_stdout=False, redirect_stderr=self.stream is sys.stderr,
         )
         self._id = self._rich.add_task(label, total=self.total, start=False, first=0, note="")
         self._last: float | None = None  # when the display was last drawn
