@@ -149,3 +149,44 @@ def transform(xy, mirror: bool = False, rotate_deg: float = 0.0, offset=(0.0, 0.
         c, s = math.cos(a), math.sin(a)
         out = out @ np.array([[c, s], [-s, c]])
     return out + np.asarray(offset, dtype=float).reshape(1, 2)
+
+
+def transformed(tracks, mirror: bool = False, rotate_deg: float = 0.0,
+                offset=(0.0, 0.0)) -> list[Track]:
+    """The tracks with their positions mapped by `transform` (ids, peds and times kept)."""
+    return [Track(id=tr.id, ped=tr.ped, t=tr.t, xy=transform(tr.xy, mirror, rotate_deg, offset))
+            for tr in tracks]
+
+
+def interpolate(track: Track, t: float) -> tuple[np.ndarray, float]:
+    """Position (2,) [m] at time `t` [s] (linear between samples) and heading [rad] of the
+    segment `t` falls on (the last segment's at the last sample; 0 for a single sample).
+    `t` must lie in [track.start, track.end]."""
+    k = int(np.searchsorted(track.t, t, side="right")) - 1
+    k = min(max(k, 0), len(track.t) - 1)
+    if len(track.t) == 1:
+        return track.xy[0].copy(), 0.0
+    seg = min(k, len(track.t) - 2)
+    t0, t1 = track.t[seg], track.t[seg + 1]
+    a, b = track.xy[seg], track.xy[seg + 1]
+    w = (t - t0) / (t1 - t0)
+    xy = a + w * (b - a) if k < len(track.t) - 1 else track.xy[-1].copy()
+    d = b - a
+    return xy, float(np.arctan2(d[1], d[0]))
+
+
+TIME_EPS = 1e-9  # [s] a run time that lands on a first or last sample by rounding still counts
+
+
+def positions_at(tracks, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Who is recorded at time `t` [s] and where: ids (n,) int, xy (n, 2) [m], heading (n,)
+    [rad], in the order of `tracks`; a track exists from its first to its last sample."""
+    ids, xy, heading = [], [], []
+    for tr in tracks:
+        if tr.t[0] - TIME_EPS <= t <= tr.t[-1] + TIME_EPS:
+            p, h = interpolate(tr, min(max(t, tr.t[0]), tr.t[-1]))
+            ids.append(tr.id)
+            xy.append(p)
+            heading.append(h)
+    return (np.array(ids, dtype=int), np.array(xy, float).reshape(-1, 2),
+            np.array(heading, float))
