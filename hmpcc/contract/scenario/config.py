@@ -36,6 +36,7 @@ STREAM_INITIAL = 1
 STREAM_HUMANS = 2
 STREAM_NOISE = 3
 
+HUMAN_MODELS = ("walkers", "replay", "social_force")  # docs/design.md §5
 CONTROLLER_KINDS = ("hmpcc", "baseline")
 COVERAGE_SCALES = ("mass", "none")
 ROBOT_AVOIDANCE = ("bvc", "none")
@@ -96,12 +97,43 @@ class RobotsConfig:
     start_clearance: float | None = setting(None, optional(number(ge=0)))
 
 
+# The social-force model's goals: a stream of its own (the walkers keep STREAM_HUMANS), §5.
+STREAM_SOCIAL_FORCE = 5
+
+
+def boolean(key, v) -> bool:
+    if not isinstance(v, bool):
+        raise Invalid(key, f"must be true or false, got {v!r}")
+    return v
+
+
+def track_path(key, v) -> str:
+    """A track file's path ("" for none); a relative one is made absolute when the scenario is
+    loaded (from the file's folder) or resolved (from the working directory)."""
+    if not isinstance(v, str):
+        raise Invalid(key, f"must be a path (a string), got {v!r}")
+    return v
+
+
 @dataclass(frozen=True, slots=True)
 class HumansConfig:
-    count: int = setting(0, integer(0))
+    model: str = setting("walkers", choice(HUMAN_MODELS))  # which motion model (§5)
+    count: int = setting(0, integer(0))  # walkers and social_force; replay: the file says
     radius: float = setting(0.25, number(gt=0))  # [m]
-    speed: float = setting(1.0, number(ge=0))  # [m/s]
-    turn_sigma: float = setting(1.0, number(ge=0))  # [rad/s] std of the heading rate
+    speed: float = setting(1.0, number(ge=0))  # [m/s] walkers' speed, social force's desired
+    turn_sigma: float = setting(1.0, number(ge=0))  # [rad/s] std of the walkers' heading rate
+    # replay: the `frame ped x y` file, its time per frame step [s], where in the recording
+    # step 0 is [s], recording time per run time, and the map file -> scenario (mirror x -> -x
+    # first, then rotate [deg] counter-clockwise about the origin, then add offset [m])
+    tracks: str = setting("", track_path)
+    track_dt: float = setting(0.4, number(gt=0))  # [s]
+    start: float = setting(0.0, number(ge=0))  # [s]
+    time_scale: float = setting(1.0, number(gt=0))
+    mirror: bool = setting(False, boolean)
+    rotate: float = setting(0.0, number())  # [deg]
+    offset: Point = setting((0.0, 0.0), point)  # [m]
+    # social_force: robots repel the pedestrians as other pedestrians do
+    react_to_robots: bool = setting(True, boolean)
     # rows [x, y, heading]
     initial: tuple[tuple[float, float, float], ...] | None = setting(
         None, optional(rows((3,), "[x, y, heading]"))

@@ -14,6 +14,7 @@ import tomli_w
 
 from hmpcc.contract.scenario.config import Scenario, ScenarioError
 from hmpcc.contract.scenario.limits import MAX_FILE_BYTES
+from hmpcc.contract.scenario.replay import absolute_tracks
 from hmpcc.contract.scenario.resolve import plain, resolve
 from hmpcc.contract.scenario.validate import scenario_from_dict
 
@@ -70,16 +71,18 @@ def load_scenario(source: str | os.PathLike) -> Scenario:
     if isinstance(source, str) and source in builtin_names():
         label = f"{source}.toml"
         text = _builtin_dir().joinpath(label).read_text(encoding="utf-8")
+        folder = os.fspath(_builtin_dir())  # a built-in scene names its shipped track file
     else:
         label = os.fspath(source)
         text = _read_text(label)
+        folder = os.path.dirname(os.path.abspath(label))
     try:
         d = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise ScenarioError(f"{label}: invalid TOML: {e}") from None
     except RecursionError:
         raise ScenarioError(f"{label}: invalid TOML: arrays or tables nested too deeply") from None
-    return scenario_from_dict(d, source=label)
+    return scenario_from_dict(absolute_tracks(d, folder), source=label)
 
 
 def parse_setting(text: str) -> tuple[str, object]:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from dataclasses import fields, is_dataclass, replace
 
 import numpy as np
@@ -16,6 +17,7 @@ from hmpcc.contract.scenario.config import (
     rng_for,
 )
 from hmpcc.contract.scenario.fields import Invalid
+from hmpcc.contract.scenario.replay import absolute_tracks, replay_at, replay_tracks
 from hmpcc.contract.scenario.space import FreeSpace, min_distance
 from hmpcc.contract.scenario.validate import scenario_from_dict
 
@@ -56,8 +58,11 @@ def _draw_starts(s: Scenario, space: FreeSpace, start_clearance: float):
     rng_humans, rng_robots = rng_for(s.seed, STREAM_INITIAL).spawn(2)
     robots_given = np.array([row[:2] for row in r.initial or ()], float).reshape(-1, 2)
 
-    humans = h.initial
-    if humans is None:
+    humans, humans_xy = h.initial, None
+    if h.model == "replay":  # nobody drawn: robots keep clear of who is recorded at step 0
+        humans = ()
+        humans_xy = replay_at(h, replay_tracks(h), space.boundary, 0.0)[1]
+    elif humans is None:
         keep = h.radius + HUMAN_START_MARGIN
 
         def human_ok(xy):
@@ -76,7 +81,8 @@ def _draw_starts(s: Scenario, space: FreeSpace, start_clearance: float):
 
     robots = r.initial
     if robots is None:
-        humans_xy = np.array([row[:2] for row in humans], float).reshape(-1, 2)
+        if humans_xy is None:
+            humans_xy = np.array([row[:2] for row in humans], float).reshape(-1, 2)
 
         def robot_ok(xy):
             ok = space.clear_of_boundary(xy, d_s) & space.clear_of_obstacles(xy, start_clearance)
@@ -115,7 +121,7 @@ def resolve(s: Scenario) -> Scenario:
     not move the starts.  Resolving a resolved scenario returns an equal scenario.  Raises
     `ScenarioError` if `s` is invalid or if no starts keeping the clearances are found.
     """
-    s = scenario_from_dict(plain(s), source=f"scenario {s.name!r}")
+    s = scenario_from_dict(absolute_tracks(plain(s), os.getcwd()), source=f"scenario {s.name!r}")
     space = FreeSpace(s.environment)
     try:
         density = s.density

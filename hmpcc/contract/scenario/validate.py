@@ -17,6 +17,7 @@ from hmpcc.contract.scenario.config import (
 from hmpcc.contract.scenario.fields import Invalid, table
 from hmpcc.contract.scenario.limits import check_limits
 from hmpcc.contract.scenario.plugins import import_reference
+from hmpcc.contract.scenario.replay import check_replay
 from hmpcc.contract.scenario.space import FreeSpace
 from hmpcc.model.dynamics import make_dynamics
 
@@ -92,7 +93,11 @@ def check_scenario(s: Scenario) -> None:
             f"must be below robots.u_max in every component, got {u_min.tolist()} and "
             f"{u_max.tolist()}",
         )
+    if s.humans.model == "replay":  # the recording says who is there, not count/initial
+        check_replay(s.humans, space.boundary, s.duration)
     for key, cfg in (("robots", r), ("humans", s.humans)):
+        if key == "humans" and s.humans.model == "replay":
+            continue
         if cfg.initial is not None and len(cfg.initial) != cfg.count:
             raise Invalid(
                 f"{key}.initial",
