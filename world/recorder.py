@@ -145,6 +145,7 @@ class RunRecorder:
         self.per_robot: dict[int, dict] = {}
         self.missed = 0
         self.took_part: set[int] = set()  # robots present at some recorded step
+        self.humans_seen: set[int] = set()  # humans present at some recorded step (replay)
         self.last_metrics: dict = {}
         self.out = Path(out) if out is not None else None
         self._files = []
@@ -175,6 +176,7 @@ class RunRecorder:
         sim = self.sim
         ids, states = sim.robot_arrays()
         self.took_part.update(int(r) for r in ids)
+        self.humans_seen.update(int(h) for h in sim.crowd.ids)
         xy = states[:, :2].copy()
         dmin = self.safety.check(sim.step, ids, xy, sim.crowd.ids, sim.crowd.xy)
         mon = self.safety
@@ -258,7 +260,8 @@ class RunRecorder:
             "steps": self.sim.step,
             "robots": len(self.took_part),  # that took part (joined ones included)
             "scenario_robots": s.robots.count,  # the scenario's team at step 0
-            "humans": s.humans.count,
+            # a replay's people come and go: how many were in the run
+            "humans": len(self.humans_seen) if s.humans.model == "replay" else s.humans.count,
             "dynamics": s.robots.dynamics,
             "success": self.safety.success,
             "safe": self.safety.safe,

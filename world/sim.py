@@ -12,11 +12,11 @@ import numpy as np
 import shapely
 
 from hmpcc.contract.messages import RobotSpec, SensedView
-from hmpcc.contract.scenario import STREAM_HUMANS, STREAM_NOISE, Scenario, rng_for
+from hmpcc.contract.scenario import STREAM_NOISE, Scenario, rng_for
 from hmpcc.model.density import Density
 from hmpcc.model.dynamics import make_dynamics
 from hmpcc.model.geometry import Environment
-from world.humans import HumanCrowd
+from world.humans import make_humans
 from world.sensing import sense, sense_all
 
 log = logging.getLogger("hmpcc.world")
@@ -33,7 +33,7 @@ class Simulation:
         self.dynamics = make_dynamics(scenario.robots.dynamics)
         self.u_min = np.asarray(scenario.robots.u_min, float)
         self.u_max = np.asarray(scenario.robots.u_max, float)
-        self.crowd = HumanCrowd(scenario.humans, self.env, rng_for(scenario.seed, STREAM_HUMANS))
+        self.crowd = make_humans(scenario, self.env)  # walkers, replay or social force (§5)
         self._poses_rng = rng_for(scenario.seed, STREAM_NOISE)
         self.robots: dict[int, np.ndarray] = {}
         self.step = 0
@@ -139,7 +139,9 @@ class Simulation:
                          self.env, self.scenario.robots.sensing_range)
 
     def advance(self, inputs: dict[int, np.ndarray]) -> None:
-        """Apply one input per robot (saturated; a missing one stops the robot), move humans."""
+        """Apply one input per robot (saturated; a missing one stops the robot), move humans
+        (a reactive model sees the robots where they stood at the start of the step)."""
+        robot_xy = self.robot_arrays()[1][:, :2].copy()
         for rid in sorted(self.robots):
             x = self.robots[rid]
             u = inputs.get(rid)
@@ -148,5 +150,5 @@ class Simulation:
             u = np.clip(np.asarray(u, float), self.u_min, self.u_max)
             x = self.dynamics.step(x, u, self.dt)
             self.robots[rid] = self.dynamics.saturate_state(x, self.scenario.robots.v_max)
-        self.crowd.step(self.dt)
+        self.crowd.step(self.dt, robot_xy)
         self.step += 1

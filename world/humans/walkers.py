@@ -1,4 +1,4 @@
-"""Humans of the simulation: the paper's motion model (section V-C), bouncing off the free space.
+"""The walkers (`humans.model = "walkers"`): the paper's motion model (section V-C), bouncing.
 
 Each human walks at constant speed ν (`humans.speed`) with a heading turned every step by ψΔt,
 ψ ~ N(0, σ²), σ = `humans.turn_sigma` [rad/s].  Humans do not avoid robots.  A step that would
@@ -15,10 +15,11 @@ import shapely.ops
 from hmpcc.contract.scenario import HumansConfig
 from hmpcc.model.geometry import Environment
 from hmpcc.model.tolerances import LENGTH_EPS
+from world.humans.base import walkable_space
 
 
 class HumanCrowd:
-    """All humans of a run.  ids: (H,) int; xy: (H, 2) [m]; heading: (H,) [rad]."""
+    """The walkers of a run.  ids: (H,) int; xy: (H, 2) [m]; heading: (H,) [rad]."""
 
     def __init__(self, cfg: HumansConfig, env: Environment, rng: np.random.Generator):
         init = np.asarray(cfg.initial if cfg.initial is not None else [], float).reshape(-1, 3)
@@ -29,17 +30,13 @@ class HumanCrowd:
         self.turn_sigma = float(cfg.turn_sigma)
         self.radius = float(cfg.radius)
         self._rng = rng
-        walkable = env.boundary.buffer(-self.radius)
-        blocked = [shapely.Polygon(p) for p in env.obstacle_pieces]
-        blocked += [shapely.Point(c[:2]).buffer(c[2], quad_segs=16) for c in env.circles]
-        if blocked:
-            walkable = walkable.difference(shapely.union_all(blocked).buffer(self.radius))
+        walkable = walkable_space(env, self.radius)
         self._walkable = walkable
         self._walls = walkable.boundary
         shapely.prepare(self._walkable)
 
-    def step(self, dt: float) -> None:
-        """Advance every human by one step of dt [s]."""
+    def step(self, dt: float, robot_xy: np.ndarray | None = None) -> None:
+        """Advance every human by one step of dt [s] (the walkers do not look at robots)."""
         if len(self.ids) == 0:
             return
         # draw for every human every step, so the stream does not depend on who bounced
