@@ -324,7 +324,7 @@ def test_a_person_steps_round_a_standing_robot_only_when_it_reacts(react):
     assert reached  # gets past it either way
 
 
-def test_social_force_people_stay_in_the_free_space_and_walk_at_their_speed():
+def test_social_force_people_stay_in_the_free_space_apart_and_walk_at_their_speed():
     s = resolve(with_overrides(load_scenario("crowd"), humans=9, duration=20.0, settings=[
         ("humans.model", "social_force")]))
     sim = Simulation(s)
@@ -335,6 +335,8 @@ def test_social_force_people_stay_in_the_free_space_and_walk_at_their_speed():
         speeds.append(np.hypot(*(sim.crowd.xy - before).T) / s.dt)
         assert sim.env.inside_boundary(sim.crowd.xy).all()
         assert (sim.env.obstacle_distance(sim.crowd.xy) >= s.humans.radius - 1e-9).all()
+        gaps = np.linalg.norm(sim.crowd.xy[:, None] - sim.crowd.xy[None], axis=2)
+        assert gaps[np.triu_indices(len(gaps), 1)].min() > 2 * s.humans.radius - 0.05
     speeds = np.array(speeds[20:])  # after the start from rest
     assert speeds.max() <= 1.3 * s.humans.speed + 1e-9
     assert 0.5 * s.humans.speed < np.median(speeds) <= 1.05 * s.humans.speed

@@ -25,7 +25,9 @@ dynamics", Phys. Rev. E 51, 1995)
 
 Integrated with semi-implicit Euler in substeps of at most 0.1 s.  A step that would leave the
 walkable space (the boundary shrunk and obstacles grown by the radius) slides along the wall or
-stops, so nobody ever stands inside an obstacle.  Goals come from the model's own random stream
+stops, so nobody ever stands inside an obstacle; two bodies that overlap after a substep are
+pushed apart by half the overlap each (the model has no body term at walking densities: the
+body force of Helbing, Farkas & Vicsek 2000 is far too stiff for 0.1 s steps).  Goals come from the model's own random stream
 (`STREAM_SOCIAL_FORCE`): uniform over the walkable space and in straight sight of the
 pedestrian (the model has no path planner, so a goal behind a wall would pin it to the wall); a
 new goal when within GOAL_REACHED of it, or when it has not got there in GOAL_PATIENCE times
@@ -223,13 +225,29 @@ class SocialForceCrowd:
         ok = shapely.contains_xy(self._walkable, proposal[:, 0], proposal[:, 1])
         for i in np.flatnonzero(~ok):  # only the few at a wall
             proposal[i], vel[i] = self._slide(xy[i], vel[i], h)
-        self.xy, self.vel = proposal, vel
+        self.xy, self.vel = self._separate(proposal), vel
         moving = np.linalg.norm(vel, axis=1) > 0.05  # [m/s] below this the heading is kept
         self.heading = np.where(moving, np.arctan2(vel[:, 1], vel[:, 0]), self.heading)
         self.time += h
         reached = np.linalg.norm(self.goals - self.xy, axis=1) < GOAL_REACHED
         for i in np.flatnonzero(reached | (self.time >= self._deadline)):
             self._new_goal(i)
+
+    def _separate(self, xy: np.ndarray) -> np.ndarray:
+        """Bodies do not overlap: each overlapping pair is pushed apart by half the overlap
+        each, along the line between them (one pass; a push that would leave the walkable
+        space is not made)."""
+        if len(xy) < 2:
+            return xy
+        rel = xy[:, None, :] - xy[None, :, :]  # (H, H, 2) from j to i
+        d = np.linalg.norm(rel, axis=2)
+        overlap = np.where((d > EPS) & (d < 2.0 * self.radius), 2.0 * self.radius - d, 0.0)
+        if not overlap.any():
+            return xy
+        push = (0.5 * overlap / np.maximum(d, EPS))[..., None] * rel
+        moved = xy + push.sum(axis=1)
+        ok = shapely.contains_xy(self._walkable, moved[:, 0], moved[:, 1])
+        return np.where(ok[:, None], moved, xy)
 
     def _slide(self, xy, vel, h):
         """A step that left the walkable space: its part along the wall, or none."""
