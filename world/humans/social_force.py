@@ -27,11 +27,13 @@ Integrated with semi-implicit Euler in substeps of at most 0.1 s.  A step that w
 walkable space (the boundary shrunk and obstacles grown by the radius) slides along the wall or
 stops, so nobody ever stands inside an obstacle; two bodies that overlap after a substep are
 pushed apart by half the overlap each (the model has no body term at walking densities: the
-body force of Helbing, Farkas & Vicsek 2000 is far too stiff for 0.1 s steps).  Goals come from the model's own random stream
-(`STREAM_SOCIAL_FORCE`): uniform over the walkable space and in straight sight of the
-pedestrian (the model has no path planner, so a goal behind a wall would pin it to the wall); a
-new goal when within GOAL_REACHED of it, or when it has not got there in GOAL_PATIENCE times
-the walking time (a doorway blocked by a standing robot does not hold anyone for ever).
+body force of Helbing, Farkas & Vicsek 2000 is far too stiff for 0.1 s steps).
+
+Goals come from the model's own random stream (`STREAM_SOCIAL_FORCE`): uniform over the
+walkable space and in straight sight of the pedestrian (the model has no path planner, so a
+goal behind a wall would pin it to the wall); a new goal when within GOAL_REACHED of it, or
+when it has not got there in GOAL_PATIENCE times the walking time (a doorway blocked by a
+standing robot does not hold anyone for ever).
 """
 
 from __future__ import annotations
