@@ -64,13 +64,16 @@ initial = [[4.0, 4.0]]
 
 def test_tracks_are_timed_from_the_first_frame_and_split_at_gaps():
     tracks = read_tracks(TINY, track_dt=0.4)
-    assert [(tr.id, tr.ped) for tr in tracks] == [(0, 7), (1, 9), (2, 3), (3, 3)]
-    np.testing.assert_allclose(tracks[0].t, [0.0, 0.4, 0.8, 1.2, 1.6, 2.0], atol=1e-12)
-    np.testing.assert_allclose(tracks[2].t, [0.4, 1.2, 2.0], atol=1e-12)  # frames 110, 130, 150
-    np.testing.assert_allclose(tracks[3].t, [4.4, 5.2], atol=1e-12)  # after the 2.4 s gap
-    np.testing.assert_allclose(tracks[3].xy, [[3.0, 3.0], [3.0, 3.5]])
+    # a pedestrian's first track keeps the file's id; ped 3's second track gets a new one after
+    # the largest (9); sorted by id
+    assert [(tr.id, tr.ped) for tr in tracks] == [(3, 3), (7, 7), (9, 9), (10, 3)]
+    by_id = {tr.id: tr for tr in tracks}
+    np.testing.assert_allclose(by_id[7].t, [0.0, 0.4, 0.8, 1.2, 1.6, 2.0], atol=1e-12)
+    np.testing.assert_allclose(by_id[3].t, [0.4, 1.2, 2.0], atol=1e-12)  # frames 110, 130, 150
+    np.testing.assert_allclose(by_id[10].t, [4.4, 5.2], atol=1e-12)  # after the 2.4 s gap
+    np.testing.assert_allclose(by_id[10].xy, [[3.0, 3.0], [3.0, 3.5]])
     # a larger gap threshold keeps ped 3 in one track
-    assert [tr.ped for tr in read_tracks(TINY, 0.4, gap=3.0)] == [7, 9, 3]
+    assert [tr.id for tr in read_tracks(TINY, 0.4, gap=3.0)] == [3, 7, 9]
 
 
 def test_a_gzip_track_file_reads_the_same(tmp_path):
@@ -107,10 +110,10 @@ def test_the_transform_mirrors_then_rotates_then_offsets():
 
 def test_positions_between_samples_are_linear():
     tracks = read_tracks(TINY, 0.4)
-    ids, xy, heading = positions_at(tracks, 0.5)  # ped 7 at x = 0.5, ped 9 at 4.25, ped 3
-    assert ids.tolist() == [0, 1, 2]
-    np.testing.assert_allclose(xy, [[0.5, 1.0], [5.25, 1.0], [1.0, 3.0625]], atol=1e-12)
-    np.testing.assert_allclose(heading, [0.0, 0.0, math.pi / 2], atol=1e-12)
+    ids, xy, heading = positions_at(tracks, 0.5)  # ped 3 going up, 7 at x = 0.5, 9 at 5.25
+    assert ids.tolist() == [3, 7, 9]
+    np.testing.assert_allclose(xy, [[1.0, 3.0625], [0.5, 1.0], [5.25, 1.0]], atol=1e-12)
+    np.testing.assert_allclose(heading, [math.pi / 2, 0.0, 0.0], atol=1e-12)
     assert positions_at(tracks, 3.0)[0].tolist() == []  # in ped 3's gap, after 7 and 9 ended
 
 
@@ -137,8 +140,8 @@ def test_a_replayed_person_is_where_its_file_says(tmp_path):
         seen_ids.update(sim.crowd.ids.tolist())
         sim.advance({})
     # mirror + rotate 90 + offset maps (x, y) to (4 - y, 4 - x): every track comes in, ped 9
-    # (id 1) only until it crosses y = -1
-    assert seen_ids == {0, 1, 2, 3}
+    # only until it crosses y = -1
+    assert seen_ids == {3, 7, 9, 10}
 
 
 def test_a_person_leaving_the_boundary_leaves_the_run(tmp_path):
@@ -146,7 +149,7 @@ def test_a_person_leaving_the_boundary_leaves_the_run(tmp_path):
     sim = Simulation(s)
     present = []
     for _ in range(20):
-        present.append(1 in sim.crowd.ids.tolist())  # ped 9: x = 4 + 2.5 t, boundary x <= 5
+        present.append(9 in sim.crowd.ids.tolist())  # ped 9: x = 4 + 2.5 t, boundary x <= 5
         sim.advance({})
     # inside at t = 0, 0.1, ..., 0.4 (x = 5.0 is on the boundary), gone from t = 0.5
     assert present == [True] * 5 + [False] * 15
@@ -166,8 +169,8 @@ def test_a_changing_human_set_is_recorded_by_id(tmp_path):
         ids, xy, _ = positions_at(tracks, step * s.dt)
         inside = (np.abs(xy - 2.0) <= 3.0).all(axis=1)
         assert by_step.get(step, []) == ids[inside].tolist(), step
-    assert by_step[0] == [0, 1] and by_step[10] == [0, 2] and 30 not in by_step
-    assert by_step[45] == [3]
+    assert by_step[0] == [7, 9] and by_step[10] == [3, 7] and 30 not in by_step
+    assert by_step[45] == [10]  # ped 3 back after its gap, under a new id
 
 
 def test_the_resolved_scenario_names_the_track_file_absolutely_and_reproduces_the_run(

@@ -6,7 +6,8 @@ transparently. A sample's time is (frame − first frame) / frame step × `track
 step being the smallest difference between two distinct frame ids of the file (10 in the
 Social-GAN files), and time 0 the file's first frame. A pedestrian's samples more than `gap`
 seconds apart end its track and start a new one under a new id, so a person who leaves and
-comes back is two tracks (nothing is invented in between).
+comes back is two tracks (nothing is invented in between).  `read_tracks` returns the tracks
+sorted by id.
 
 >>> import io, tempfile, os
 >>> text = "0 1 0.0 0.0\\n10 1 1.0 0.0\\n10 2 5.0 5.0\\n20 1 2.0 0.0\\n"
@@ -15,7 +16,7 @@ comes back is two tracks (nothing is invented in between).
 ...     _ = open(path, "w").write(text)
 ...     tracks = read_tracks(path, track_dt=0.4)
 >>> [(tr.id, tr.ped, tr.t.tolist()) for tr in tracks]
-[(0, 1, [0.0, 0.4, 0.8]), (1, 2, [0.4])]
+[(1, 1, [0.0, 0.4, 0.8]), (2, 2, [0.4])]
 >>> transform(np.array([[1.0, 0.0]]), mirror=True, rotate_deg=90.0, offset=(1.0, 1.0)).round(9)
 array([[1., 0.]])
 """
@@ -36,8 +37,8 @@ GAP = 2.0  # [s] samples of one pedestrian further apart than this split its tra
 class Track:
     """One pedestrian's uninterrupted track.
 
-    `id` numbers the tracks of a file 0, 1, ... in order of first appearance (ties by the
-    file's pedestrian id), so a split track gets a new id; `ped` is the file's pedestrian id;
+    `id`: the file's pedestrian id for a pedestrian's first track; a track split off by a gap
+    gets a new id, after the file's largest, in order of appearance; `ped`: the file's id;
     `t`: (n,) [s] from the file's first frame, strictly increasing; `xy`: (n, 2) [m].
     """
 
@@ -131,8 +132,20 @@ def read_tracks(path, track_dt: float, gap: float = GAP) -> list[Track]:
         cuts = np.flatnonzero(np.diff(t) > gap) + 1
         for t_part, xy_part in zip(np.split(t, cuts), np.split(xy, cuts), strict=True):
             pieces.append((float(t_part[0]), int(ped), t_part.copy(), xy_part.copy()))
+    # a pedestrian's first track keeps the file's id (h12 in a run is ped 12 of its file); the
+    # later tracks of split pedestrians get new ids after the largest, in order of appearance
     pieces.sort(key=lambda p: (p[0], p[1]))
-    return [Track(id=i, ped=ped, t=t, xy=xy) for i, (_, ped, t, xy) in enumerate(pieces)]
+    next_id = int(peds.max()) + 1
+    named: set[int] = set()
+    tracks = []
+    for _, ped, t, xy in pieces:
+        if ped in named:
+            tid, next_id = next_id, next_id + 1
+        else:
+            tid = ped
+            named.add(ped)
+        tracks.append(Track(id=tid, ped=ped, t=t, xy=xy))
+    return sorted(tracks, key=lambda tr: tr.id)
 
 
 def transform(xy, mirror: bool = False, rotate_deg: float = 0.0, offset=(0.0, 0.0)) -> np.ndarray:

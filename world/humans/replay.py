@@ -3,8 +3,9 @@
 Step k shows who the recording has at time ``start + k·dt·time_scale``, linearly interpolated
 between its samples, mapped into the scenario by ``mirror``, ``rotate``, ``offset``, and only
 those inside the boundary (docs/design.md §5).  Replayed people do not react to robots.  A
-person's id is its track's id in the file (`hmpcc.model.tracks.read_tracks`), so a person who
-walks out of the boundary and back keeps one id, and a track split by a gap gets a new one.
+person's id is its track's id (`hmpcc.model.tracks.read_tracks`: the file's pedestrian id, a
+new one for a track split off by a gap), so a person who walks out of the boundary and back
+keeps one id.
 """
 
 from __future__ import annotations
