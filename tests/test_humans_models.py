@@ -24,6 +24,7 @@ from hmpcc.contract.scenario import (
     resolve,
     with_overrides,
 )
+from hmpcc.contract.scenario.replay import track_file
 from hmpcc.model.geometry import Environment
 from hmpcc.model.tracks import positions_at, read_tracks, transform
 from hmpcc_launch.inprocess import run_inprocess
@@ -202,6 +203,7 @@ def test_drawn_robot_starts_keep_clear_of_the_recorded_people(tmp_path):
 @pytest.mark.parametrize("humans, key, message", [
     ({"tracks": '"missing.txt"'}, "humans.tracks", "cannot read the track file"),
     ({"tracks": '""'}, "humans.tracks", "must name a track file"),
+    ({"tracks": '"builtin:nope.txt"'}, "humans.tracks", "not a shipped track file"),
     ({"offset": "[100.0, 0.0]"}, "humans.offset", "every recorded person lies outside"),
     ({"mirror": "true", "offset": "[-2.0, 0.0]"}, "humans.offset", "lies outside"),
     ({"start": 100.0}, "humans.start", "after the end of the recording"),
@@ -245,10 +247,11 @@ def test_a_shipped_scene_replays_its_file(name):
     """The scene loads on its own (its track file ships in the package), people are in it, and
     at every sample time the replayed people stand where the file says, to 1 cm."""
     s = resolve(with_overrides(load_scenario(name), duration=8.0))
-    assert s.humans.model == "replay" and Path(s.humans.tracks).is_file()
-    assert Path(s.humans.tracks).parent.name == "scenes"
-    samples = _file_samples(Path(s.humans.tracks), s.humans.track_dt)
-    tracks = {tr.id: tr.ped for tr in read_tracks(s.humans.tracks, s.humans.track_dt)}
+    assert s.humans.model == "replay" and s.humans.tracks.startswith("builtin:")
+    path = Path(track_file(s.humans.tracks))
+    assert path.is_file() and path.parent.name == "scenes"
+    samples = _file_samples(path, s.humans.track_dt)
+    tracks = {tr.id: tr.ped for tr in read_tracks(path, s.humans.track_dt)}
     crowd = ReplayCrowd(s.humans, Environment.from_config(s.environment))
     checked = 0
     for k in range(s.steps + 1):
@@ -259,6 +262,19 @@ def test_a_shipped_scene_replays_its_file(name):
                 checked += 1
         crowd.step(s.dt)
     assert checked >= 5
+
+
+def test_a_scene_run_folder_names_its_shipped_file_portably(tmp_path, monkeypatch):
+    """A built-in scene's run folder says ``builtin:NAME``: it reruns on any host where the
+    project is installed (a sweep's worker gets only the scenario's text)."""
+    s = resolve(with_overrides(load_scenario("hotel"), robots=1, duration=0.5))
+    run_inprocess(s, tmp_path / "a", progress=False)
+    assert 'tracks = "builtin:biwi_hotel.txt.gz"' in (tmp_path / "a" / "scenario.toml").read_text()
+    monkeypatch.chdir(tmp_path)
+    run_inprocess(resolve(load_scenario(tmp_path / "a" / "scenario.toml")), tmp_path / "b",
+                  progress=False)
+    assert (tmp_path / "a" / "states.csv").read_bytes() == \
+        (tmp_path / "b" / "states.csv").read_bytes()
 
 
 def test_the_eth_scene_states_the_video_time_step():

@@ -108,8 +108,9 @@ def boolean(key, v) -> bool:
 
 
 def track_path(key, v) -> str:
-    """A track file's path ("" for none); a relative one is made absolute when the scenario is
-    loaded (from the file's folder) or resolved (from the working directory)."""
+    """A track file's path ("" for none), or ``builtin:NAME`` for a shipped one; a relative
+    path is made absolute when the scenario is loaded (from the file's folder) or resolved
+    (from the working directory)."""
     if not isinstance(v, str):
         raise Invalid(key, f"must be a path (a string), got {v!r}")
     return v

@@ -71,7 +71,7 @@ def load_scenario(source: str | os.PathLike) -> Scenario:
     if isinstance(source, str) and source in builtin_names():
         label = f"{source}.toml"
         text = _builtin_dir().joinpath(label).read_text(encoding="utf-8")
-        folder = os.fspath(_builtin_dir())  # a built-in scene names its shipped track file
+        folder = os.fspath(_builtin_dir())
     else:
         label = os.fspath(source)
         text = _read_text(label)

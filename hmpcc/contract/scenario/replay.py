@@ -8,6 +8,7 @@ scenario that validates is one the world can replay.
 from __future__ import annotations
 
 import functools
+import importlib.resources
 import os
 
 import numpy as np
@@ -16,6 +17,7 @@ import shapely
 from hmpcc.contract.scenario.fields import Invalid
 from hmpcc.model.tracks import Track, positions_at, read_tracks, transformed
 
+BUILTIN = "builtin:"  # `tracks = "builtin:NAME"`: a track file shipped in hmpcc/contract/scenes
 MAX_TRACK_DT = 60.0  # [s] per frame step: a stated limit (the recordings have 0.4 s)
 MAX_TIME_SCALE = 100.0
 MAX_START = 1e6  # [s]
@@ -32,6 +34,25 @@ def _cached(path: str, size: int, mtime_ns: int, track_dt: float, mirror: bool, 
     return tuple(tracks)
 
 
+def builtin_tracks() -> tuple[str, ...]:
+    """The names of the shipped track files (for ``tracks = "builtin:NAME"``), sorted."""
+    folder = importlib.resources.files("hmpcc.contract").joinpath("scenes")
+    return tuple(sorted(f.name for f in folder.iterdir() if f.name.endswith((".txt", ".txt.gz"))))
+
+
+def track_file(tracks: str) -> str:
+    """The path of the file `tracks` names: a shipped one for ``builtin:NAME``, else the path
+    itself (absolute, relative ones from the working directory).  Raises `Invalid` for an
+    unknown built-in name."""
+    if not tracks.startswith(BUILTIN):
+        return os.path.abspath(tracks)
+    name = tracks[len(BUILTIN):]
+    if name not in builtin_tracks():
+        known = ", ".join(BUILTIN + n for n in builtin_tracks())
+        raise Invalid("humans.tracks", f"{tracks!r} is not a shipped track file (known: {known})")
+    return os.fspath(importlib.resources.files("hmpcc.contract").joinpath("scenes", name))
+
+
 def replay_tracks(h) -> tuple[Track, ...]:
     """The tracks of `h` (a `HumansConfig` with `model = "replay"`) in scenario coordinates.
 
@@ -40,7 +61,7 @@ def replay_tracks(h) -> tuple[Track, ...]:
     """
     if not h.tracks:
         raise Invalid("humans.tracks", 'must name a track file when humans.model = "replay"')
-    path = os.path.abspath(h.tracks)
+    path = track_file(h.tracks)
     try:
         st = os.stat(path)
     except OSError as e:
@@ -86,7 +107,7 @@ def check_replay(h, boundary, duration: float) -> None:
         raise Invalid("humans.initial", 'is not used by humans.model = "replay" (the recording '
                                         "says where everyone is); leave it out")
     tracks = replay_tracks(h)
-    where = f"track file {os.path.abspath(h.tracks)}"
+    where = f"track file {track_file(h.tracks)}"
     end = max(tr.end for tr in tracks)
     if h.start > end:
         raise Invalid("humans.start", f"{h.start:g} s is after the end of the recording "
@@ -116,10 +137,12 @@ def absolute_tracks(d: dict, folder) -> dict:
     """The TOML-shaped scenario `d` with a relative ``humans.tracks`` read from `folder` (the
     scenario file's folder when loading a file, the working directory otherwise); `d` is not
     modified.  A run's scenario.toml thus names the file absolutely, and reproduces the run
-    from anywhere on the machine."""
+    from anywhere on the machine; ``builtin:NAME`` (a shipped file) is left as it is, so it
+    names the same recording on every host where the project is installed."""
     humans = d.get("humans")
     if not isinstance(humans, dict) or not isinstance(humans.get("tracks"), str) \
-            or not humans["tracks"] or os.path.isabs(humans["tracks"]):
+            or not humans["tracks"] or os.path.isabs(humans["tracks"]) \
+            or humans["tracks"].startswith(BUILTIN):
         return d
     path = os.path.normpath(os.path.join(os.fspath(folder), humans["tracks"]))
     return {**d, "humans": {**humans, "tracks": path}}
