@@ -6,7 +6,7 @@ and in the `hall` (30 x 30 m, 50 robots, 20 and 50 people), and for the recorded
 starts, which the social force people see) and prints the milliseconds per step (median of the
 steps) and the people's median speed and closest pair distance. Numbers to read, not to assert.
 
-    python benchmarks/bench_humans.py [--steps 200]
+    python benchmarks/bench_human_models.py [--steps 200]
 """
 
 from __future__ import annotations
