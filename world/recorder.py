@@ -149,6 +149,7 @@ class RunRecorder:
         self.controller_errors = 0
         self.first_errors: dict[int, dict] = {}
         self.took_part: set[int] = set()  # robots present at some recorded step
+        self.humans_seen: set[int] = set()  # humans present at some recorded step (replay)
         self.last_metrics: dict = {}
         self.out = Path(out) if out is not None else None
         self._files = []
@@ -179,6 +180,7 @@ class RunRecorder:
         sim = self.sim
         ids, states = sim.robot_arrays()
         self.took_part.update(int(r) for r in ids)
+        self.humans_seen.update(int(h) for h in sim.crowd.ids)
         xy = states[:, :2].copy()
         dmin = self.safety.check(sim.step, ids, xy, sim.crowd.ids, sim.crowd.xy)
         mon = self.safety
@@ -268,7 +270,8 @@ class RunRecorder:
             "steps": self.sim.step,
             "robots": len(self.took_part),  # that took part (joined ones included)
             "scenario_robots": s.robots.count,  # the scenario's team at step 0
-            "humans": s.humans.count,
+            # a replay's people come and go: how many were in the run
+            "humans": len(self.humans_seen) if s.humans.model == "replay" else s.humans.count,
             "dynamics": s.robots.dynamics,
             "success": self.safety.success and not self.controller_errors,
             "safe": self.safety.safe,
