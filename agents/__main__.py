@@ -20,9 +20,11 @@ STOP = threading.Event()
 RECONNECT = {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}
 
 
-def main(run_id: str, at, realtime: bool, join_timeout: float, announce: bool, zargs) -> int:
+def main(run_id: str, at, realtime: bool, join_timeout: float, announce: bool, zargs,
+         robot_id: int | None = None) -> int:
     from agents.node import run_robot
     from hmpcc.profiling import profiled
+    from hmpcc.transport.secure import robot_role
     from hmpcc.transport.zenoh_io import config_from_args, open_session
 
     def say_joined(rid: int) -> None:
@@ -32,14 +34,16 @@ def main(run_id: str, at, realtime: bool, join_timeout: float, announce: bool, z
             os.dup2(devnull, 1)
 
     try:
-        conf = config_from_args(zargs, "client", role="robot", connect_timeout_ms=10000)
+        role = "robot" if robot_id is None else robot_role(robot_id)  # its own certificate
+        conf = config_from_args(zargs, "client", role=role, connect_timeout_ms=10000)
         conf.insert_json5("connect/retry", json.dumps(RECONNECT))
         with open_session(conf) as session:
             if STOP.is_set():
                 return 0
             with profiled("robot"):
                 return run_robot(session, run_id, at=at, realtime=realtime,
-                                 join_timeout=join_timeout, announce=say_joined, stop=STOP)
+                                 join_timeout=join_timeout, announce=say_joined, stop=STOP,
+                                 robot_id=robot_id)
     except (ConnectionError, ValueError) as e:
         print(f"robot: {e}", file=sys.stderr)
         return 1
@@ -57,6 +61,8 @@ if __name__ == "__main__":
     p.add_argument("--realtime", action="store_true", help="the world ticks on the wall clock")
     p.add_argument("--join-timeout", type=float, default=30.0, help="[s]")
     p.add_argument("--announce", action="store_true", help="print the id on joining")
+    p.add_argument("--robot-id", type=int, default=None, metavar="I",
+                   help="join as robot I only (with --secure: its own certificate robot-I.pem)")
     p.add_argument("-v", "--verbose", action="count", default=0)
     add_zenoh_args(p)
     a = p.parse_args()
@@ -64,4 +70,6 @@ if __name__ == "__main__":
         p.error("--at takes X Y or X Y THETA")
     logging.basicConfig(level=logging.WARNING - 10 * a.verbose,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    sys.exit(main(a.run_id, a.at, a.realtime, a.join_timeout, a.announce, a))
+    if a.robot_id is not None and not 0 <= a.robot_id <= 999_999:
+        p.error(f"--robot-id must be in [0, 999999], got {a.robot_id}")
+    sys.exit(main(a.run_id, a.at, a.realtime, a.join_timeout, a.announce, a, a.robot_id))

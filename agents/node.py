@@ -78,15 +78,20 @@ class LatestView:
 class StepGate:
     """Which views a robot answers, by step: each step once, never one far ahead.
 
-    The world's steps only go up, so a view older than the last answered one is stale; but if
-    that last one was a forgery within `MAX_STEP_JUMP`, the world's own views now all look
-    stale: `RESYNC_VIEWS` of them in a row, one step apart, take over (so a forged step can
-    cost a robot a step or two, never the run).
+    The world's steps only go up, so a view older than the last answered one is stale.  In
+    lockstep (`lockstep`) the world publishes every step and waits for the robot, so the only
+    view to answer is the one after the last answered; in real time a robot may skip ticks,
+    so any later step within `MAX_STEP_JUMP` will do.  A view refused for its step is one
+    the world did not send this membership, except when the robot's own sequence broke (a
+    forgery got answered, or the robot fell behind by more than a step): then `RESYNC_VIEWS`
+    refused views in a row, one step apart, take over (so a forged step can cost a robot a step
+    or two, never the run).
     """
 
-    def __init__(self):
+    def __init__(self, lockstep: bool = False):
+        self.lockstep = lockstep
         self.last: int | None = None  # the last answered step
-        self._older: list[int] = []  # the run of older views seen since
+        self._run: list[int] = []  # the run of refused views seen since, one step apart
         self._lock = threading.Lock()  # refuse runs on Zenoh's thread, answered on the loop's
 
     def refuse(self, step: int) -> str | None:
@@ -97,18 +102,25 @@ class StepGate:
             if step == self.last:
                 return "sense: step already answered"
             if step > self.last:
-                return "sense: step too far ahead" if step - self.last > MAX_STEP_JUMP else None
-            if self._older and step != self._older[-1] + 1:
-                self._older = []
-            self._older.append(step)
-            if len(self._older) >= RESYNC_VIEWS:
+                if self.lockstep and step != self.last + 1:
+                    why = "sense: not the next step (lockstep)"
+                elif step - self.last > MAX_STEP_JUMP:
+                    why = "sense: step too far ahead"
+                else:
+                    return None
+            else:
+                why = "sense: older than the last answered step"
+            if self._run and step != self._run[-1] + 1:
+                self._run = []
+            self._run.append(step)
+            if len(self._run) >= RESYNC_VIEWS:
                 return None
-            return "sense: older than the last answered step"
+            return why
 
     def answered(self, step: int) -> None:
         with self._lock:
             self.last = step
-            self._older = []
+            self._run = []
 
 
 class ControllerBroken(RuntimeError):
@@ -138,16 +150,19 @@ def _pieces_problem(view: SensedView, known: set[bytes]) -> str | None:
 
 
 class RobotNode:
-    """One membership of a robot process in a run: id, controller, channels, counters."""
+    """One membership of a robot process in a run: id, controller, channels, counters;
+    `ticket`: the membership's secret from the join reply, carried by every command with the
+    run's `spec.instance`."""
 
-    def __init__(self, robot: int, spec: RobotSpec):
+    def __init__(self, robot: int, spec: RobotSpec, ticket: int = 0):
         self.robot = robot
         self.spec = spec
+        self.ticket = ticket
         self.log = logging.getLogger(f"hmpcc.robot.{robot}")
         self.nx = make_dynamics(spec.dynamics).nx
         self.controller = make_controller(robot, spec)
         self.views = LatestView()
-        self.gate = StepGate()
+        self.gate = StepGate(lockstep=not spec.realtime)
         self.drops = proto.DropCounter(self.log)
         self.leave = threading.Event()  # told to leave, or a signal
         self.dropped = threading.Event()  # the world dropped this membership
@@ -230,10 +245,11 @@ class RobotNode:
         return payload
 
     def _with_drops(self, cmd: Command) -> Command:
+        """The command with this membership's binding (instance, ticket) and drop counts."""
         counts = self.drops.counts
-        if not counts:
-            return cmd
-        return dataclasses.replace(cmd, stats=dataclasses.replace(cmd.stats, dropped=counts))
+        stats = dataclasses.replace(cmd.stats, dropped=counts) if counts else cmd.stats
+        return dataclasses.replace(cmd, stats=stats, instance=self.spec.instance,
+                                   ticket=self.ticket)
 
     def rejoin_pose(self) -> list[float] | None:
         """Where this robot is, to ask for when it joins again ([x, y, theta] or [x, y])."""
@@ -254,18 +270,20 @@ def subscriptions(keys: proto.Keys, robot: int) -> dict[str, str]:
 
 
 def join(session: zenoh.Session, keys: proto.Keys, at=None, timeout: float = 30.0,
-         stop: threading.Event | None = None):
-    """Ask the world for an id; JoinReply, or raises ConnectionError / ValueError.
+         stop: threading.Event | None = None, as_id: int | None = None):
+    """Ask the world for an id (`as_id`: that id only, on ``world/join/<as_id>``); JoinReply,
+    or raises ConnectionError / ValueError.
 
     A refusal for now (``retry``: every slot reserved, too many joins pending) is asked again
     until `timeout` [s] (or until `stop` is set).
     """
+    where = keys.join if as_id is None else keys.join_as(as_id)
     req = proto.JoinRequest(at=None if at is None else np.asarray(at, float),
                             host=f"{socket.gethostname()}:{os.getpid()}")
     deadline = time.monotonic() + timeout
     busy = None
     while True:
-        payload = get_one(session, keys.join, proto.encode(req), timeout=2.0)
+        payload = get_one(session, where, proto.encode(req), timeout=2.0)
         if payload is not None:
             try:
                 reply = proto.decode_join_reply(payload)
@@ -279,7 +297,7 @@ def join(session: zenoh.Session, keys: proto.Keys, at=None, timeout: float = 30.
         if time.monotonic() > deadline or (stop is not None and stop.is_set()):
             if busy is not None:
                 raise ConnectionError(f"the world kept refusing for now: {busy}")
-            raise ConnectionError(f"no world answered on {keys.join} within {timeout:.0f} s")
+            raise ConnectionError(f"no world answered on {where} within {timeout:.0f} s")
         time.sleep(0.2 if busy is None else 0.5)
 
 
@@ -347,10 +365,11 @@ def _world_comes_back(session: zenoh.Session, keys: proto.Keys, stop: threading.
 
 
 def run_robot(session: zenoh.Session, run_id: str, *, at=None, realtime: bool = False,
-              join_timeout: float = 30.0, announce=None, stop: threading.Event | None = None
-              ) -> int:
+              join_timeout: float = 30.0, announce=None, stop: threading.Event | None = None,
+              robot_id: int | None = None) -> int:
     """Join the run and serve it until the world goes or we are told to leave; exit code.
 
+    `robot_id`: join as that id only, every time (a robot with its own certificate).
     `stop`: set by the caller's signal handlers; None installs handlers for SIGINT and SIGTERM
     here.  A membership the world dropped is followed by a new join (a new id), at the pose the
     robot was at if it is free, else at any free pose.  The first join's refusal raises
@@ -364,7 +383,7 @@ def run_robot(session: zenoh.Session, run_id: str, *, at=None, realtime: bool = 
     first = True
     while True:
         try:
-            reply = join(session, keys, at, join_timeout, stop)
+            reply = join(session, keys, at, join_timeout, stop, as_id=robot_id)
         except (ConnectionError, ValueError) as e:
             if first:
                 raise
@@ -374,7 +393,7 @@ def run_robot(session: zenoh.Session, run_id: str, *, at=None, realtime: bool = 
             log.error("could not join again: %s", e)
             return 1
         first = False
-        node = RobotNode(reply.robot, reply.spec)
+        node = RobotNode(reply.robot, reply.spec, reply.ticket)
         try:
             why = _serve(session, keys, node, realtime or reply.spec.realtime, stop, announce)
         except ControllerBroken as e:

@@ -10,6 +10,11 @@ and the operator's are for TLS clients only (so they cannot pose as the world). 
 ECDSA P-256, written owner-only (0600).  The CA's private key is not kept: running ``certs``
 again issues a new, complete set (``--force``), which every host then needs.
 
+``--robots N`` also writes robot I's own certificate ``DIR/robot-<I>.pem`` + ``.key`` for
+I = 0..N-1 (common name ``hmpcc-robot-<I>``, a TLS client): the access control gives it the
+rights of robot I alone (`hmpcc.transport.secure`).  The world's host keeps every
+``robot-<I>.pem`` (not the keys): those files say which ids have their own certificate.
+
 Uses the ``cryptography`` package (the ``secure`` extra: ``pip install -e '.[secure]'``).
 """
 
@@ -22,11 +27,12 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from hmpcc.transport.secure import CA_FILE, ROLE_NAMES, ROLES
+from hmpcc.transport.secure import CA_FILE, ROLES, robot_role, role_name
 
 LOOPBACK = ("localhost", "127.0.0.1", "::1")
 SERVER_ROLES = ("world", "router")  # the roles whose sessions listen
 CA_NAME = "hmpcc-fleet-ca"
+MAX_ROBOT_CERTS = 256  # as many as a scenario has robots (limits.MAX_ROBOTS)
 
 
 class CertsError(Exception):
@@ -68,20 +74,25 @@ def _write(path: Path, data: bytes, private: bool) -> None:
 
 
 def write_certs(directory: str | Path, hosts: Sequence[str] = (), days: int = 365,
-                force: bool = False) -> list[Path]:
+                force: bool = False, robots: int = 0) -> list[Path]:
     """Write the CA and every role's certificate and key into `directory` (created); the paths
-    written.  `hosts`: extra subject alternative names; `days`: validity; refuses to replace an
-    existing set unless `force`."""
+    written.  `hosts`: extra subject alternative names; `days`: validity; `robots`: also one
+    certificate per robot id 0..robots-1; refuses to replace an existing set unless `force`."""
     x509, hashes, serialization, ec, eku, oid = _crypto()
     d = Path(directory)
     if days < 1:
         raise CertsError(f"--days must be at least 1, got {days}")
+    if type(robots) is not int or not 0 <= robots <= MAX_ROBOT_CERTS:
+        raise CertsError(f"--robots must be an int in [0, {MAX_ROBOT_CERTS}], got {robots!r}")
     for h in hosts:
         if not h or any(c.isspace() for c in h) or "/" in h:
             raise CertsError(f"--host must be a host name or an address, got {h!r}")
     if (d / CA_FILE).exists() and not force:
         raise CertsError(f"{d / CA_FILE} exists: use --force to replace the whole set")
     d.mkdir(parents=True, exist_ok=True)
+    for old in d.glob("robot-*.pem"):  # a new CA: per-robot certificates of the old one go
+        old.unlink()
+        old.with_suffix(".key").unlink(missing_ok=True)
     now = datetime.datetime.now(datetime.UTC)
     start, end = now - datetime.timedelta(minutes=5), now + datetime.timedelta(days=days)
     pem = serialization.Encoding.PEM
@@ -103,9 +114,9 @@ def write_certs(directory: str | Path, hosts: Sequence[str] = (), days: int = 36
           .sign(ca_key, hashes.SHA256()))
     written = [d / CA_FILE]
     _write(written[0], ca.public_bytes(pem), private=False)
-    for role in ROLES:
+    for role in (*ROLES, *(robot_role(i) for i in range(robots))):
         key = ec.generate_private_key(ec.SECP256R1())
-        cert = (builder(name(ROLE_NAMES[role]), key.public_key())
+        cert = (builder(name(role_name(role)), key.public_key())
                 .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
                 .add_extension(_key_usage(x509, ca=False), critical=True)
                 .add_extension(x509.AuthorityKeyIdentifier.from_issuer_public_key(
@@ -128,7 +139,8 @@ def write_certs(directory: str | Path, hosts: Sequence[str] = (), days: int = 36
 def cmd_certs(args) -> int:
     """The adapter of ``launch.py certs``."""
     try:
-        paths = write_certs(args.dir, hosts=args.host or (), days=args.days, force=args.force)
+        paths = write_certs(args.dir, hosts=args.host or (), days=args.days, force=args.force,
+                            robots=args.robots)
     except CertsError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -151,4 +163,7 @@ def add_certs_parser(sub) -> None:
                         f"({', '.join(LOOPBACK)} are always included)")
     p.add_argument("--days", type=int, default=365, help="validity (default 365 days)")
     p.add_argument("--force", action="store_true", help="replace an existing set")
+    p.add_argument("--robots", type=int, default=0, metavar="N",
+                   help="also write robot-<I>.pem/.key for I = 0..N-1: robot I's own "
+                        "certificate, with the rights of robot I alone (add --robot-id I)")
     p.set_defaults(func=cmd_certs)

@@ -103,10 +103,13 @@ def world_argv(scenario_file: Path, out: Path, *, run_id: str, start_timeout: fl
 
 def robot_argv(run_id: str, zenoh: ZenohFlags, *, realtime: bool = False,
                at: Sequence[float] | None = None, announce: bool = False,
-               verbose: int = 0) -> list[str]:
+               verbose: int = 0, robot_id: int | None = None) -> list[str]:
     """``python -m agents``: one robot joining run `run_id`; `at` is its start pose
-    (x [m], y [m][, theta [rad]]); `announce` prints its id when it has joined."""
+    (x [m], y [m][, theta [rad]]); `announce` prints its id when it has joined; `robot_id`:
+    it joins as that id only (with --secure, showing its own certificate)."""
     argv = [sys.executable, "-m", "agents", "--run-id", run_id, *zenoh.argv()]
+    if robot_id is not None:
+        argv += ["--robot-id", str(robot_id)]
     if realtime:
         argv.append("--realtime")
     if at is not None:

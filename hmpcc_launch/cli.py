@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import re
 import sys
 import time
 from math import inf
@@ -52,10 +53,22 @@ def _zenoh(args: argparse.Namespace) -> ZenohFlags:
 # -- run -------------------------------------------------------------------------------------
 
 
+_UNSAFE = re.compile(r"[^A-Za-z0-9_.+-]+")
+
+
+def folder_name(text: str) -> str:
+    """`text` as one path component: runs of characters other than letters, digits and
+    ``_.+-`` become ``_`` (so no separator, no control character), and leading dots go (no
+    ``..``, no hidden folder); never empty."""
+    return _UNSAFE.sub("_", str(text)).lstrip(".") or "_"
+
+
 def _default_out(scenario) -> Path:
+    """``runs/<stamp>-<name>-<controller>-s<seed>``: one folder right under runs/, whatever the
+    scenario's name says (``x/../y`` or ``../../tmp/z`` stay inside, as ``x_.._y``)."""
     stamp = time.strftime("%Y%m%d-%H%M%S")
     kind = short_name(scenario.controller.kind)  # a user's package.module:Name gives Name
-    return Path("runs") / f"{stamp}-{scenario.name}-{kind}-s{scenario.seed}"
+    return Path("runs") / folder_name(f"{stamp}-{scenario.name}-{kind}-s{scenario.seed}")
 
 
 def _setting(text: str) -> tuple[str, object]:
@@ -93,8 +106,12 @@ def cmd_run(args) -> int:
         # here, not at the top: the distributed runtime's launcher never loads the simulation
         from hmpcc_launch.inprocess import run_inprocess
 
-        summary = run_inprocess(scenario, out, record_plans=record_plans,
-                                progress=not args.quiet)
+        try:
+            summary = run_inprocess(scenario, out, record_plans=record_plans,
+                                    progress=not args.quiet)
+        except OSError as e:  # a full disk: the file it names, what it could write is there
+            print(f"error: {e}", file=sys.stderr)
+            return 1
     else:
         options = DistributedOptions(
             run_id=args.run_id, zenoh=_zenoh(args), realtime=args.realtime,
@@ -156,7 +173,11 @@ def _add(args) -> int:
     if args.at is not None and len(args.at) not in (2, 3):
         print(f"error: --at takes X Y or X Y THETA, got {len(args.at)} numbers", file=sys.stderr)
         return 2
-    return tools.add_robot(args.run_id, _zenoh(args), args.at, args.log, args.verbose)
+    if args.robot_id is not None and not 0 <= args.robot_id <= 999_999:
+        print(f"error: --robot-id must be in [0, 999999], got {args.robot_id}", file=sys.stderr)
+        return 2
+    return tools.add_robot(args.run_id, _zenoh(args), args.at, args.log, args.verbose,
+                           args.robot_id)
 
 
 def add_tool_parsers(sub) -> None:
@@ -172,6 +193,9 @@ def add_tool_parsers(sub) -> None:
                    help="start pose [m, m, rad] (default: the next scenario slot, or a free pose)")
     p.add_argument("--log", help="keep the robot's log in this file (default: none kept; a "
                                  "robot that fails to join has its reason printed)")
+    p.add_argument("--robot-id", type=int, default=None, metavar="I",
+                   help="join as robot I only; with --secure it shows its own certificate "
+                        "DIR/robot-I.pem (`certs DIR --robots N`)")
     p = tool("kill", "make robot ID leave the live run",
              lambda a: tools.kill_robot(a.run_id, _zenoh(a), a.id, a.hard))
     p.add_argument("id", type=int, help="the robot's id (as `launch.py list` shows it)")

@@ -22,6 +22,7 @@ from pathlib import Path
 
 from hmpcc.contract.protocol import DEFAULT_RUN
 from hmpcc.contract.scenario import Scenario, dump_scenario
+from hmpcc.transport.secure import robot_ids
 from hmpcc.transport.zenoh_io import DEFAULT_ENDPOINT
 from hmpcc_launch.children import (
     RECORDED,
@@ -200,16 +201,16 @@ class _Team:
     could not join in time on a loaded machine, its session failed) is started again, up to
     `count` times in all, since step 0 waits for the whole team."""
 
-    def __init__(self, argv: list[str], env: dict, count: int):
-        self.argv, self.env, self.count = argv, env, count
+    def __init__(self, argvs: list[list[str]], env: dict):
+        self.argvs, self.env, self.count = argvs, env, len(argvs)  # one command per robot
         self.procs: list[subprocess.Popen] = []
-        self.restarts_left = count
+        self.restarts_left = self.count
 
     def start(self) -> None:
-        self.procs += [self._spawn() for _ in range(self.count)]
+        self.procs += [self._spawn(i) for i in range(self.count)]
 
-    def _spawn(self) -> subprocess.Popen:
-        return subprocess.Popen(self.argv, cwd=ROOT, env=self.env,
+    def _spawn(self, i: int) -> subprocess.Popen:
+        return subprocess.Popen(self.argvs[i], cwd=ROOT, env=self.env,
                                 preexec_fn=die_with_parent(nice=ROBOT_NICE))
 
     def restart_failed(self) -> None:
@@ -220,7 +221,7 @@ class _Team:
             self.restarts_left -= 1
             print(f"warning: a robot process ended with code {code} before step 0; starting "
                   "another", file=sys.stderr, flush=True)
-            self.procs[i] = self._spawn()
+            self.procs[i] = self._spawn(i)
 
 
 def _watch(world: subprocess.Popen, out: Path, team: _Team | None) -> int:
@@ -235,6 +236,16 @@ def _watch(world: subprocess.Popen, out: Path, team: _Team | None) -> int:
             started = step0_recorded(out)
             if not started:
                 team.restart_failed()
+
+
+def _own_certificates(zenoh: ZenohFlags, count: int) -> list[int | None]:
+    """Robot i's id to join as, with its own certificate, when --secure's folder has
+    ``robot-<i>.pem`` for every robot of the scenario (``certs --robots N``); else None for
+    each (the shared robot certificate, any id)."""
+    ids = list(range(count))
+    if zenoh.secure is not None and set(ids) <= set(robot_ids(zenoh.secure)):
+        return ids
+    return [None] * count
 
 
 def run_distributed(scenario: Scenario, out: Path, options: DistributedOptions) -> dict | None:
@@ -262,8 +273,9 @@ def run_distributed(scenario: Scenario, out: Path, options: DistributedOptions) 
                 _say_world_only(scenario, o, world)
             else:
                 time.sleep(0.3)  # let the world bind its endpoint first (robots retry anyway)
-                argv = robot_argv(o.run_id, robot_zenoh, realtime=o.realtime, verbose=o.verbose)
-                team = _Team(argv, env, scenario.robots.count)
+                team = _Team([robot_argv(o.run_id, robot_zenoh, realtime=o.realtime,
+                                         verbose=o.verbose, robot_id=i)
+                              for i in _own_certificates(o.zenoh, scenario.robots.count)], env)
                 robots = team.procs
                 team.start()
             code = _watch(world, out, None if o.world_only else team)
@@ -285,7 +297,11 @@ def run_distributed(scenario: Scenario, out: Path, options: DistributedOptions) 
         _remove_unstarted(out, created)
         return None
     if not (out / "summary.json").exists():
-        salvage_run(out, scenario, _describe(code), "realtime" if o.realtime else "lockstep")
+        try:
+            salvage_run(out, scenario, _describe(code), "realtime" if o.realtime else "lockstep")
+        except OSError as e:  # a full disk
+            print(f"error: {_describe(code)}; {e}", file=sys.stderr)
+            return None
     summary = json.loads((out / "summary.json").read_text())
     if code != 0 or not summary.get("complete", False):
         print(f"error: {_describe(code)}", file=sys.stderr)

@@ -4,7 +4,8 @@ The world writes each step's rows in one write as it records them (world.recorde
 before metrics, so a metrics row for step k means that states.csv holds all of step k.  After
 the world died without its summary, `salvage_run` cuts states.csv and metrics.csv after the last
 step that metrics.csv holds whole, drops a cut-off last line of the other CSVs, and writes a
-summary.json with ``"complete": false`` and what the files tell (docs/design.md §8).  The
+summary.json with ``"complete": false`` and what the files tell (docs/design.md §8); when even
+that does not fit (a full disk) it raises an OSError naming the file and leaves no ``.tmp``.  The
 launcher does this without loading the simulation (no world import).
 """
 
@@ -123,7 +124,12 @@ def salvage_run(out: Path, scenario: Scenario, reason: str, mode: str) -> dict:
         "complete": False,
         "error": reason,
     }
+    path = out / "summary.json"
     tmp = out / "summary.json.tmp"
-    tmp.write_text(json.dumps(summary, indent=2) + "\n")
-    os.replace(tmp, out / "summary.json")
+    try:
+        tmp.write_text(json.dumps(summary, indent=2) + "\n")
+        os.replace(tmp, path)
+    except OSError as e:  # a full disk: no .tmp left, an error that names the file
+        tmp.unlink(missing_ok=True)
+        raise OSError(e.errno, f"cannot write: {e.strerror}", str(path)) from None
     return summary

@@ -43,7 +43,7 @@ def _client(flags: ZenohFlags):
 # -- add / kill ------------------------------------------------------------------------------
 
 def add_robot(run_id: str, flags: ZenohFlags, at: Sequence[float] | None, log: str | None,
-              verbose: int) -> int:
+              verbose: int, robot_id: int | None = None) -> int:
     """Start a robot process that joins the live run at pose `at` (x [m], y [m][, theta [rad]],
     default the scenario's next slot); it logs to the file `log` if given (else to a nameless
     temporary file, gone with it).  A robot that fails to join has its reason printed."""
@@ -54,7 +54,8 @@ def add_robot(run_id: str, flags: ZenohFlags, at: Sequence[float] | None, log: s
                   file=sys.stderr)
             return 1
     robot_flags = flags.for_tool_child()  # --secure: the robot shows the robot certificate
-    cmd = robot_argv(run_id, robot_flags, at=at, announce=True, verbose=verbose)
+    cmd = robot_argv(run_id, robot_flags, at=at, announce=True, verbose=verbose,
+                     robot_id=robot_id)
     # The robot outlives this command: its own process group, stdin closed, stdout only for the
     # id, its log in a file (holding our stderr open would keep a caller waiting for EOF).
     log_file = open(log, "ab") if log else tempfile.TemporaryFile()
@@ -187,14 +188,17 @@ def list_run(run_id: str, flags: ZenohFlags) -> int:
 # -- echo / hz ---------------------------------------------------------------------------------
 
 def _line(key: str, payload: bytes, full: bool) -> str:
+    """One line of `echo`: control characters of the key or the payload escaped (a sender's
+    text never drives the terminal)."""
+    shown = proto.printable(key)
     try:
         kind, value = proto.decode_any(key, payload)
     except proto.ProtocolError as e:
-        return f"{key} <undecodable: {e}>"
-    text = json.dumps(value, separators=(",", ":"), default=str)
+        return f"{shown} <undecodable: {proto.printable(e, proto.MAX_LOGGED)}>"
+    text = proto.printable(json.dumps(value, separators=(",", ":"), default=str))
     if not full and len(text) > 400:
         text = text[:400] + "…"
-    return f"{key} {kind} {text}"
+    return f"{shown} {kind} {text}"
 
 
 def echo(keyexpr: str, flags: ZenohFlags, count: int, timeout: float, full: bool) -> int:
@@ -205,7 +209,7 @@ def echo(keyexpr: str, flags: ZenohFlags, count: int, timeout: float, full: bool
 
     def on_sample(sample):
         if sample.kind == zenoh.SampleKind.DELETE:
-            print(f"{sample.key_expr} <deleted>", flush=True)
+            print(f"{proto.printable(sample.key_expr)} <deleted>", flush=True)
         else:
             print(_line(str(sample.key_expr), sample.payload.to_bytes(), full), flush=True)
         seen[0] += 1

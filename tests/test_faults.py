@@ -390,7 +390,7 @@ def test_a_lockstep_run_under_forged_messages_equals_the_inprocess_run(tmp_path)
                    "cmd: robot not in the run", "control: not an op for the world"):
         assert drops["world"].get(reason, 0) > 0, (reason, drops)
     robots = {reason for d in drops["robots"].values() for reason in d}
-    assert {"sense: step too far ahead", "sense.state: not the model's state size",
+    assert {"sense: not the next step (lockstep)", "sense.state: not the model's state size",
             "sense.obstacles: not a valid polygon",
             "sense: a value beyond the coordinate limit"} <= robots, drops
 
@@ -413,5 +413,6 @@ def test_a_forged_real_time_command_far_ahead_cannot_hijack_a_robot(tmp_path):
         _, stderr = p.communicate(timeout=60)
     assert p.returncode == 0, stderr
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["dropped_messages"]["world"]["cmd: step ahead of the world"] > 10
+    drops = summary["dropped_messages"]["world"]  # it carries neither the instance nor a ticket
+    assert drops.get("cmd: not of this run's instance", 0) > 10, drops
     assert summary["success"] and summary["solver"]["per_robot"]["0"]["steps"] > 10

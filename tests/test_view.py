@@ -56,7 +56,7 @@ class ViewProcess:
     def url(self, timeout: float = 60.0) -> str:
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
-            m = re.search(r"http://127\.0\.0\.1:\d+/", self.log.read_text())
+            m = re.search(r"http://127\.0\.0\.1:\d+/\S*", self.log.read_text())
             if m:
                 return m.group(0)
             if self.proc.poll() is not None:

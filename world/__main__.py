@@ -50,7 +50,7 @@ def main(source: str, out: str | None, run_id: str, realtime: bool, record_plans
                              stop_requested=STOP, status=None if quiet else say)
             with profiled("world"):
                 summary = node.run()
-    except (ConnectionError, ValueError) as e:
+    except (OSError, ValueError) as e:  # OSError: no link, or a full disk (names the file)
         print(f"world: {e}", file=sys.stderr)
         return 1
     bar.close()

@@ -6,12 +6,19 @@ liveliness token appears.  A reservation whose token does not appear within
 waits, a join without a pose takes the next free slot of the scenario; when every free slot is
 reserved but not yet taken, it is told to ask again (`Busy`) rather than given an id beyond the
 scenario's, so joins that never declare a token cannot push the real robots out of their slots.
+
+A join as a given id (``world/join/<I>``, what robot I's own certificate may ask) gets that id
+or a refusal: its slot and start state before step 0, a free pose after (also when it joins
+again after being dropped).  Every reservation draws a fresh `ticket`, a secret of the
+membership that only the robot learns (the query's reply goes to the querier alone); the world
+keeps only commands that carry it (`tickets`).
 """
 
 from __future__ import annotations
 
 import bisect
 import logging
+import secrets
 import threading
 import time
 from dataclasses import dataclass
@@ -36,6 +43,7 @@ class _Pending:
     state: np.ndarray
     deadline: float  # time.monotonic()
     host: str
+    ticket: int
 
 
 class Membership:
@@ -53,15 +61,20 @@ class Membership:
         # a robot entered at some point (its token came: a join that never declares one does
         # not count, or a flood of such joins could end the start wait)
         self.had_members = False
+        self.tickets: dict[int, int] = {}  # robot in the simulation -> its membership's ticket
 
-    def reserve(self, req: proto.JoinRequest) -> tuple[int, np.ndarray]:
-        """An id and a start state for a join request (ValueError: refused, Busy: for now)."""
+    def reserve(self, req: proto.JoinRequest, as_id: int | None = None
+                ) -> tuple[int, np.ndarray, int]:
+        """An id, a start state and a ticket for a join request (ValueError: refused, Busy: for
+        now); `as_id`: that id or nothing."""
         with self.lock:
             self._expire(time.monotonic())
             if len(self.pending) >= MAX_PENDING:
                 raise Busy(f"{len(self.pending)} joins wait for their liveliness token; "
                            "ask again later")
-            if not self.started and req.at is None and self.free_slots:
+            if as_id is not None:
+                rid, state = self._reserve_as(as_id, req)
+            elif not self.started and req.at is None and self.free_slots:
                 rid = self.free_slots.pop(0)
                 state = self.sim.slot_state(rid)
             elif not self.started and req.at is None and self._slots_reserved():
@@ -70,9 +83,23 @@ class Membership:
             else:
                 state = self.sim.free_pose(req.at)  # ValueError when blocked
                 rid = self.sim.new_robot_id()
+            ticket = secrets.randbits(63) or 1  # 0 means "no ticket"
             self.pending[rid] = _Pending(state, time.monotonic() + JOIN_TOKEN_TIMEOUT,
-                                         req.host[:80])
-            return rid, state
+                                         req.host[:80], ticket)
+            return rid, state, ticket
+
+    def _reserve_as(self, rid: int, req: proto.JoinRequest) -> tuple[int, np.ndarray]:
+        if rid in self.sim.robots or rid in self.pending:
+            raise ValueError(f"robot {rid} is in the run already (or its join is pending)")
+        if self.started:
+            return rid, self.sim.free_pose(req.at)  # ValueError when blocked
+        if rid >= self.count:
+            raise Busy(f"robot {rid} is beyond the scenario's {self.count} slots: it joins "
+                       "once step 0 has begun; ask again later")
+        if rid not in self.free_slots:
+            raise ValueError(f"slot {rid} is taken")
+        self.free_slots.remove(rid)  # before step 0 a slot robot starts where the scenario says
+        return rid, self.sim.slot_state(rid)
 
     def _slots_reserved(self) -> bool:
         return any(r < self.count for r in self.pending)
@@ -107,8 +134,14 @@ class Membership:
             if p is None:
                 return False
             self.sim.add_robot(rid, p.state)
+            self.tickets[rid] = p.ticket
             self.had_members = True
             return True
+
+    def ticket(self, rid: int) -> int | None:
+        """The ticket of robot `rid`'s membership (None: not in the run)."""
+        with self.lock:
+            return self.tickets.get(rid) if rid in self.sim.robots else None
 
     def all_gone(self) -> bool:
         """Before step 0: some robot had entered, and none is in or reserved now."""

@@ -10,6 +10,13 @@ and never fatal (docs/design.md §2, "Validation").
 
 The handlers of raw payloads (`on_cmd`, `on_control`, `on_join`, `on_alive`) are what the Zenoh
 callbacks call; tests call them directly with fuzzed payloads (tests/test_fuzz.py).
+
+Commands are bound to the run and the membership: every start of the world draws a fresh
+`instance` (in the map, `RobotSpec.instance`) and every join a fresh ticket (in the join reply
+only); a command is kept only if it carries both, so a forged command (without the ticket) or
+one recorded in an earlier run with the same run id is dropped, and lockstep keeps each
+robot's first *valid* command of the current step.  A command over `command_limit` bytes is
+dropped from its length alone, before it is decoded.
 """
 
 from __future__ import annotations
@@ -17,6 +24,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import queue
+import secrets
 import signal
 import threading
 import time
@@ -67,7 +75,10 @@ class WorldNode:
         self.unbounded = unbounded  # run until stopped (Ctrl-C, `stop`), whatever the duration
         self.sim = Simulation(scenario)
         self.nu = self.sim.dynamics.nu
-        self.spec = dataclasses.replace(self.sim.spec(), realtime=realtime)
+        self.instance = secrets.randbits(63) or 1  # this start of the world (0 means none)
+        self.spec = dataclasses.replace(self.sim.spec(), realtime=realtime,
+                                        instance=self.instance)
+        self.cmd_limit = proto.command_limit(scenario.controller.horizon, scenario.humans.count)
         self.spec_bytes = proto.encode(self.spec)
         self.rec = RunRecorder(out, self.sim, record_plans=record_plans,
                                background_metrics=realtime, on_metrics=self._publish_metrics)
@@ -89,7 +100,7 @@ class WorldNode:
     # -- handlers of raw payloads (Zenoh threads): decode, check, hand over -------------------
 
     def on_cmd(self, key: str, payload) -> None:
-        cmd = self.drops.decoded(proto.decode_command, payload, key)
+        cmd = self.drops.decoded(self._decode_command, payload, key)
         if cmd is None:
             return
         problem = self._misfit(key, cmd)
@@ -98,10 +109,15 @@ class WorldNode:
             return
         self.events.put(("cmd", cmd))
 
+    def _decode_command(self, payload) -> Command:
+        return proto.decode_command(payload, self.cmd_limit)
+
     def _misfit(self, key: str, cmd: Command) -> str | None:
         """Why a decoded command cannot be a command of this run (a bounded set of reasons)."""
         if proto.parse_robot_id(key) != cmd.robot:
             return "cmd: robot id differs from its key"
+        if cmd.instance != self.instance:
+            return "cmd: not of this run's instance"
         if len(cmd.u) != self.nu:
             return "cmd.u: not the model's number of inputs"
         if len(cmd.plan) > MAX_HORIZON or cmd.prediction_means.shape[1] > MAX_HORIZON:
@@ -131,21 +147,22 @@ class WorldNode:
         if rid is not None and c.op in LEFT_HOW:
             self.events.put(("asked", (rid, c.op)))
 
-    def on_join(self, payload) -> bytes:
-        """The reply to a `world/join` query."""
+    def on_join(self, payload, as_id: int | None = None) -> bytes:
+        """The reply to a `world/join` query (`as_id`: one on ``world/join/<as_id>``)."""
         try:
             req = proto.decode_join_request(payload)
         except proto.ProtocolError as e:
             self.drops.drop(e, self.keys.join)
             return proto.encode(proto.ErrorReply(f"bad join request: {e}"))
         try:
-            rid, state = self.members.reserve(req)
+            rid, state, ticket = self.members.reserve(req, as_id)
         except Busy as e:
             return proto.encode(proto.ErrorReply(str(e), retry=True))
         except ValueError as e:
             return proto.encode(proto.ErrorReply(str(e)))
         log.info("join: robot %d (host %.80r) at %s", rid, req.host or "?", np.round(state, 3))
-        return proto.encode(proto.JoinReply(robot=rid, state=state, spec=self.spec))
+        return proto.encode(proto.JoinReply(robot=rid, state=state, spec=self.spec,
+                                            ticket=ticket))
 
     def on_alive(self, key: str, alive: bool) -> None:
         rid = proto.parse_robot_id(key)
@@ -172,6 +189,15 @@ class WorldNode:
         payload = query.payload.to_bytes() if query.payload is not None else b""
         query.reply(self.keys.join, self.on_join(payload))
 
+    def _join_as_query(self, query: zenoh.Query) -> None:
+        key = str(query.key_expr)
+        rid = proto.parse_robot_id(key, self.keys.run)
+        if rid is None:  # world/join/* with a wildcard or a non-id: no id to join as
+            self.drops.drop("join: not a robot id", key[:80])
+            return
+        payload = query.payload.to_bytes() if query.payload is not None else b""
+        query.reply(key, self.on_join(payload, as_id=rid))
+
     # -- main loop ----------------------------------------------------------------------------
 
     def _take_command(self, cmd: Command, commands: dict[int, Command] | None) -> None:
@@ -184,6 +210,9 @@ class WorldNode:
         r = cmd.robot
         if r not in self.sim.robots:
             self.drops.drop("cmd: robot not in the run")
+            return
+        if cmd.ticket != self.members.ticket(r):
+            self.drops.drop("cmd: without the ticket of the robot's membership")
             return
         if self.realtime:
             if cmd.step > self.sim.step:
@@ -341,6 +370,7 @@ class WorldNode:
         with s.liveliness().declare_token(k.alive_world), \
                 s.declare_queryable(k.map, self._map_query), \
                 s.declare_queryable(k.join, self._join_query), \
+                s.declare_queryable(k.join_as_any, self._join_as_query), \
                 s.declare_subscriber(k.cmd_any, self._cmd_sample), \
                 s.declare_subscriber(k.world_control, self._control_sample), \
                 s.declare_subscriber(f"{k.prefix}/robot/*/control", self._robot_control_sample), \
@@ -354,12 +384,22 @@ class WorldNode:
                 return None
             try:
                 summary = self._loop()
+            except OSError as e:  # a full disk: one line, and what can still be written
+                log.error("the world stopped at step %d: %s", self.sim.step, e)
+                self._finish_failed(str(e))
+                raise
             except Exception as e:
                 log.exception("the world failed at step %d", self.sim.step)
-                self.rec.finish({**self._extra(0.0, 0), "error": f"{type(e).__name__}: {e}"},
-                                complete=False)
+                self._finish_failed(f"{type(e).__name__}: {e}")
                 raise
         return summary
+
+    def _finish_failed(self, error: str) -> None:
+        """Write what is known with ``complete: false`` (as much as the disk still takes)."""
+        try:
+            self.rec.finish({**self._extra(0.0, 0), "error": error}, complete=False)
+        except OSError as e:
+            log.error("%s", e)
 
     def _extra(self, wall: float, robot_steps: int) -> dict:
         """The summary keys of the distributed runtime (docs/design.md §8)."""

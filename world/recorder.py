@@ -9,6 +9,11 @@ whole step (or, rarely, inside the last one, which `launch.py run` then cuts off
 metrics.csv is never more than one step behind states.csv.  summary.json says ``"complete":
 true`` when the world wrote it at the end of the run.
 
+A full disk (or any failed write) raises an OSError that names the file, whose message is one
+line for the user.  A step's rows that did not fit are cut off again, so every CSV still ends
+on a whole row; summary.json is written whole or not at all (no ``.tmp`` is left), and when the
+full summary does not fit a short one with ``"complete": false`` and the error is tried.
+
 Real time (docs/design.md §3, "Scale"): the coverage integrals of a metrics row (a Voronoi
 partition of the team and its quadrature, most of the world's work per tick) are computed by a
 `CoverageWorker` thread instead, so that the tick only records the states and the minimum
@@ -48,16 +53,33 @@ class StepWriter:
     operating system in one unbuffered write (lines end with \\n, as csv.writer writes them)."""
 
     def __init__(self, path: Path, header: list[str]):
-        self._f = open(path, "wb", buffering=0)
+        self.path = Path(path)
+        try:
+            self._f = open(path, "wb", buffering=0)
+        except OSError as e:
+            raise OSError(e.errno, f"cannot write: {e.strerror}", str(path)) from None
+        self._end = 0  # the offset after the last whole write
         self.writerows([header])
 
     def writerows(self, rows) -> None:
+        """Append rows; an OSError (a full disk) names the file and leaves it ending on the
+        rows written before."""
         text = io.StringIO()
         csv.writer(text, lineterminator="\n").writerows(rows)
         data = text.getvalue().encode()
         view = memoryview(data)
-        while view:  # a write to a regular file is whole unless a signal cuts it short
-            view = view[os.write(self._f.fileno(), view):]
+        fd = self._f.fileno()
+        try:
+            while view:  # a write to a regular file is whole unless a signal cuts it short
+                view = view[os.write(fd, view):]
+        except OSError as e:
+            try:
+                os.ftruncate(fd, self._end)  # no half row: readers see whole rows only
+                os.lseek(fd, self._end, os.SEEK_SET)
+            except OSError:
+                pass
+            raise OSError(e.errno, f"cannot write: {e.strerror}", str(self.path)) from None
+        self._end += len(data)
 
     def writerow(self, row) -> None:
         self.writerows([row])
@@ -192,7 +214,7 @@ class RunRecorder:
             for hid, hxy, th in zip(sim.crowd.ids, sim.crowd.xy, sim.crowd.heading, strict=True):
                 rows.append([sim.step, repr(sim.t), "human", int(hid),
                              repr(float(hxy[0])), repr(float(hxy[1])), repr(float(th))])
-            self._states.writerows(rows)  # the states first: metrics never run ahead of them
+            self._write(self._states, rows)  # the states first: metrics never run ahead of them
         if self._worker is None:
             self._metrics_row(record)
         elif self._worker.put(record):
@@ -206,9 +228,10 @@ class RunRecorder:
         row = {"step": record.step, "t": record.t, "H": cov.H, "E": cov.E, "Hr": cov.Hr,
                "robots": len(record.xy), **{f"min_{k}": v for k, v in dmin.items()}}
         if self.out is not None:
-            self._metrics.writerow([record.step, repr(record.t), repr(cov.H), repr(cov.E),
-                                    repr(cov.Hr), len(record.xy)]
-                                   + [repr(v) if math.isfinite(v) else "" for v in dmin.values()])
+            self._write(self._metrics, [[record.step, repr(record.t), repr(cov.H), repr(cov.E),
+                                         repr(cov.Hr), len(record.xy)]
+                                        + [repr(v) if math.isfinite(v) else ""
+                                           for v in dmin.values()]])
         self.last_metrics = row
         if self.on_metrics is not None:
             self.on_metrics(row, record)
@@ -228,8 +251,8 @@ class RunRecorder:
             r["iterations"] += st.iterations
             r["slack"] += st.slack
             if self._plans is not None:
-                self._plans.writerows([step, rid, j, repr(float(x)), repr(float(y))]
-                                      for j, (x, y) in enumerate(c.plan, start=1))
+                self._write(self._plans, [[step, rid, j, repr(float(x)), repr(float(y))]
+                                          for j, (x, y) in enumerate(c.plan, start=1)])
                 rows = []
                 for h, hid in enumerate(c.prediction_ids):
                     for j in range(c.prediction_means.shape[1]):
@@ -237,7 +260,20 @@ class RunRecorder:
                         rows.append([step, rid, int(hid), j + 1, repr(float(m[0])),
                                      repr(float(m[1])), repr(float(S[0, 0])),
                                      repr(float(S[0, 1])), repr(float(S[1, 1]))])
-                self._predictions.writerows(rows)
+                self._write(self._predictions, rows)
+
+    def _write(self, writer: StepWriter, rows) -> None:
+        """Rows to a CSV; when they do not fit (a full disk), summary.json says ``complete:
+        false`` and the error (as far as the disk takes it), and the OSError goes on."""
+        try:
+            writer.writerows(rows)
+        except OSError as e:
+            if threading.current_thread() is threading.main_thread() or self._worker is None:
+                try:
+                    self.finish({"error": str(e)}, complete=False)
+                except OSError:
+                    pass  # not even the short summary fits; the caller reports `e`
+            raise
 
     def summary(self, extra: dict | None = None) -> dict:
         s = self.sim.scenario
@@ -308,9 +344,32 @@ class RunRecorder:
 
 
 def write_summary(out: Path, summary: dict) -> None:
-    """summary.json in the folder `out`, replaced whole (never a half-written file)."""
-    tmp = Path(out) / "summary.json.tmp"
-    with open(tmp, "w") as f:
-        json.dump(summary, f, indent=2, sort_keys=False)
-        f.write("\n")
-    os.replace(tmp, Path(out) / "summary.json")
+    """summary.json in the folder `out`, replaced whole (never a half-written file).
+
+    When it does not fit (a full disk), a short summary that says ``"complete": false`` and
+    the error is tried instead; if that fails too, the OSError (naming the file) is raised.
+    No ``summary.json.tmp`` is left either way."""
+    path = Path(out) / "summary.json"
+    try:
+        _replace_json(path, json.dumps(summary, indent=2, sort_keys=False) + "\n")
+        return
+    except OSError as e:
+        error = OSError(e.errno, f"cannot write: {e.strerror}", str(path))
+    short = {k: summary[k] for k in ("controller", "seed", "steps", "mode") if k in summary}
+    short.update(complete=False, error=f"{summary.get('error') or error}")
+    try:
+        _replace_json(path, json.dumps(short))
+    except OSError:
+        raise error from None
+    raise error
+
+
+def _replace_json(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        with open(tmp, "w") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except OSError:
+        tmp.unlink(missing_ok=True)
+        raise

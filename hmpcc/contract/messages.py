@@ -131,6 +131,9 @@ class RobotSpec:
     realtime: bool = flag(default=False)
     # the scenario's [controller] table, every field resolved
     controller: ControllerConfig = table(_controller)
+    # this run of the world, drawn afresh each time it starts (0: none): commands carry it, so
+    # a command recorded in another run with the same run id is not this run's
+    instance: int = integer(default=0, omit=True)
 
 
 @dataclass(frozen=True, slots=True)
@@ -148,6 +151,9 @@ class JoinReply:
     robot: int = integer()
     state: np.ndarray = floats((None,), min_rows=1)
     spec: RobotSpec = nested(RobotSpec)
+    # a secret of this membership (0: none): the world keeps only commands that carry it, and
+    # only the querier sees the reply
+    ticket: int = integer(default=0, omit=True)
 
 
 @dataclass(frozen=True, slots=True)
@@ -190,6 +196,8 @@ class Command:
     # (H, T, 2, 2) [m^2]
     prediction_covs: np.ndarray = floats(("prediction_ids", ("prediction_means", 1), 2, 2))
     stats: SolverStats = nested(SolverStats)
+    instance: int = integer(default=0, omit=True)  # the run's (RobotSpec.instance)
+    ticket: int = integer(default=0, omit=True)  # the membership's (JoinReply.ticket)
 
 
 # -- world -> anyone ---------------------------------------------------------------------------

@@ -55,7 +55,7 @@ from hmpcc.contract.messages import (
     SolverStats,
     WorldState,
 )
-from hmpcc.contract.wire import MAX_INT, ProtocolError, from_wire, plain, to_wire
+from hmpcc.contract.wire import MAX_INT, MAX_STR, ProtocolError, from_wire, plain, to_wire
 
 __all__ = [  # the message classes are re-exported, for ``proto.Control(...)``
     "CONTROL_OPS",
@@ -148,6 +148,15 @@ class Keys:
         """Queryable of the world; query `JoinRequest`, reply `JoinReply` or `ErrorReply`."""
         return f"{self.prefix}/world/join"
 
+    def join_as(self, robot: int) -> str:
+        """Queryable of the world: a join as robot id `robot` only (robot I's certificate may
+        ask only here, hmpcc.transport.secure)."""
+        return f"{self.prefix}/world/join/{_check_id(robot)}"
+
+    @property
+    def join_as_any(self) -> str:
+        return f"{self.prefix}/world/join/*"
+
     @property
     def world_control(self) -> str:
         """launcher → world: `Control` ("kill" a robot, "stop" the run)."""
@@ -192,6 +201,9 @@ def _parse_key(key: str, run: str | None) -> tuple[str, int | None] | None:
     if len(rest) == 3 and rest[0] == "robot" and rest[2] in _ROBOT_LEAVES:
         rid = _parse_int(rest[1])
         return None if rid is None else (_ROBOT_LEAVES[rest[2]], rid)
+    if len(rest) == 3 and rest[:2] == ["world", "join"]:
+        rid = _parse_int(rest[2])
+        return None if rid is None else ("join_as", rid)
     if len(rest) == 3 and rest[:2] == ["alive", "robot"]:
         rid = _parse_int(rest[2])
         return None if rid is None else ("alive_robot", rid)
@@ -211,7 +223,8 @@ def _parse_int(text: str) -> int | None:
 
 
 def parse_robot_id(key: str, run: str | None = None) -> int | None:
-    """The robot id in ``robot/<id>/{sense,cmd,control}`` or ``alive/robot/<id>``, else None.
+    """The robot id in ``robot/<id>/{sense,cmd,control}``, ``alive/robot/<id>`` or
+    ``world/join/<id>``, else None.
 
     With ``run``, a key of another run gives None too.
     """
@@ -221,7 +234,7 @@ def parse_robot_id(key: str, run: str | None = None) -> int | None:
 
 def key_kind(key: str, run: str | None = None) -> str | None:
     """What a concrete key is: "sense", "cmd", "robot_control", "state", "metrics", "map",
-    "join", "world_control", "alive_robot", "alive_world"; None for any other key."""
+    "join", "join_as", "world_control", "alive_robot", "alive_world"; None for any other key."""
     parsed = _parse_key(key, run)
     return None if parsed is None else parsed[0]
 
@@ -252,7 +265,35 @@ _KEY_TYPES = {
     "metrics": ("metrics",),
     "map": ("map", "error"),
     "join": ("join_request", "join_reply", "error"),
+    "join_as": ("join_request", "join_reply", "error"),
 }
+
+
+# -- limits checked before anything is decoded ----------------------------------------------
+# [bytes] the largest payload of each message type.  Generous for the scenario limits (a
+# robot's predictions of 1000 humans over 200 steps are ~9.6 MB); a payload over its limit is
+# refused from its length alone, before msgpack builds anything.  Every session also caps a
+# whole zenoh message at ZENOH_MAX_MESSAGE (hmpcc.transport.zenoh_io), so nothing larger is
+# even reassembled.  The world holds commands to the tighter `command_limit` of its scenario.
+MAX_BYTES = {
+    "sense": 8 * 2**20, "cmd": 12 * 2**20, "map": 8 * 2**20, "error": 64 * 2**10,
+    "join_request": 16 * 2**10, "join_reply": 8 * 2**20, "state": 8 * 2**20,
+    "metrics": 12 * 2**20, "control": 2**10,
+}
+# the widths msgpack may announce (checked as it reads each header, so a forged 10**6-entry map
+# costs nothing): no message has a map of more entries (a `counts` or `numbers` map holds at
+# most 64) or a list of more items (obstacle pieces, failures so far)
+MAX_MAP_LEN = 1024
+MAX_ARRAY_LEN = 100_000
+_UNPACK_LIMITS = {"max_str_len": 4 * MAX_STR, "max_array_len": MAX_ARRAY_LEN,
+                  "max_map_len": MAX_MAP_LEN, "max_ext_len": 0}
+
+
+def command_limit(horizon: int, humans: int) -> int:
+    """[bytes] the largest command a robot of a scenario sends: its plan (T, 2), predictions of
+    every human (H, T, 2) + (H, T, 2, 2) and their ids, plus 64 KiB for the rest (the stats
+    maps are bounded)."""
+    return 64 * 2**10 + 8 * (2 * horizon + humans * (1 + 6 * horizon))
 
 
 def encode(message) -> bytes:
@@ -265,8 +306,9 @@ def encode(message) -> bytes:
     return msgpack.packb(fields, use_bin_type=True)
 
 
-def _unpack(payload) -> dict:
-    """The msgpack map of a payload (bytes, bytearray, memoryview or zenoh.ZBytes)."""
+def _unpack(payload, max_bytes: int) -> dict:
+    """The msgpack map of a payload (bytes, bytearray, memoryview or zenoh.ZBytes) of at most
+    ``max_bytes`` bytes, whose maps, lists and strings are within the `_UNPACK_LIMITS`."""
     if not isinstance(payload, bytes | bytearray | memoryview):
         if not hasattr(type(payload), "__bytes__"):  # zenoh.ZBytes has it, str and int do not
             raise ProtocolError("payload is not bytes", type(payload).__name__)
@@ -274,8 +316,11 @@ def _unpack(payload) -> dict:
             payload = bytes(payload)
         except Exception as e:  # any failure of a foreign object is a bad payload
             raise ProtocolError("payload is not bytes", type(e).__name__) from None
+    if len(payload) > max_bytes:
+        raise ProtocolError("payload too large", f"{len(payload)} bytes, limit {max_bytes}")
     try:
-        m = msgpack.unpackb(payload, raw=False, strict_map_key=True)
+        m = msgpack.unpackb(payload, raw=False, strict_map_key=True,
+                            max_bin_len=max_bytes, **_UNPACK_LIMITS)
     except Exception as e:  # msgpack raises many kinds on garbage
         raise ProtocolError("not msgpack", type(e).__name__) from None
     if not isinstance(m, dict):
@@ -293,16 +338,23 @@ def _message_type(m: dict, expected: tuple[str, ...]) -> str:
     return t
 
 
-def decode(payload, expected: tuple[str, ...] | None = None):
-    """Decode any message (``expected``: the message types allowed, default all)."""
-    m = _unpack(payload)
-    t = _message_type(m, tuple(MESSAGE_TYPES) if expected is None else expected)
+def _limit(types) -> int:
+    return max(MAX_BYTES[t] for t in types)
+
+
+def decode(payload, expected: tuple[str, ...] | None = None, max_bytes: int | None = None):
+    """Decode any message (``expected``: the message types allowed, default all; ``max_bytes``:
+    a payload limit tighter than theirs in `MAX_BYTES`)."""
+    expected = tuple(MESSAGE_TYPES) if expected is None else expected
+    limit = _limit(expected) if max_bytes is None else min(max_bytes, _limit(expected))
+    m = _unpack(payload, limit)
+    t = _message_type(m, expected)
     return from_wire(MESSAGE_TYPES[t], m, t, _HEADER)
 
 
 def _decoder(*types: str):
-    def decode_one(payload):
-        return decode(payload, types)
+    def decode_one(payload, max_bytes: int | None = None):
+        return decode(payload, types, max_bytes)
 
     decode_one.__doc__ = f"Decode a {' or '.join(map(repr, types))} message (else ProtocolError)."
     return decode_one
@@ -371,9 +423,29 @@ def decode_any(key: str, payload: bytes) -> tuple[str, dict]:
         return "alive", {"robot": parse_robot_id(key)}
     if kind == "alive_world":
         return "alive", {"world": True}
-    m = _unpack(payload)
+    m = _unpack(payload, _limit(_KEY_TYPES[kind]))
     t = _message_type(m, _KEY_TYPES[kind])
     return t, readable(from_wire(MESSAGE_TYPES[t], m, t, _HEADER))
+
+
+# -- text for a terminal ------------------------------------------------------------------------
+
+# control characters (C0, DEL, C1) and the invisible marks that reorder a line
+_UNPRINTABLE = re.compile("[\x00-\x1f\x7f-\x9f\u061c\u200e\u200f\u2028\u2029"
+                          "\u202a-\u202e\u2066-\u2069]")
+MAX_LOGGED = 500  # [characters] of a message's text in one log line
+
+
+def printable(text, limit: int | None = None) -> str:
+    """`text` safe for a terminal or a log: every control character written as an escape
+    (``\\x1b``, ``\\u202e``), so a key or a field cannot move the cursor, recolour or rewrite
+    the line; cut to `limit` characters if given."""
+    def escape(m: re.Match) -> str:
+        c = ord(m.group())
+        return f"\\x{c:02x}" if c < 0x100 else f"\\u{c:04x}"
+
+    out = _UNPRINTABLE.sub(escape, str(text))
+    return out if limit is None or len(out) <= limit else out[:limit] + "…"
 
 
 # -- counting drops ----------------------------------------------------------------------------
@@ -404,10 +476,9 @@ class DropCounter:
         with self._lock:
             n = self._counts.get(short, 0) + 1
             self._counts[short] = n
-        if (n - 1) % self.every == 0:
-            self.logger.warning(
-                "dropped a message on %s: %s (%d so far for this reason)", key or "?", reason, n
-            )
+        if (n - 1) % self.every == 0:  # what a sender wrote is escaped and cut (its key too)
+            self.logger.warning("dropped a message on %s: %s (%d so far for this reason)",
+                                printable(key or "?", 200), printable(reason, MAX_LOGGED), n)
         return n
 
     def decoded(self, decode, payload, key: str = ""):

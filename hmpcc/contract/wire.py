@@ -38,8 +38,8 @@ I8 = "<i8"
 MAX_INT = 2**63 - 1  # msgpack's int64; larger ints are not ids, steps or counts
 MAX_DIM = 1_000_000  # no array axis is longer (a forged shape never reaches numpy)
 MAX_STR = 4096  # [characters]
-MAX_COUNTS = 64  # entries of a `counts` map (drop reasons: a bounded set)
-MAX_KEY = 200  # [characters] of a `counts` key
+MAX_COUNTS = 64  # entries of a `counts` or `numbers` map (drop reasons, timings: bounded sets)
+MAX_KEY = 200  # [characters] of a `counts` or `numbers` key
 _WIRE = "wire"  # the dataclass field metadata key of a field's kind
 # a check on a decoded value: (value, the fields decoded before it) -> (problem, detail) | None
 Check = Callable[[Any, dict], tuple[str, str] | None]
@@ -253,13 +253,24 @@ class _Arrays(Kind):
 
 
 class _Numbers(Kind):
-    """A map of str -> finite number (e.g. timings), decoded as floats."""
+    """A map of str -> finite number (e.g. timings), decoded as floats: at most MAX_COUNTS
+    entries, keys of at most MAX_KEY characters."""
 
     def encode(self, value, owner):
         return {str(k): float(v) for k, v in value.items()}
 
     def decode(self, raw, got, fail):
+        _bounded_map(raw, fail)
         return {k: float(v) for k, v in _scalars(raw, fail, (int, float)).items()}
+
+
+def _bounded_map(raw, fail: Where) -> None:
+    if isinstance(raw, dict):
+        if len(raw) > MAX_COUNTS:
+            raise fail("too long", f"{len(raw)} entries")
+        for k in raw:
+            if isinstance(k, str) and len(k) > MAX_KEY:
+                raise fail("too long", f"a key of {len(k)} characters")
 
 
 class _Counts(Kind):
@@ -270,12 +281,9 @@ class _Counts(Kind):
         return {str(k): int(v) for k, v in value.items()}
 
     def decode(self, raw, got, fail):
-        if isinstance(raw, dict) and len(raw) > MAX_COUNTS:
-            raise fail("too long", f"{len(raw)} entries")
+        _bounded_map(raw, fail)
         counts = _scalars(raw, fail, (int,))
         for k, v in counts.items():
-            if len(k) > MAX_KEY:
-                raise fail("too long", f"a key of {len(k)} characters")
             if not 0 <= v <= MAX_INT:
                 raise fail("out of range", f"{k[:40]}: {v}")
         return dict(counts)

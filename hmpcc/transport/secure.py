@@ -19,22 +19,33 @@ What each role may do, on the keys of any run (``hmpcc/*/…``):
   ``world/map``; receive everything (``echo``, ``hz``, ``list``).
 - router: a relay of the fleet (a multi-host run): everything on ``hmpcc/**``.
 
-Zenoh's access control matches a link's certificate name, not a robot id: the wildcard ``*``
-in ``robot/*/cmd`` is any robot.  So a robot certificate can still publish a command for
-another robot (and read any robot's ``sense``); it can neither stop the run nor kill, crash or
-impersonate the world.  The world cannot see which certificate sent a join query (zenoh-python
-exposes no peer certificate), so it cannot bind an id to a certificate either.
+- robot I (``robot-<I>.pem``, `robot_role`, written by ``certs DIR --robots N``): the robot
+  rights for id I alone: publish ``robot/I/cmd``, hold ``alive/robot/I``, query
+  ``world/join/I`` (a join as id I, nothing else) and ``world/map``; receive ``robot/I/sense``
+  and ``robot/I/control``.  So it can neither steer another robot, nor hold another's token,
+  nor use up ids.
+
+Zenoh's access control matches a link's certificate name, not a payload: the shared robot
+certificate (``robot.pem``) has the rights of every robot id (the wildcard ``*`` in
+``robot/*/cmd``): it can publish a command on another robot's key (the world keeps only
+commands that carry that robot's ticket from its join reply, which a shared-certificate link
+never sees), hold any robot id's token, read any robot's ``sense`` and ask to join (an id
+each).  A per-robot certificate is what binds an id to a certificate.  The listening session
+grants the per-robot rights for the ids whose certificate ``DIR/robot-<I>.pem`` it finds (the
+certificates only: their keys stay on the robots' hosts).
 
 No zenoh import here: these are plain settings, applied by `hmpcc.transport.zenoh_io`.
 """
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 ROLES = ("world", "robot", "operator", "router")
 ROLE_NAMES = {role: f"hmpcc-{role}" for role in ROLES}  # certificate subject common names
 CA_FILE = "ca.pem"
+_ROBOT_ROLE = re.compile(r"robot-(0|[1-9][0-9]{0,5})")  # robot-<I>: robot I's own certificate
 SECURE_ENDPOINT = "tls/127.0.0.1:7447"  # the default endpoint with --secure
 
 # Key expressions of every run (hmpcc/<run>/…), as in hmpcc.contract.protocol.Keys.
@@ -43,6 +54,7 @@ SENSE, CMD, ROBOT_CONTROL = (f"{_RUN}/robot/*/{leaf}" for leaf in ("sense", "cmd
 STATE, METRICS, MAP, JOIN, WORLD_CONTROL = (
     f"{_RUN}/world/{leaf}" for leaf in ("state", "metrics", "map", "join", "control"))
 ALIVE_ROBOT, ALIVE_WORLD = f"{_RUN}/alive/robot/*", f"{_RUN}/alive/world"
+JOIN_AS = f"{_RUN}/world/join/*"  # a join as one given id (robot I's certificate: join/I)
 ANY = "**"
 
 # role -> flow -> zenoh ACL message -> key expressions.  "ingress": what a link of that role
@@ -55,8 +67,8 @@ PERMISSIONS: dict[str, dict[str, dict[str, list[str]]]] = {
     "world": {
         "ingress": {
             "put": [SENSE, ROBOT_CONTROL, STATE, METRICS],
-            "declare_queryable": [JOIN, MAP],
-            "reply": [JOIN, MAP],
+            "declare_queryable": [JOIN, JOIN_AS, MAP],
+            "reply": [JOIN, JOIN_AS, MAP],
             "liveliness_token": [ALIVE_WORLD],
             "declare_subscriber": [CMD, WORLD_CONTROL],
             "declare_liveliness_subscriber": [ALIVE_ROBOT],
@@ -64,7 +76,7 @@ PERMISSIONS: dict[str, dict[str, dict[str, list[str]]]] = {
         },
         "egress": {
             "put": [CMD, WORLD_CONTROL],
-            "query": [JOIN, MAP],
+            "query": [JOIN, JOIN_AS, MAP],
             "liveliness_token": [ALIVE_ROBOT],
             "declare_subscriber": [SENSE, ROBOT_CONTROL, STATE, METRICS],
         },
@@ -112,11 +124,55 @@ PERMISSIONS: dict[str, dict[str, dict[str, list[str]]]] = {
 }
 
 
+def robot_role(robot: int) -> str:
+    """The role of robot `robot`'s own certificate (``robot-<I>``)."""
+    if type(robot) is not int or not 0 <= robot <= 999_999:
+        raise ValueError(f"a robot id is an int in [0, 999999], got {robot!r}")
+    return f"robot-{robot}"
+
+
+def role_name(role: str) -> str:
+    """The certificate subject common name of a role (``hmpcc-robot-3`` for robot-3)."""
+    return ROLE_NAMES.get(role) or f"hmpcc-{role}"
+
+
+def _robot_permissions(robot: int) -> dict[str, dict[str, list[str]]]:
+    """The robot rights (`PERMISSIONS["robot"]`) narrowed to robot id `robot`."""
+    own = f"{_RUN}/robot/{robot}"
+    return {
+        "ingress": {
+            "put": [f"{own}/cmd"],
+            "liveliness_token": [f"{_RUN}/alive/robot/{robot}"],
+            "query": [f"{_RUN}/world/join/{robot}", MAP],
+            "declare_subscriber": [f"{own}/sense", f"{own}/control"],
+            "declare_liveliness_subscriber": [ALIVE_WORLD],
+            "liveliness_query": [ALIVE_WORLD],
+        },
+        "egress": {
+            "put": [f"{own}/sense", f"{own}/control"],
+            "reply": [f"{_RUN}/world/join/{robot}", MAP],
+            "liveliness_token": [ALIVE_WORLD],
+            "declare_queryable": [f"{_RUN}/world/join/{robot}", MAP],
+            "declare_subscriber": [f"{own}/cmd"],
+        },
+    }
+
+
+def robot_ids(directory: str | Path) -> list[int]:
+    """The ids of the per-robot certificates ``robot-<I>.pem`` in `directory`, sorted."""
+    found = []
+    for p in Path(directory).expanduser().glob("robot-*.pem"):
+        m = _ROBOT_ROLE.fullmatch(p.stem)
+        if m and p.is_file():
+            found.append(int(m.group(1)))
+    return sorted(found)
+
+
 def role_files(directory: str | Path, role: str) -> dict[str, Path]:
     """The absolute paths ``ca``, ``cert``, ``key`` of `role` in `directory`; ValueError names
     a missing file (children run in another folder: the paths must be absolute)."""
-    if role not in ROLES:
-        raise ValueError(f"role must be one of {ROLES}, got {role!r}")
+    if role not in ROLES and not _ROBOT_ROLE.fullmatch(str(role)):
+        raise ValueError(f"role must be one of {ROLES} or robot-<id>, got {role!r}")
     d = Path(directory).expanduser().resolve()
     files = {"ca": d / CA_FILE, "cert": d / f"{role}.pem", "key": d / f"{role}.key"}
     missing = [str(p) for p in files.values() if not p.is_file()]
@@ -126,17 +182,19 @@ def role_files(directory: str | Path, role: str) -> dict[str, Path]:
     return files
 
 
-def access_control() -> dict:
-    """The zenoh ``access_control`` section of the session that listens (`PERMISSIONS`)."""
+def access_control(robots: list[int] | tuple[int, ...] = ()) -> dict:
+    """The zenoh ``access_control`` section of the session that listens (`PERMISSIONS`, and
+    the per-robot rights of each id in `robots`)."""
     rules, subjects, policies = [], [], []
-    for role, flows in PERMISSIONS.items():
+    roles = {**PERMISSIONS, **{robot_role(r): _robot_permissions(r) for r in robots}}
+    for role, flows in roles.items():
         ids = []
         for flow, messages in flows.items():
             for message, key_exprs in messages.items():
                 ids.append(f"{role}-{flow}-{message}")
                 rules.append({"id": ids[-1], "permission": "allow", "flows": [flow],
                               "messages": [message], "key_exprs": list(key_exprs)})
-        subjects.append({"id": role, "cert_common_names": [ROLE_NAMES[role]]})
+        subjects.append({"id": role, "cert_common_names": [role_name(role)]})
         policies.append({"id": role, "rules": ids, "subjects": [role]})
     return {"enabled": True, "default_permission": "deny", "rules": rules,
             "subjects": subjects, "policies": policies}
@@ -159,7 +217,7 @@ def secure_settings(role: str, directory: str | Path, listens: bool) -> dict:
     if listens:
         settings[tls + "listen_certificate"] = str(f["cert"])
         settings[tls + "listen_private_key"] = str(f["key"])
-        settings["access_control"] = access_control()
+        settings["access_control"] = access_control(robot_ids(directory))
     return settings
 
 

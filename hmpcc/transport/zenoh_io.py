@@ -25,6 +25,18 @@ Pitfalls in zenoh 1.10 (measured, see tests/test_zenoh_io.py and benchmarks/benc
   back empty although the token exists; keep watching (subscriber) and listing (get) on
   different sessions, or retry (`wait_alive` polls, `alive_keys` unions two gets).
 
+Limits.  Every session caps a whole zenoh message at `ZENOH_MAX_MESSAGE` (zenoh's
+``transport/link/rx/max_message_size``, 1 GiB by default): a larger one is dropped while it is
+reassembled, so one sender cannot make a receiver hold a gigabyte; each message type has its
+own, smaller limit, checked before it is decoded (`hmpcc.contract.protocol.MAX_BYTES`).
+
+Floods of connections are outside what a session can refuse by itself: zenoh keeps at most
+``transport/unicast/accept_pending`` (100) handshakes pending, each up to ``accept_timeout``
+(10 s), and ``max_sessions`` (1000) sessions.  A deployment that faces untrusted networks
+lowers these in its ``--config`` file (e.g. accept_timeout 2000 ms, max_sessions a few times
+the fleet) and limits connections per source address in the host's firewall (docs/design.md
+§8, "Floods").
+
 Only this module and the node modules import zenoh.
 """
 
@@ -46,6 +58,7 @@ log = logging.getLogger(__name__)
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 LEASE_MS = 1000  # [ms] link lease announced to the other side (zenoh's default: 10000)
 MODES = ("client", "peer", "router")
+ZENOH_MAX_MESSAGE = 16 * 2**20  # [bytes] the largest zenoh message a session reassembles
 DEFAULT_ROLES = {"client": "operator", "peer": "world", "router": "router"}  # with secure_dir
 
 
@@ -131,6 +144,7 @@ def session_config(
         # #2787, #1700): ~20 MB of RSS in the world per robot process that ever joined; our
         # messages are small, and a robot on another host cannot share memory anyway
         "transport/shared_memory/enabled": False,
+        "transport/link/rx/max_message_size": ZENOH_MAX_MESSAGE,
     }
     if lease_ms is not None:
         if type(lease_ms) is not int or lease_ms <= 0:

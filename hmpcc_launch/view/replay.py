@@ -66,11 +66,9 @@ class ReplaySource:
         return self._map_json
 
     def frame_at(self, step: int) -> bytes | None:
-        """The frame of ``step`` (clipped to the recorded steps) as JSON bytes."""
-        steps = self.run.steps
-        step = min(max(int(step), steps[0]), steps[-1])
-        while step not in self.run._state_rows:  # a gap (never, for a complete run)
-            step -= 1
+        """The frame of ``step`` (else of the last recorded step before it, or the first) as
+        JSON bytes."""
+        step = self.run.step_at_or_before(int(step))  # a gap or beyond: at once, no search
         with self._lock:
             return self._frame(step)
 

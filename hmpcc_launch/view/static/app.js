@@ -18,8 +18,11 @@ const $ = (id) => document.getElementById(id);
 const sleep = (ms) => new Promise((r) => setTimeout(r, ms));
 const on = (id) => $(id).checked;
 
+// the per-session token of the URL the view printed; every API request carries it
+const TOKEN = new URLSearchParams(location.search).get("token") || "";
+
 async function getJSON(url) {
-  const r = await fetch(url, { cache: "no-store" });
+  const r = await fetch(url, { cache: "no-store", headers: { "X-HMPCC-Token": TOKEN } });
   if (!r.ok) throw new Error(`${url}: ${r.status}`);
   return r.json();
 }
@@ -286,16 +289,24 @@ function drawChart() {
 
 // -- side panel ----------------------------------------------------------------------------
 
-function setStatus(text) { $("status").innerHTML = text; }
+// Text from the run (names, event kinds, ids) only ever goes in through textContent: a run
+// folder's strings are never markup (the server's Content-Security-Policy backs this up).
+function node(tag, cls, text) {
+  const e = document.createElement(tag);
+  if (cls) e.className = cls;
+  if (text !== undefined) e.textContent = String(text);
+  return e;
+}
+function setStatus(text, badges = []) { $("status").replaceChildren(...badges, text); }
 
 function updatePanel() {
   const f = S.frame, live = S.info.mode === "live";
-  let badge = live ? '<span class="badge live">LIVE</span>' : '<span class="badge replay">REPLAY</span>';
-  if (live && f && f.world_alive === false) badge = '<span class="badge ended">RUN ENDED</span>';
-  if (S.frozen) badge += '<span class="badge ended">PAUSED</span>';
+  const badges = [live ? node("span", "badge live", "LIVE") : node("span", "badge replay", "REPLAY")];
+  if (live && f && f.world_alive === false) badges[0] = node("span", "badge ended", "RUN ENDED");
+  if (S.frozen) badges.push(node("span", "badge ended", "PAUSED"));
   const he = f && f.H !== null ? ` · H ${f.H.toFixed(3)} · E ${f.E.toFixed(3)}` : "";
-  setStatus(f ? `${badge} step ${f.step} · t ${f.t.toFixed(1)} s · ${f.robots.length} robots · `
-                + `${f.humans.length} humans${he}` : badge);
+  setStatus(f ? ` step ${f.step} · t ${f.t.toFixed(1)} s · ${f.robots.length} robots · `
+                + `${f.humans.length} humans${he}` : "", badges);
   if (!f) return;
   // the legend and the events change rarely: rebuild them only then (a layout per frame
   // costs more than the canvas)
@@ -305,18 +316,21 @@ function updatePanel() {
   const legendKey = ids.map((id) => (now.has(id) ? id : -1 - id)).join(",");
   if (legendKey !== S.legendKey) {
     S.legendKey = legendKey;
-    $("robots").innerHTML = ids.map((id) => `<div class="${now.has(id) ? "" : "gone"}">`
-      + `<span class="sw" style="background:${S.robotsSeen.get(id)}"></span>robot ${id}</div>`)
-      .join("");
+    $("robots").replaceChildren(...ids.map((id) => {
+      const row = node("div", now.has(id) ? "" : "gone"), sw = node("span", "sw");
+      sw.style.background = String(S.robotsSeen.get(id));
+      row.append(sw, `robot ${id}`);
+      return row;
+    }));
   }
   const shown = S.events.filter((e) => live || e.step <= f.step).slice(-40).reverse();
   const eventsKey = `${S.events.length}:${shown.length}`;
   if (eventsKey === S.eventsKey) return;
   S.eventsKey = eventsKey;
   const text = { join: "joined", leave: "left", contact: "contact with", intrusion: "inside D_s of" };
-  $("events").innerHTML = shown.length ? shown.map((e) =>
-    `<div>t ${e.t.toFixed(1)} s: robot ${e.robot} ${text[e.kind]} ${e.what}</div>`).join("")
-    : "none yet";
+  $("events").replaceChildren(...(shown.length ? shown.map((e) =>
+    node("div", "", `t ${Number(e.t).toFixed(1)} s: robot ${e.robot} ${text[e.kind] ?? e.kind} ${e.what}`))
+    : ["none yet"]));
 }
 
 function showFrame(f) {
@@ -361,9 +375,9 @@ async function liveLoop() {
         }
         if ((r.frame.map_version ?? 0) !== S.mapVersion) await loadMap();
         showFrame(r.frame);
-      } else if (!S.frame) setStatus('<span class="badge live">LIVE</span> waiting for the run…');
+      } else if (!S.frame) setStatus(" waiting for the run…", [node("span", "badge live", "LIVE")]);
     } catch (e) {
-      setStatus('<span class="badge ended">VIEWER GONE</span> the view server stopped');
+      setStatus(" the view server stopped", [node("span", "badge ended", "VIEWER GONE")]);
       await sleep(1000);
     }
   }
