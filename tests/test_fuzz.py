@@ -9,6 +9,7 @@ examples here too).
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import re
 import warnings
@@ -107,15 +108,21 @@ def world(session, tmp_path_factory):
 
 def world_commands_property(world: WorldHarness, data) -> None:
     """Of fuzzed commands, the world applies only those of its robots, for the current step,
-    with the model's number of inputs, and one per robot; the rest are counted by reason."""
+    with the model's number of inputs, this run's instance and the robot's ticket, and one per
+    robot; the rest are counted by reason."""
     node = world.node
     step = node.sim.step
+    tickets = node.members.tickets
     for _ in range(data.draw(st.integers(1, 6))):
         c = data.draw(commands(world.robots, step, node.nu))
+        if data.draw(st.booleans()):  # bound to the run (else a forgery: no instance, no ticket)
+            c = dataclasses.replace(c, instance=node.instance, ticket=data.draw(st.sampled_from(
+                [tickets.get(c.robot, 0), *tickets.values(), 1])))
         key = data.draw(st.sampled_from([KEYS.cmd(c.robot), KEYS.cmd(0), "hmpcc/fuzz/robot/x/cmd"]))
         node.on_cmd(key, proto.encode(c))
     for c in world.lockstep_step().values():
         assert c.step == step and c.robot in world.robots and len(c.u) == node.nu
+        assert c.instance == node.instance and c.ticket == tickets[c.robot]
     assert node.sim.step == step + 1
     reasons_are_given(node.drops)
 
