@@ -17,7 +17,6 @@ import os
 import shutil
 import subprocess
 import threading
-import time
 from pathlib import Path
 
 import msgpack
@@ -31,7 +30,6 @@ from hmpcc_launch.inprocess import run_inprocess
 
 from .distributed_util import (
     LAUNCH,
-    ROOT,
     endpoint,
     free_port,
     kill_all,
@@ -385,19 +383,20 @@ class Attacker:
                 self.instance = msgpack.unpackb(reply.ok.payload.to_bytes(),
                                                 raw=False).get("instance", 0)
         key = f"{self.prefix}/robot/{robot}/cmd"
+        block = zenoh.CongestionControl.BLOCK  # the forgeries must arrive (the big ones may not)
+        if step == 5 and robot == 1 and not self.future_sent:
+            self.future_sent = True
+            self.pub.put(f"{self.prefix}/robot/1/sense", packed({**m, "step": step + 50}),
+                         congestion_control=block)
         forged = command_map(robot, step, self.u_max, instance=self.instance or 0)
-        self.pub.put(key, packed(command_map(robot, step, self.u_max)))  # as before issue 26
-        self.pub.put(key, packed(forged))
-        for old in (self.recorded or {}).get((robot, step), []):
-            self.pub.put(key, old)
+        for payload in (packed(command_map(robot, step, self.u_max)),  # as before issue 26
+                        packed(forged), *(self.recorded or {}).get((robot, step), []),
+                        packed({**forged, ESC: 0})):
+            self.pub.put(key, payload, congestion_control=block)
         self.pub.put(key, packed(command_map(robot, step, self.u_max,
                                              plan=array(np.zeros((2**17, 2))))))  # 2 MB
         if step == 3 and robot == 0:
             self.pub.put(key, b"\x00" * (20 * 2**20))  # over zenoh's cap: never reassembled
-        if step == 5 and robot == 1 and not self.future_sent:
-            self.future_sent = True
-            self.pub.put(f"{self.prefix}/robot/1/sense", packed({**m, "step": step + 50}))
-        self.pub.put(key, packed({**forged, ESC: 0}))
         self.sent += 6
 
     def _on_cmd(self, sample):
@@ -453,5 +452,6 @@ def test_a_lockstep_run_under_a_bare_clients_attacks_equals_the_inprocess_run(tm
                    "cmd: not of this run's instance"):
         assert drops["world"].get(reason, 0) > 10, (reason, drops)
     assert drops["world"].get("payload too large", 0) > 0, drops  # zenoh may drop some first
-    assert drops["robots"]["1"]["sense: not the next step (lockstep)"] == 1, drops
+    assert drops["robots"].get("1", {}).get("sense: not the next step (lockstep)") == 1, \
+        json.dumps(drops)
     assert "\x1b" not in stderr and "\u202e" not in stderr

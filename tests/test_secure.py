@@ -321,3 +321,125 @@ def test_run_secure_listening_itself_equals_the_inprocess_run(fleet, tmp_path):
     assert r.returncode == 0, r.stderr
     assert (tmp_path / "run" / "states.csv").read_bytes() == \
         (tmp_path / "ref" / "states.csv").read_bytes()
+
+
+# -- per-robot certificates (issue 26) ----------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def robot_fleet(tmp_path_factory):
+    """A fleet with one certificate per robot id 0..2 (`certs DIR --robots 3`)."""
+    d = tmp_path_factory.mktemp("robot-fleet") / "certs"
+    r = launch("certs", d, "--robots", "3", timeout=60)
+    assert r.returncode == 0, r.stderr
+    return d
+
+
+def test_certs_robots_writes_one_client_certificate_per_robot(robot_fleet):
+    from hmpcc.transport.secure import robot_ids
+    from hmpcc_launch.distributed import _own_certificates
+
+    ca = _cert(robot_fleet / "ca.pem")
+    for i in range(3):
+        cert = _cert(robot_fleet / f"robot-{i}.pem")
+        cert.verify_directly_issued_by(ca)
+        assert cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)[0].value == \
+            f"hmpcc-robot-{i}"
+        usage = set(cert.extensions.get_extension_for_class(x509.ExtendedKeyUsage).value)
+        assert usage == {ExtendedKeyUsageOID.CLIENT_AUTH}
+        assert stat.S_IMODE(os.stat(robot_fleet / f"robot-{i}.key").st_mode) == 0o600
+    assert robot_ids(robot_fleet) == [0, 1, 2]
+    flags = ZenohFlags(secure=str(robot_fleet))
+    assert _own_certificates(flags, 3) == [0, 1, 2]  # `run --secure` gives each its own
+    assert _own_certificates(flags, 4) == [None] * 4  # not every robot has one: the shared
+    rules = access_control([1])["rules"]
+    put = next(r for r in rules if r["id"] == "robot-1-ingress-put")
+    assert put["key_exprs"] == ["hmpcc/*/robot/1/cmd"]
+
+
+def _join_request() -> bytes:
+    import msgpack
+
+    return msgpack.packb({"v": 2, "type": "join_request", "at": None, "host": "rogue"})
+
+
+def test_robot_certificates_cannot_squat_steer_or_join_as_another(robot_fleet, tmp_path):
+    """A secure world-only run: robot 2's certificate squats robots 0 and 1's tokens, asks to
+    join as anyone, forges robot 0's commands and listens to every sense; the shared robot
+    certificate forges robot 0's commands for the current step with the run's instance.  The
+    robots then `add --robot-id I` with their own certificates: the run starts, none of the
+    forgeries is applied, and it equals the in-process run."""
+    import msgpack
+
+    from hmpcc.transport.zenoh_io import get_one
+
+    s = _small_crowd(seed=4, duration=1.5, robots=2, humans=1)
+    dump_scenario(s, tmp_path / "s.toml")
+    run_inprocess(s, tmp_path / "ref", progress=False)
+    run_id, port, out = "per-robot", free_port(), tmp_path / "run"
+    keys = proto.keys(run_id)
+    p = launch_bg("run", tmp_path / "s.toml", "--run-id", run_id, "--listen", tls(port),
+                  "--secure", robot_fleet, "--out", out, "--quiet", "--world-only",
+                  "--start-timeout", "120")
+    sessions, seen, forged = [], [], [0]
+    try:
+        assert wait_until(lambda: listening(port), 120), "the world never listened"
+        rogue, shared = (open_session(session_config("client", [tls(port)],
+                                                     secure_dir=robot_fleet, role=role,
+                                                     connect_timeout_ms=20000))
+                         for role in ("robot-2", "robot"))
+        sessions += [rogue, shared]
+        assert wait_until(lambda: get_one(shared, keys.map, timeout=1.0) is not None, 60)
+        instance = msgpack.unpackb(get_one(shared, keys.map), raw=False)["instance"]
+        tokens = [rogue.liveliness().declare_token(keys.alive_robot(i)) for i in (0, 1)]
+        assert get_one(rogue, keys.join, _join_request(), timeout=1.0) is None
+        assert get_one(rogue, keys.join_as(0), _join_request(), timeout=1.0) is None
+
+        def forge(sample):
+            m = msgpack.unpackb(sample.payload.to_bytes(), raw=False)
+            cmd = {"v": 2, "type": "cmd", "robot": 0, "step": m["step"],
+                   "u": {"dtype": "<f8", "shape": [2], "data": bytes(16)},
+                   "plan": {"dtype": "<f8", "shape": [0, 2], "data": b""},
+                   "prediction_ids": {"dtype": "<i8", "shape": [0], "data": b""},
+                   "prediction_means": {"dtype": "<f8", "shape": [0, 0, 2], "data": b""},
+                   "prediction_covs": {"dtype": "<f8", "shape": [0, 0, 2, 2], "data": b""},
+                   "stats": {"status": "solved", "iterations": 0, "qp_iterations": 0,
+                             "solve_ms": 0.0, "slack": 0.0, "fallback": False, "timings": {}},
+                   "instance": instance}
+            for who in (shared, rogue):
+                who.put(keys.cmd(0), msgpack.packb(cmd))
+            forged[0] += 2
+
+        subs = [shared.declare_subscriber(keys.sense(0), forge),
+                rogue.declare_subscriber(f"{keys.prefix}/robot/*/sense",
+                                         lambda sample: seen.append(str(sample.key_expr)))]
+        for i in (0, 1):
+            r = launch("add", "--run-id", run_id, "--connect", tls(port), "--secure",
+                       robot_fleet, "--robot-id", str(i), timeout=120)
+            assert r.returncode == 0 and f"joined robot {i}" in r.stdout, r.stderr
+        _, stderr = p.communicate(timeout=180)
+        for x in (*subs, *tokens):
+            x.undeclare()
+    finally:
+        for x in sessions:
+            x.close()
+        kill_all(robot_pids(run_id) + world_pids(run_id))
+    assert p.returncode == 0, stderr
+    assert (out / "states.csv").read_bytes() == (tmp_path / "ref" / "states.csv").read_bytes()
+    summary = json.loads((out / "summary.json").read_text())
+    drops = summary["dropped_messages"]["world"]
+    assert forged[0] > 10 and drops["cmd: without the ticket of the robot's membership"] > 0
+    assert seen == []  # robot 2's certificate receives no other robot's sense
+    assert summary["robots_left"] == []
+
+
+def test_run_secure_gives_each_robot_its_own_certificate(robot_fleet, tmp_path):
+    s = _small_crowd(seed=2, duration=1.0, robots=2, humans=1)
+    dump_scenario(s, tmp_path / "s.toml")
+    run_inprocess(s, tmp_path / "ref", progress=False)
+    r = launch("run", tmp_path / "s.toml", "--run-id", "secure-own", "--listen",
+               tls(free_port()), "--secure", robot_fleet, "--out", tmp_path / "run", "--quiet",
+               timeout=180)
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "run" / "states.csv").read_bytes() == \
+        (tmp_path / "ref" / "states.csv").read_bytes()

@@ -148,12 +148,15 @@ def _robot_permissions(robot: int) -> dict[str, dict[str, list[str]]]:
             "declare_liveliness_subscriber": [ALIVE_WORLD],
             "liveliness_query": [ALIVE_WORLD],
         },
+        # the world declares its subscriber and queryable with wildcards (robot/*/cmd,
+        # world/join/*): those declarations must go down the link, or robot I's publisher would
+        # know no subscriber and never send (they grant robot I nothing)
         "egress": {
             "put": [f"{own}/sense", f"{own}/control"],
             "reply": [f"{_RUN}/world/join/{robot}", MAP],
             "liveliness_token": [ALIVE_WORLD],
-            "declare_queryable": [f"{_RUN}/world/join/{robot}", MAP],
-            "declare_subscriber": [f"{own}/cmd"],
+            "declare_queryable": [JOIN_AS, MAP],
+            "declare_subscriber": [CMD],
         },
     }
 
