@@ -13,6 +13,10 @@ them.  A robot that was dropped from the run while it still lives — its link w
 a short partition: the world's token went and came back) or it missed too many lockstep steps
 (the world says `dropped`) — joins again as a new member (docs/design.md §3).
 
+Every command carries the run's instance (from the map) and the membership's ticket (from the
+join reply), which the world checks (docs/design.md §2).  A robot with its own certificate
+(``--robot-id I``) joins as id I only, on ``world/join/I``, every time.
+
 `RobotNode` is one membership without Zenoh: its handlers of raw payloads (`on_sense`,
 `on_control`) and `answer` are what the callbacks and the loop call, and what
 tests/test_fuzz.py calls directly.

@@ -445,8 +445,8 @@ def test_a_lockstep_run_under_a_bare_clients_attacks_equals_the_inprocess_run(tm
     assert len(first.seen) >= 20
     code, stderr, out, attacker = attacked_run(tmp_path, s, run_id, recorded=first.seen)
     assert code == 0, stderr
-    assert attacker.sent > 100 and attacker.future_sent and attacker.instance
     assert (out / "states.csv").read_bytes() == (tmp_path / "ref" / "states.csv").read_bytes()
+    assert attacker.sent > 100 and attacker.future_sent and attacker.instance
     drops = json.loads((out / "summary.json").read_text())["dropped_messages"]
     for reason in ("cmd: without the ticket of the robot's membership",
                    "cmd: not of this run's instance"):
