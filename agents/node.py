@@ -235,6 +235,7 @@ class RobotNode:
                 raise ValueError("a non-finite input or plan")
             payload = proto.encode(self._with_drops(cmd))
         except Exception as e:  # a view the checks let through but the controller cannot take
+            self.gate.answered(view.step)  # its step is over: in lockstep the next one follows
             self.failures += 1
             if self.drops.drop("sense: the controller failed on this view") == 1:
                 self.log.exception("step %d: the controller failed", view.step)

@@ -455,3 +455,22 @@ def test_a_lockstep_run_under_a_bare_clients_attacks_equals_the_inprocess_run(tm
     assert drops["robots"].get("1", {}).get("sense: not the next step (lockstep)") == 1, \
         json.dumps(drops)
     assert "\x1b" not in stderr and "\u202e" not in stderr
+
+
+def test_a_lockstep_robot_answers_only_the_next_step_and_resyncs():
+    from agents.node import StepGate
+
+    gate = StepGate(lockstep=True)
+    assert gate.refuse(7) is None  # the first view: any step (a robot may join mid-run)
+    gate.answered(7)
+    assert gate.refuse(8) is None
+    assert gate.refuse(58) == "sense: not the next step (lockstep)"  # from the future, once
+    assert gate.refuse(8) is None  # the world's own view is still taken
+    assert gate.refuse(7) == "sense: step already answered"
+    gate.answered(8)
+    # a robot whose sequence broke (it fell two steps behind): two views in a row take over
+    assert gate.refuse(11) == "sense: not the next step (lockstep)"
+    assert gate.refuse(12) is None
+    realtime = StepGate(lockstep=False)
+    realtime.answered(7)
+    assert realtime.refuse(58) is None  # real time skips ticks
