@@ -256,9 +256,13 @@ def run_distributed(scenario: Scenario, out: Path, options: DistributedOptions) 
     if not check_listen_endpoints(o):
         return None
     created = not out.exists()
-    out.mkdir(parents=True, exist_ok=True)
     scenario_file = out / "scenario.toml"
-    dump_scenario(scenario, scenario_file)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        dump_scenario(scenario, scenario_file)
+    except OSError as e:  # a full disk, a folder that cannot be made: one line, no traceback
+        print(f"error: cannot write {scenario_file}: {e.strerror}", file=sys.stderr)
+        return None
     if (out / "summary.json").exists():
         (out / "summary.json").unlink()
     env = child_env()

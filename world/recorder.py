@@ -173,7 +173,11 @@ class RunRecorder:
         self._plans = self._predictions = None
         if self.out is not None:
             self.out.mkdir(parents=True, exist_ok=True)
-            dump_scenario(s, self.out / "scenario.toml")
+            try:
+                dump_scenario(s, self.out / "scenario.toml")
+            except OSError as e:  # a full disk: the error names the file
+                path = self.out / "scenario.toml"
+                raise OSError(e.errno, f"cannot write: {e.strerror}", str(path)) from None
             self._states = self._open("states.csv", ["step", "t", "kind", "id", "x", "y", "theta"])
             self._metrics = self._open("metrics.csv", ["step", "t", "H", "E", "Hr", "robots",
                                                        "min_robot_human", "min_robot_obstacle",

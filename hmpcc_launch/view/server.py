@@ -1,11 +1,12 @@
 """The view's web server: the page at ``/`` and a small JSON API, on 127.0.0.1 only.
 
 Who may read it: the URL it prints carries a per-session token (``/?token=…``, drawn when
-the server starts); the page sends it back with every API request (``X-HMPCC-Token``), and an
-API request without it is refused (403), so another local user's process or a web page in the
-browser cannot read the run.  A request whose ``Host`` is not this server's loopback
-address or ``localhost`` is refused (421) whatever it carries: a page of another origin that
-re-points its own name at 127.0.0.1 (DNS rebinding) is not served.  Every response carries a
+the server starts); the page sends it back with every API request (``X-HMPCC-Token``, or
+``?token=`` for a hand-made request), and an API request without it is refused (403), so
+another local user's process or a web page in the browser cannot read the run.  A request
+whose ``Host`` is not this server's loopback address or ``localhost`` is refused (421) whatever
+it carries: a page of another origin that re-points its own name at 127.0.0.1 (DNS rebinding)
+is not served.  Every response carries a
 Content-Security-Policy that allows only this server's own script, styles and connections
 (no inline script, no other origin), and the page writes every text it receives with
 ``textContent``, so a run folder's strings can never become markup or script.
@@ -97,8 +98,9 @@ class _Handler(BaseHTTPRequestHandler):
         if self.headers.get("Host", "") not in self.server.hosts:
             self._send(b"wrong Host\n", "text/plain", HTTPStatus.MISDIRECTED_REQUEST)
             return
+        given = self.headers.get(TOKEN_HEADER) or (query.get("token") or [""])[0]
         if url.path.startswith("/api/") and not hmac.compare_digest(
-                self.headers.get(TOKEN_HEADER, "").encode(), self.server.token.encode()):
+                given.encode(), self.server.token.encode()):
             self._send(b"the view's token is missing or wrong: open the URL the view printed\n",
                        "text/plain", HTTPStatus.FORBIDDEN)
             return
