@@ -240,10 +240,11 @@ def _watch(world: subprocess.Popen, out: Path, team: _Team | None) -> int:
 
 def _own_certificates(zenoh: ZenohFlags, count: int) -> list[int | None]:
     """Robot i's id to join as, with its own certificate, when --secure's folder has
-    ``robot-<i>.pem`` for every robot of the scenario (``certs --robots N``); else None for
-    each (the shared robot certificate, any id)."""
+    ``robot-<i>.pem`` and ``.key`` for every robot of the scenario (``certs --robots N``); else
+    None for each (the shared robot certificate, any id)."""
     ids = list(range(count))
-    if zenoh.secure is not None and set(ids) <= set(robot_ids(zenoh.secure)):
+    if zenoh.secure is not None and set(ids) <= set(robot_ids(zenoh.secure)) and all(
+            (Path(zenoh.secure) / f"robot-{i}.key").is_file() for i in ids):
         return ids
     return [None] * count
 
