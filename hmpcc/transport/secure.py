@@ -11,14 +11,13 @@ certificate name on that link, anything else is dropped (default deny).
 What each role may do, on the keys of any run (``hmpcc/*/…``):
 
 - world: publish ``sense``, ``robot/*/control`` (a "leave" for `kill`), ``world/state`` and
-  ``world/metrics``; answer ``world/join`` and ``world/map``; hold ``alive/world``; receive
+  ``world/metrics``; answer ``world/join``, ``world/join/*`` and ``world/map``; hold ``alive/world``; receive
   commands, ``world/control`` and the robots' tokens.
 - robot: publish ``robot/*/cmd`` only, hold ``alive/robot/*`` only, query ``world/join`` and
   ``world/map``; receive ``sense`` and ``robot/*/control`` and watch ``alive/world``.
 - operator (the launcher's tools): publish ``world/control`` and ``robot/*/control``, query
   ``world/map``; receive everything (``echo``, ``hz``, ``list``).
 - router: a relay of the fleet (a multi-host run): everything on ``hmpcc/**``.
-
 - robot I (``robot-<I>.pem``, `robot_role`, written by ``certs DIR --robots N``): the robot
   rights for id I alone: publish ``robot/I/cmd``, hold ``alive/robot/I``, query
   ``world/join/I`` (a join as id I, nothing else) and ``world/map``; receive ``robot/I/sense``
