@@ -11,8 +11,8 @@ certificate name on that link, anything else is dropped (default deny).
 What each role may do, on the keys of any run (``hmpcc/*/…``):
 
 - world: publish ``sense``, ``robot/*/control`` (a "leave" for `kill`), ``world/state`` and
-  ``world/metrics``; answer ``world/join``, ``world/join/*`` and ``world/map``; hold ``alive/world``; receive
-  commands, ``world/control`` and the robots' tokens.
+  ``world/metrics``; answer ``world/join``, ``world/join/*`` and ``world/map``; hold
+  ``alive/world``; receive commands, ``world/control`` and the robots' tokens.
 - robot: publish ``robot/*/cmd`` only, hold ``alive/robot/*`` only, query ``world/join`` and
   ``world/map``; receive ``sense`` and ``robot/*/control`` and watch ``alive/world``.
 - operator (the launcher's tools): publish ``world/control`` and ``robot/*/control``, query
