@@ -23,6 +23,7 @@ from pathlib import Path
 
 from hmpcc.contract.protocol import DEFAULT_RUN, EXIT_NO_CONTROLLER
 from hmpcc.contract.scenario import Scenario, dump_scenario
+from hmpcc.transport.secure import robot_ids
 from hmpcc.transport.zenoh_io import DEFAULT_ENDPOINT
 from hmpcc_launch.children import (
     RECORDED,
@@ -202,17 +203,17 @@ class _Team:
     could not join in time on a loaded machine, its session failed) is started again, up to
     `count` times in all, since step 0 waits for the whole team."""
 
-    def __init__(self, argv: list[str], env: dict, count: int):
-        self.argv, self.env, self.count = argv, env, count
+    def __init__(self, argvs: list[list[str]], env: dict):
+        self.argvs, self.env, self.count = argvs, env, len(argvs)  # one command per robot
         self.procs: list[subprocess.Popen] = []
-        self.restarts_left = count
+        self.restarts_left = self.count
         self.no_controller = False  # a robot could not build its controller: the run stops
 
     def start(self) -> None:
-        self.procs += [self._spawn() for _ in range(self.count)]
+        self.procs += [self._spawn(i) for i in range(self.count)]
 
-    def _spawn(self) -> subprocess.Popen:
-        return subprocess.Popen(self.argv, cwd=ROOT, env=self.env,
+    def _spawn(self, i: int) -> subprocess.Popen:
+        return subprocess.Popen(self.argvs[i], cwd=ROOT, env=self.env,
                                 preexec_fn=die_with_parent(nice=ROBOT_NICE))
 
     def restart_failed(self) -> None:
@@ -225,7 +226,7 @@ class _Team:
             self.restarts_left -= 1
             print(f"warning: a robot process ended with code {code} before step 0; starting "
                   "another", file=sys.stderr, flush=True)
-            self.procs[i] = self._spawn()
+            self.procs[i] = self._spawn(i)
 
 
 def _watch(world: subprocess.Popen, out: Path, team: _Team | None) -> int | None:
@@ -256,6 +257,17 @@ def _add_startup(out: Path, elapsed: float) -> None:
     os.replace(tmp, path)
 
 
+def _own_certificates(zenoh: ZenohFlags, count: int) -> list[int | None]:
+    """Robot i's id to join as, with its own certificate, when --secure's folder has
+    ``robot-<i>.pem`` and ``.key`` for every robot of the scenario (``certs --robots N``); else
+    None for each (the shared robot certificate, any id)."""
+    ids = list(range(count))
+    if zenoh.secure is not None and set(ids) <= set(robot_ids(zenoh.secure)) and all(
+            (Path(zenoh.secure) / f"robot-{i}.key").is_file() for i in ids):
+        return ids
+    return [None] * count
+
+
 def run_distributed(scenario: Scenario, out: Path, options: DistributedOptions) -> dict | None:
     """Spawn the world and the robots, wait for the end, stop every child; the summary (None
     when the run failed, after saying why on stderr)."""
@@ -264,9 +276,13 @@ def run_distributed(scenario: Scenario, out: Path, options: DistributedOptions) 
     if not check_listen_endpoints(o):
         return None
     created = not out.exists()
-    out.mkdir(parents=True, exist_ok=True)
     scenario_file = out / "scenario.toml"
-    dump_scenario(scenario, scenario_file)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        dump_scenario(scenario, scenario_file)
+    except OSError as e:  # a full disk, a folder that cannot be made: one line, no traceback
+        print(f"error: cannot write {scenario_file}: {e.strerror}", file=sys.stderr)
+        return None
     if (out / "summary.json").exists():
         (out / "summary.json").unlink()
     env = child_env()
@@ -282,8 +298,9 @@ def run_distributed(scenario: Scenario, out: Path, options: DistributedOptions) 
                 _say_world_only(scenario, o, world)
             else:
                 time.sleep(0.3)  # let the world bind its endpoint first (robots retry anyway)
-                argv = robot_argv(o.run_id, robot_zenoh, realtime=o.realtime, verbose=o.verbose)
-                team = _Team(argv, env, scenario.robots.count)
+                team = _Team([robot_argv(o.run_id, robot_zenoh, realtime=o.realtime,
+                                         verbose=o.verbose, robot_id=i)
+                              for i in _own_certificates(o.zenoh, scenario.robots.count)], env)
                 robots = team.procs
                 team.start()
             code = _watch(world, out, None if o.world_only else team)
@@ -312,7 +329,11 @@ def run_distributed(scenario: Scenario, out: Path, options: DistributedOptions) 
         _remove_unstarted(out, created)
         return None
     if not (out / "summary.json").exists():
-        salvage_run(out, scenario, _describe(code), "realtime" if o.realtime else "lockstep")
+        try:
+            salvage_run(out, scenario, _describe(code), "realtime" if o.realtime else "lockstep")
+        except OSError as e:  # a full disk
+            print(f"error: {_describe(code)}; {e}", file=sys.stderr)
+            return None
     if elapsed is not None and code == 0 and not o.world_only:  # world-only: it waits for `add`
         _add_startup(out, elapsed)
     summary = json.loads((out / "summary.json").read_text())

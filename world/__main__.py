@@ -52,7 +52,7 @@ def main(source: str, out: str | None, run_id: str, realtime: bool, record_plans
                              keep_going=keep_going)
             with profiled("world"):
                 summary = node.run()
-    except (ConnectionError, ValueError) as e:
+    except (OSError, ValueError) as e:  # OSError: no link, or a full disk (names the file)
         print(f"world: {e}", file=sys.stderr)
         return 1
     bar.close()
