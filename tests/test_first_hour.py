@@ -307,7 +307,7 @@ def test_the_replay_view_says_plans_were_not_recorded_and_its_legend_fits_the_te
                                 stdout=f, stderr=subprocess.STDOUT)
     try:
         assert wait_until(lambda: re.search(r"http://127\.0\.0\.1:\d+/", log.read_text()), 60)
-        url = re.search(r"http://127\.0\.0\.1:\d+/", log.read_text()).group(0)
+        url = re.search(r"http://127\.0\.0\.1:\d+/\S*", log.read_text()).group(0)
         with Browser(1280, 720) as b:
             b.goto(url)
             b.wait_for("window.hmpccView && hmpccView.shown()")

@@ -50,7 +50,7 @@ FLAGS = {
 }
 MODULES = {
     "cli", "children", "endpoints", "distributed", "inprocess", "summary", "tools", "certs",
-    "salvage",
+    "salvage", "results_io",
     "experiments", "experiments.catalog", "experiments.planning",
     "experiments.folders", "experiments.stats", "experiments.report", "experiments.driver",
     "batch", "batch.engine", "batch.runner", "batch.grid", "batch.folders", "batch.tables",
