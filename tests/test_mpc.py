@@ -144,7 +144,7 @@ def qp_only(monkeypatch):
 
 
 def test_chance_constraint_static_human_between_robot_and_centroid(qp_only):
-    mpc = make()
+    mpc = make(chance="paper")  # the paper's rows (tests/test_chance.py: the default's)
     means, covs = isotropic_predictions(np.tile([3.2, 5.05], (1, 10, 1)))
     x = np.array([2.0, 5.0])
     closest = np.inf
@@ -159,7 +159,7 @@ def test_chance_constraint_static_human_between_robot_and_centroid(qp_only):
 
 @pytest.mark.parametrize("name", ["single_integrator", "unicycle"])
 def test_chance_constraint_human_walking_at_the_robot(name, qp_only):
-    mpc = make(name)
+    mpc = make(name, chance="paper")
     dyn = mpc.dynamics
     pred = HumanPredictor(horizon=10, dt=DT)
     human = np.array([5.0, 5.1])
@@ -381,7 +381,8 @@ def test_admm_budget_covers_the_whole_solve(qp_only):
     second max_iter, and then nothing is refined)."""
     budget = 100
     spy = SpyAdapter()
-    mpc = make("single_integrator", osqp_settings={"max_iter": budget}, solver=spy)
+    mpc = make("single_integrator", osqp_settings={"max_iter": budget}, solver=spy,
+               chance="paper")  # the paper's rows pin the human hard enough to use the budget
     assert spy.compiled  # held_max_iter reads the compiled solver's own settings
     calls = spy.solves  # per QP solve: [the limit OSQP held, the iterations it used]
     pred = HumanPredictor(horizon=10, dt=DT)

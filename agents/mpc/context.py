@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from agents.mpc.constants import DIRECTION_EPS, PRUNE_PAD
-from agents.mpc.humans import HumanRows, select_humans
+from agents.mpc.humans import ChanceForm, HumanRows, select_humans
 from agents.mpc.obstacles import ObstacleSelection, select_obstacles
 from agents.mpc.relax import ObstacleStop, free_response, hard_row_bounds, obstacle_stop
 
@@ -83,8 +83,8 @@ def build_context(model, cfg, layout, values, prob, edges) -> SolveContext:
         neighbors = select_neighbors(p0, prob.neighbors, model.radius, far, layout.n_nbr)
     humans = None
     if layout.n_hum and len(prob.means):
-        log_term = 2.0 * np.log(cfg.alpha / (np.pi * cfg.safety_distance**2))
-        humans = select_humans(p0, prob.means, prob.covs, reach, t, layout.n_hum, log_term)
+        humans = select_humans(p0, prob.means, prob.covs, reach, t, layout.n_hum,
+                               ChanceForm.of(cfg))
 
     n_obs = obstacles.count
     relinearize = not model.linear or n_obs > 0 or humans is not None

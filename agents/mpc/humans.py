@@ -1,19 +1,30 @@
-"""The humans' chance constraints: kappa, which humans get rows, and the linearized rows.
+"""The humans' chance constraints: which humans get rows, and the rows, linearized, in metres.
 
-Step j's constraint P(|xi^j - p^j| < D_s) <= alpha (xi^j ~ N(mu^j, Sigma^j)) is approximated
-(small disk) by d_M^2(p^j) = (p^j - mu^j)' Sigma^-1 (p^j - mu^j) >= kappa_j. It is linearized
-at the previous iterate p if p is outside the ellipse d_M^2 = kappa, else at p's radial
-projection onto it (d_M^2 is convex: any point gives a conservative row), and divided by
-|grad d_M^2| so that the row is in metres:
+Step j's constraint is P(|xi^j - p^j| < D_s) <= alpha with xi^j ~ N(mu^j, Sigma^j). Two forms
+(`controller.chance`, docs/design.md §4):
 
-    g_hat' (p^j - p_0) + zeta_j c_j >= rhs_j,  c_j = max(1/|grad|, w_j / CHANCE_PRICE_CAP) / Omega
+- ``"paper"``: the small-disk approximation d_M^2(p^j) >= kappa_j, d_M^2 = (p - mu)' Sigma^-1
+  (p - mu), kappa = -2 ln(sqrt(det(2 pi Sigma)) alpha / (pi D_s^2)); linearized at the previous
+  iterate p if it is outside the ellipse d_M^2 = kappa, else at its radial projection onto it.
+  Optimistic at small Sigma (sigma 0.1 m: P = 0.96 on its boundary at alpha 0.1).
+- ``"conservative"`` (default): with a the unit vector from mu^j to the linearization point,
+  the less demanding of two half-planes each of which implies P <= alpha:
+  the slab a'(p - mu) >= D_s + z_alpha sqrt(a' Sigma a), z_alpha = Phi^-1(1 - alpha) (the disk
+  lies in {a'(xi - p) > -D_s}), and the tangent at the ray's crossing of the inflated ellipse
+  d_M(p) >= sqrt(kappa) + D_s / sqrt(lambda_min(Sigma)) (the density's largest value on the
+  disk times its area is <= alpha there). Vacuous (no row) when kappa <= 0, where that bound
+  holds everywhere.
 
+Every row is g_hat' (p^j - p_0) + zeta_j c_j >= rhs_j, in metres (g_hat a unit normal), with
+c_j = max(s_j, w_j / CHANCE_PRICE_CAP) / Omega and s_j metres per unit of slack: 1/|grad d_M^2|
+(slack in d_M^2, paper) or the std of g_hat' xi (slack in standard deviations, conservative).
 Rows with kappa <= KAPPA_MIN are vacuous.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from statistics import NormalDist
 
 import numpy as np
 
@@ -31,19 +42,50 @@ def chance_kappa(covs, alpha: float, safety_distance: float) -> np.ndarray:
     return -np.log((2.0 * np.pi) ** 2 * det) - 2.0 * np.log(alpha / (np.pi * safety_distance**2))
 
 
-def true_slack(positions, means, covs, alpha: float, safety_distance: float) -> np.ndarray:
-    """delta^j (T,) [d_M^2] on the paper's own (nonlinear) chance rows: the largest
-    kappa_j - d_M^2(p^j) over the humans at each step, 0 where every row is met.
+@dataclass(frozen=True, slots=True)
+class ChanceForm:
+    """How the chance rows are written: form ("paper" | "conservative"), alpha, D_s [m]."""
+
+    form: str
+    alpha: float
+    safety_distance: float
+
+    @classmethod
+    def of(cls, controller) -> ChanceForm:
+        """From a ``ControllerConfig``: its `chance`, `alpha` and `safety_distance`."""
+        return cls(controller.chance, controller.alpha, controller.safety_distance)
+
+    @property
+    def log_term(self) -> float:
+        """2 ln(alpha / (pi D_s^2)), kappa's constant part."""
+        return 2.0 * np.log(self.alpha / (np.pi * self.safety_distance**2))
+
+    @property
+    def z(self) -> float:
+        """z_alpha = Phi^-1(1 - alpha), the slab's margin in standard deviations."""
+        return NormalDist().inv_cdf(1.0 - self.alpha)
+
+
+def true_slack(positions, means, covs, form: ChanceForm) -> np.ndarray:
+    """delta^j (T,) on the nonlinear chance rows at the plan: the largest shortfall over the
+    humans at each step, 0 where every row is met. Paper: kappa_j - d_M^2(p^j) [d_M^2];
+    conservative: the rows written at the plan's own points, short by [standard deviations].
 
     positions (T, 2) [m]; means (H, T, 2) [m]; covs (H, T, 2, 2) [m^2].
     """
     t = len(positions)
     if not len(means):
         return np.zeros(t)
+    if form.form == "conservative":
+        h = _human_rows(np.zeros(2), means, covs, np.arange(len(means)), form)
+        rows = chance_rows(positions[:, 0], positions[:, 1], h, np.zeros(2))
+        have = rows.g_x * positions[:, 0:1] + rows.g_y * positions[:, 1:2]
+        short = np.where(rows.active, np.maximum(rows.rhs - have, 0.0) / rows.inv_gn, 0.0)
+        return short.max(axis=1)
     s00, s11 = covs[..., 0, 0], covs[..., 1, 1]
     s01 = 0.5 * (covs[..., 0, 1] + covs[..., 1, 0])
     det = s00 * s11 - s01 * s01
-    kappa = chance_kappa(covs, alpha, safety_distance)
+    kappa = -np.log((2.0 * np.pi) ** 2 * det) - form.log_term  # chance_kappa
     dx = positions[None, :, 0] - means[..., 0]
     dy = positions[None, :, 1] - means[..., 1]
     dm2 = (s11 * dx * dx - 2.0 * s01 * dx * dy + s00 * dy * dy) / det
@@ -54,27 +96,35 @@ def true_slack(positions, means, covs, alpha: float, safety_distance: float) -> 
 class HumanRows:
     """The H humans with rows in one solve, per step and human (T, H).
 
-    mu_x, mu_y [m] predicted means; inv00, inv01, inv11 [1/m^2] Sigma^-1; kappa; active
-    (kappa > KAPPA_MIN); fb_x, fb_y the linearization direction for an iterate on a mean.
+    mu_x, mu_y [m] predicted means; s00, s01, s11 [m^2] Sigma; inv00, inv01, inv11 [1/m^2]
+    Sigma^-1; kappa; rho the inflated ellipse's Mahalanobis radius (conservative form);
+    active (kappa > KAPPA_MIN); fb_x, fb_y the linearization direction for an iterate on a
+    mean; form the `ChanceForm`.
     """
 
     mu_x: np.ndarray
     mu_y: np.ndarray
+    s00: np.ndarray
+    s01: np.ndarray
+    s11: np.ndarray
     inv00: np.ndarray
     inv01: np.ndarray
     inv11: np.ndarray
     kappa: np.ndarray
+    rho: np.ndarray
     active: np.ndarray
     fb_x: np.ndarray
     fb_y: np.ndarray
     count: int
+    form: ChanceForm
 
 
 @dataclass(frozen=True, slots=True)
 class ChanceRows:
     """Linearized chance rows (T, H): g_hat' p~ + delta / |g| >= rhs, centred on p_0.
 
-    g_x, g_y unit gradient; inv_gn 1/|grad d_M^2| [m per d_M^2]; rhs [m]; active mask.
+    g_x, g_y unit normal; inv_gn [m per unit of slack]: 1/|grad d_M^2| (paper) or the std
+    of g_hat' xi (conservative); rhs [m]; active mask.
     """
 
     g_x: np.ndarray
@@ -85,50 +135,77 @@ class ChanceRows:
     count: int
 
 
-def select_humans(p0, means, covs, reach: float, t: int, n_max: int, log_term: float):
-    """Rows for the humans that a plan within ``reach`` [m] can come near, nearest first.
-
-    means (H, T, 2), covs (H, T, 2, 2); log_term = 2 ln(alpha / (pi D_s^2)). Returns
-    `HumanRows` or None.
-    """
-    dm = np.hypot(means[..., 0] - p0[0], means[..., 1] - p0[1])  # (H, T)
+def _spread(covs):
+    """Sigma's entries (symmetrized), det, and largest and smallest eigenvalues."""
     s00, s11 = covs[..., 0, 0], covs[..., 1, 1]
     s01 = 0.5 * (covs[..., 0, 1] + covs[..., 1, 0])
     det = s00 * s11 - s01 * s01
-    kappa = -np.log((2.0 * np.pi) ** 2 * det) - log_term  # chance_kappa
-    lam = 0.5 * (s00 + s11) + np.sqrt(0.25 * (s00 - s11) ** 2 + s01**2)  # largest
-    r_kappa = np.sqrt(np.maximum(kappa, 0.0) * lam)  # [m] the ellipse's far extent
+    half = np.sqrt(0.25 * (s00 - s11) ** 2 + s01**2)
+    mid = 0.5 * (s00 + s11)
+    return s00, s01, s11, det, mid + half, np.maximum(mid - half, det / (mid + half))
+
+
+def select_humans(p0, means, covs, reach: float, t: int, n_max: int, form: ChanceForm):
+    """Rows for the humans that a plan within ``reach`` [m] can come near, nearest first.
+
+    means (H, T, 2), covs (H, T, 2, 2). Returns `HumanRows` or None.
+    """
+    dm = np.hypot(means[..., 0] - p0[0], means[..., 1] - p0[1])  # (H, T)
+    s00, s01, s11, det, lam, lam_min = _spread(covs)
+    kappa = -np.log((2.0 * np.pi) ** 2 * det) - form.log_term  # chance_kappa
+    root = np.sqrt(np.maximum(kappa, 0.0))
+    if form.form == "conservative":  # the farther a row's boundary can be from the mean
+        far = np.minimum(form.safety_distance + max(form.z, 0.0) * np.sqrt(lam),
+                         (root + form.safety_distance / np.sqrt(lam_min)) * np.sqrt(lam))
+        far = np.where(kappa > KAPPA_MIN, far, 0.0)
+    else:
+        far = np.sqrt(np.maximum(kappa, 0.0) * lam)  # [m] the ellipse's far extent
     reach_j = reach * np.arange(1, t + 1) / t
-    relevant = (dm - reach_j < r_kappa + PRUNE_PAD).any(axis=1)
+    relevant = (dm - reach_j < far + PRUNE_PAD).any(axis=1)
     keep = np.argsort(dm[:, 0], kind="stable")
     keep = keep[relevant[keep]][:n_max]
     if not len(keep):
         return None
+    return _human_rows(p0, means, covs, keep, form)
+
+
+def _human_rows(p0, means, covs, keep, form: ChanceForm) -> HumanRows:
+    """`HumanRows` of the humans ``keep`` (indices into means (H, T, 2), covs (H, T, 2, 2))."""
     mu = means[keep].transpose(1, 0, 2)  # (T, H, 2)
-    s00, s01, s11, det, kappa = (v[keep].T for v in (s00, s01, s11, det, kappa))
+    s00, s01, s11, det, _, lam_min = (v[keep].T for v in _spread(covs))
+    kappa = -np.log((2.0 * np.pi) ** 2 * det) - form.log_term  # chance_kappa
+    rho = np.sqrt(np.maximum(kappa, 0.0)) + form.safety_distance / np.sqrt(lam_min)
     fb = p0 - mu  # linearization direction when an iterate sits on a mean
     fbn = np.hypot(fb[..., 0], fb[..., 1])
     return HumanRows(
         mu_x=mu[..., 0],
         mu_y=mu[..., 1],
+        s00=s00,
+        s01=s01,
+        s11=s11,
         inv00=s11 / det,
         inv01=-s01 / det,
         inv11=s00 / det,
         kappa=kappa,
+        rho=rho,
         active=kappa > KAPPA_MIN,
         fb_x=np.where(fbn > DIRECTION_EPS, fb[..., 0], 1.0),
         fb_y=np.where(fbn > DIRECTION_EPS, fb[..., 1], 0.0),
         count=len(keep),
+        form=form,
     )
 
 
 def chance_rows(px, py, h: HumanRows, p0) -> ChanceRows:
-    """The chance rows linearized at the points px, py (T,) [m], in metres (over |grad|)."""
-    mux, muy, i00, i01, i11, kappa = h.mu_x, h.mu_y, h.inv00, h.inv01, h.inv11, h.kappa
+    """The chance rows linearized at the points px, py (T,) [m], in metres."""
+    mux, muy = h.mu_x, h.mu_y
     dx, dy = px[:, None] - mux, py[:, None] - muy
     on_mean = dx * dx + dy * dy < DIRECTION_EPS**2
     if on_mean.any():
         dx, dy = np.where(on_mean, h.fb_x, dx), np.where(on_mean, h.fb_y, dy)
+    if h.form.form == "conservative":
+        return _conservative_rows(dx, dy, h, p0)
+    i00, i01, i11, kappa = h.inv00, h.inv01, h.inv11, h.kappa
     sd = i00 * dx * dx + 2.0 * i01 * dx * dy + i11 * dy * dy  # d_M^2 at the iterate
     inside = sd < kappa
     if inside.any():  # (outside every ellipse, as mostly: the same numbers without these)
@@ -142,9 +219,31 @@ def chance_rows(px, py, h: HumanRows, p0) -> ChanceRows:
     return ChanceRows(ghx, ghy, 1.0 / gn, rhs, h.active, h.count)
 
 
+def _conservative_rows(dx, dy, h: HumanRows, p0) -> ChanceRows:
+    """The conservative form's rows along a = (dx, dy) / |(dx, dy)| from each mean: the slab
+    or the inflated ellipse's tangent, whichever crosses the ray nearer the mean."""
+    n = np.hypot(dx, dy)
+    ax, ay = dx / n, dy / n
+    s00, s01, s11 = h.s00, h.s01, h.s11
+    sig_a = np.sqrt(s00 * ax * ax + 2.0 * s01 * ax * ay + s11 * ay * ay)  # std of a' xi
+    t_slab = h.form.safety_distance + h.form.z * sig_a  # [m] where the slab crosses the ray
+    wx, wy = h.inv00 * ax + h.inv01 * ay, h.inv01 * ax + h.inv11 * ay  # Sigma^-1 a
+    m2 = ax * wx + ay * wy  # a' Sigma^-1 a
+    wn = np.hypot(wx, wy)
+    ex, ey = wx / wn, wy / wn  # the ellipse's normal where the ray crosses it
+    t_ell = h.rho / np.sqrt(m2)  # [m] where the inflated ellipse crosses the ray
+    r_ell = t_ell * m2 / wn  # its tangent's offset along (ex, ey)
+    sig_e = np.sqrt(s00 * ex * ex + 2.0 * s01 * ex * ey + s11 * ey * ey)
+    slab = t_slab <= t_ell
+    gx, gy = np.where(slab, ax, ex), np.where(slab, ay, ey)
+    r = np.where(slab, t_slab, r_ell)
+    rhs = r + gx * (h.mu_x - p0[0]) + gy * (h.mu_y - p0[1])
+    return ChanceRows(gx, gy, np.where(slab, sig_a, sig_e), rhs, h.active, h.count)
+
+
 def slack_used(states, p0, chance: ChanceRows | None, t: int) -> np.ndarray:
-    """delta^j (T,) [d_M^2]: the largest shortfall of a plan on step j's chance rows (as
-    linearized, before any relaxation), i.e. the slack the paper's problem would need."""
+    """delta^j (T,): the largest shortfall of a plan on step j's chance rows (as linearized,
+    before any relaxation), i.e. the slack the problem would need (in the form's units)."""
     if chance is None:
         return np.zeros(t)
     have = chance.g_x * (states[1:, 0:1] - p0[0]) + chance.g_y * (states[1:, 1:2] - p0[1])

@@ -26,7 +26,7 @@ from agents.mpc.assemble import Assembly, assemble
 from agents.mpc.constants import ANCHOR, MIN_QP_ITERATIONS
 from agents.mpc.context import SolveContext, build_context
 from agents.mpc.fallback import fallback, hard_constraints_ok_batch, stop_allowance
-from agents.mpc.humans import slack_used, true_slack
+from agents.mpc.humans import ChanceForm, slack_used, true_slack
 from agents.mpc.layout import build_layout, p_diagonal, qp_values
 from agents.mpc.obstacles import EdgeCache
 from agents.mpc.osqp_adapter import OSQP_DEFAULTS, OsqpAdapter, QpResult
@@ -233,7 +233,7 @@ class HmpccMpc:
 
     def _true_slack(self, plan: Plan, prob: Problem) -> np.ndarray:
         cfg = self.config
-        return true_slack(plan.positions, prob.means, prob.covs, cfg.alpha, cfg.safety_distance)
+        return true_slack(plan.positions, prob.means, prob.covs, ChanceForm.of(cfg))
 
     def _rank(self, plan: Plan, prob: Problem, threat, spread, feasible) -> tuple:
         """A plan's key for `escape.best_escape` (`escape.rank`): safety scores, then cost on
