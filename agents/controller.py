@@ -18,7 +18,7 @@ import numpy as np
 from agents.baseline import BaselineLaw
 from agents.cell import CellModel
 from agents.mpc import HmpccMpc, safety
-from agents.prediction import HumanPredictor
+from agents.prediction import build_tracker
 from hmpcc.contract.messages import Command, RobotSpec, SensedView, SolverStats
 from hmpcc.contract.scenario import (
     CONTROLLER_KINDS,
@@ -61,7 +61,7 @@ class HmpccController(_Controller):
         self._hull = self.mpc.model.boundary_normals, self.mpc.model.boundary_offsets + spec.radius
         # the built-in tracker keeps every walker's track (the safety score's hypotheses); it
         # also predicts, unless the scenario names a predictor of the user's
-        self.tracker = HumanPredictor.from_config(cfg, spec.dt)
+        self.tracker = build_tracker(cfg, spec.dt)
         self.predictor = make_predictor(cfg, spec.dt) or self.tracker
         self._walls_key: tuple | None = None  # the sensed obstacles of the cached walls
         self._walls = None
@@ -120,8 +120,9 @@ class HmpccController(_Controller):
         cell = self.cells.compute(view)
         t1 = time.perf_counter()
         self.tracker.observe(view.step, view.human_ids, view.humans)
-        keep = _nearest_first(view.humans, p, cfg.max_humans)
-        ids = view.human_ids[keep]
+        tracked, where = self.tracker.current()  # the sensed humans, and the Kalman's coasting
+        keep = _nearest_first(where, p, cfg.max_humans)
+        ids = tracked[keep]
         if self.predictor is self.tracker:
             means, covs = self.predictor.predict(ids)
         else:
@@ -195,7 +196,8 @@ def make_controller(robot: int, spec: RobotSpec):
 
 def make_predictor(cfg: ControllerConfig, dt: float):
     """A user's predictor, ``Name(controller, dt)`` for `controller.predictor` =
-    ``package.module:Name`` (dt [s]); None for a built-in predictor (`HumanPredictor`)."""
+    ``package.module:Name`` (dt [s]); None for a built-in one (`agents.prediction.build_tracker`
+    builds those)."""
     if cfg.predictor in PREDICTORS:
         return None
     predictor = import_reference(cfg.predictor, "controller.predictor")(cfg, dt)

@@ -25,9 +25,19 @@ from __future__ import annotations
 
 import numpy as np
 
+from agents.tracking import KalmanTracker
 from hmpcc.contract.scenario import ControllerConfig
 
 _DEFAULTS = ControllerConfig()  # the one source of the predictor's default parameters
+
+
+def build_tracker(controller, dt: float):
+    """The built-in tracker of `controller.predictor` (a ``ControllerConfig``; dt [s]): the
+    Kalman filter for ``"kalman"``, else `HumanPredictor` (which keeps the sensed tracks for a
+    user's predictor too)."""
+    if controller.predictor == "kalman":
+        return KalmanTracker.from_config(controller, dt)
+    return HumanPredictor.from_config(controller, dt)
 
 
 class HumanPredictor:
@@ -38,7 +48,8 @@ class HumanPredictor:
     history:     M >= 2, number of sensed positions kept per human
     cov0:        [m^2] isotropic variance of Sigma^0
     cov_growth:  [m^2] isotropic variance added per predicted step (Q)
-    kind:        "constant_velocity" (the paper's) | "static" (the ablation)
+    kind:        "constant_velocity" (the paper's) | "static" (the ablation); the default
+                 predictor, "kalman", is `agents.tracking.KalmanTracker` (`build_tracker`)
 
     The values are those of a validated ``ControllerConfig`` (see `from_config`); they are not
     checked again here.
@@ -51,7 +62,7 @@ class HumanPredictor:
         history: int = _DEFAULTS.history,
         cov0: float = _DEFAULTS.human_cov0,
         cov_growth: float = _DEFAULTS.human_cov_growth,
-        kind: str = _DEFAULTS.predictor,
+        kind: str = "constant_velocity",
     ):
         self.horizon = int(horizon)
         self.dt = float(dt)
@@ -79,6 +90,13 @@ class HumanPredictor:
     def tracked_ids(self) -> np.ndarray:
         """(H,) int, the humans seen at the last observed step."""
         return np.array(sorted(self._tracks), dtype=int)
+
+    def current(self) -> tuple[np.ndarray, np.ndarray]:
+        """The humans seen at the last observed step, in the order observed: ids (H,) and their
+        sensed positions (H, 2) [m]."""
+        ids = np.array(list(self._tracks), dtype=int)
+        xy = np.array([t[-1] for t in self._tracks.values()]).reshape(-1, 2)
+        return ids, xy
 
     def track(self, human_id: int) -> np.ndarray:
         """(m, 2) [m] the stored positions of one human, oldest first."""

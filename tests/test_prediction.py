@@ -1,9 +1,13 @@
-"""Robot-side human prediction: constant velocity from the last M positions, growing covariance."""
+"""Robot-side human prediction: the paper's constant velocity from the last M positions with a
+growing covariance, and the Kalman filter (the default)."""
+
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
-from agents.prediction import HumanPredictor
+from agents.prediction import HumanPredictor, build_tracker
+from agents.tracking import KalmanTracker
 from hmpcc.contract.scenario import ControllerConfig, ScenarioError, controller_from_table
 
 DT = 0.1  # [s]
@@ -113,3 +117,169 @@ def test_bad_arguments():
     with pytest.raises(ValueError):
         pred.observe(0, [1, 1], [[0.0, 0.0], [1.0, 1.0]])
     assert pred.predict([])[0].shape == (0, 10, 2)
+
+
+# --- the Kalman filter (predictor = "kalman", agents.tracking) ---
+
+Q, SM, SV = 0.5, 0.05, 1.0  # [m^2/s^3], [m], [m/s]
+
+
+def kalman(horizon=10, coast_time=0.5, **kw):
+    return KalmanTracker(horizon, DT, **{"accel_noise": Q, "measurement_noise": SM,
+                                         "velocity_prior": SV, "coast_time": coast_time, **kw})
+
+
+def reference_filter(zs, seen, q=Q, sm=SM, sv=SV):
+    """The textbook filter with explicit 4 x 4 matrices, one track: (x, P) after each step."""
+    f = np.eye(4)
+    f[0, 2] = f[1, 3] = DT
+    qd = q * np.kron(np.array([[DT**3 / 3, DT**2 / 2], [DT**2 / 2, DT]]), np.eye(2))
+    h = np.hstack([np.eye(2), np.zeros((2, 2))])
+    x, p, out = None, None, []
+    for z, s in zip(zs, seen, strict=True):
+        if x is not None:
+            x, p = f @ x, f @ p @ f.T + qd
+        if s and x is None:
+            x, p = np.r_[z, 0.0, 0.0], np.diag([sm**2, sm**2, sv**2, sv**2])
+        elif s:
+            k = p @ h.T @ np.linalg.inv(h @ p @ h.T + sm**2 * np.eye(2))
+            x, p = x + k @ (z - h @ x), (np.eye(4) - k @ h) @ p
+        out.append(None if x is None else (x.copy(), p.copy()))
+    return out
+
+
+def test_kalman_is_the_textbook_filter():
+    """Vectorized over tracks, with misses and a new track joining: every track's state and
+    covariance equal the explicit 4 x 4 filter's, and the prediction is F^j x, (F^j P F^j' +
+    Q(j dt)) at every step ahead."""
+    rng = np.random.default_rng(3)
+    steps, horizon = 25, 6
+    zs = {h: np.cumsum(rng.normal(0, 0.1, (steps, 2)), axis=0) for h in (2, 7, 9)}
+    seen = {h: rng.random(steps) > 0.25 for h in (2, 7, 9)}
+    seen[9][:8] = False  # 9 joins later
+    for h in (2, 7):
+        seen[h][0] = True
+    kf = kalman(horizon=horizon, coast_time=10.0)
+    for k in range(steps):
+        ids = [h for h in (2, 7, 9) if seen[h][k]]
+        kf.observe(k, ids, [zs[h][k] for h in ids])
+    f = np.eye(4)
+    f[0, 2] = f[1, 3] = DT
+    means, covs = kf.predict([9, 2, 7])
+    for row, h in enumerate([9, 2, 7]):
+        x, p = reference_filter(zs[h], seen[h])[-1]
+        np.testing.assert_allclose(kf.velocity(h), x[2:], atol=1e-10)
+        for j in range(1, horizon + 1):
+            fj = np.linalg.matrix_power(f, j)
+            t = j * DT
+            qj = Q * np.kron(np.array([[t**3 / 3, t**2 / 2], [t**2 / 2, t]]), np.eye(2))
+            np.testing.assert_allclose(means[row, j - 1], (fj @ x)[:2], atol=1e-10)
+            np.testing.assert_allclose(covs[row, j - 1], (fj @ p @ fj.T + qj)[:2, :2],
+                                       atol=1e-12)
+
+
+def test_kalman_calibrated_on_its_own_model():
+    """Walkers that move exactly as the filter assumes (white acceleration, noisy sensing):
+    the 50 / 90 / 99 % ellipses hold 50 / 90 / 99 % +- 2 points one step, T/2 and T ahead."""
+    rng = np.random.default_rng(4)
+    n, steps, horizon = 3000, 30, 10
+    qd = Q * np.array([[DT**3 / 3, DT**2 / 2], [DT**2 / 2, DT]])
+    chol = np.linalg.cholesky(qd)
+    x = np.zeros((n, 2, 2))  # (walker, axis, [position, velocity])
+    x[..., 1] = rng.normal(0.0, SV, (n, 2))  # the filter's velocity prior
+    path = []
+    for _ in range(steps + horizon):
+        path.append(x[..., 0].copy())
+        w = rng.standard_normal((n, 2, 2)) @ chol.T
+        x = np.stack([x[..., 0] + DT * x[..., 1], x[..., 1]], axis=-1) + w
+    path = np.array(path)  # (steps + T, n, 2)
+    kf = kalman(horizon=horizon)
+    ids = np.arange(n)
+    for k in range(steps):
+        kf.observe(k, ids, path[k] + rng.normal(0.0, SM, (n, 2)))
+    means, covs = kf.predict(ids)
+    e = path[steps : steps + horizon].transpose(1, 0, 2) - means  # (n, T, 2)
+    d2 = np.einsum("ntj,ntjk,ntk->nt", e, np.linalg.inv(covs), e)
+    for p in (0.5, 0.9, 0.99):
+        inside = (d2 <= -2 * np.log(1 - p)).mean(axis=0)
+        np.testing.assert_allclose(inside[[0, 4, 9]], p, atol=0.02)
+
+
+def test_kalman_new_track_uses_the_velocity_prior():
+    """Seen once: held where seen, Sigma^j = (sigma_m^2 + sigma_v^2 tau^2 + q tau^3 / 3) I."""
+    kf = kalman(horizon=4)
+    kf.observe(0, [5], [[1.0, 2.0]])
+    means, covs = kf.predict([5])
+    tau = DT * np.arange(1, 5)
+    np.testing.assert_allclose(means[0], np.tile([1.0, 2.0], (4, 1)))
+    var = SM**2 + SV**2 * tau**2 + Q * tau**3 / 3
+    np.testing.assert_allclose(covs[0], var[:, None, None] * np.eye(2), atol=1e-15)
+
+
+def test_kalman_noisy_walk_converges():
+    """200 walkers at 1 m/s along a diagonal, sensed with 5 cm noise for 3 s: the filter is
+    unbiased (mean velocity within 0.03 m/s, mean of the means 1 s ahead within 0.03 m)."""
+    rng = np.random.default_rng(5)
+    v, n = np.array([0.6, 0.8]), 200
+    kf = kalman()
+    for k in range(31):
+        kf.observe(k, np.arange(n), v * k * DT + rng.normal(0.0, SM, (n, 2)))
+    vel = np.array([kf.velocity(h) for h in range(n)])
+    np.testing.assert_allclose(vel.mean(axis=0), v, atol=0.03)
+    means, _ = kf.predict(np.arange(n))
+    np.testing.assert_allclose(means[:, -1].mean(axis=0), v * 4.0, atol=0.03)
+
+
+def test_kalman_coasts_then_drops_an_unseen_track():
+    """Occluded: still predicted (from where the filter expects it), its covariance growing,
+    for coast_time; then dropped. Seen again within that time, it keeps its velocity."""
+    kf = kalman(coast_time=0.3)
+    for k in range(10):
+        kf.observe(k, [1, 2], [[0.1 * k, 0.0], [5.0, 5.0]])
+    _, cov_seen = kf.predict([1])
+    kf.observe(10, [2], [[5.0, 5.0]])  # 1 is not sensed
+    np.testing.assert_array_equal(kf.tracked_ids, [1, 2])
+    np.testing.assert_array_equal(kf.coasting(), [True, False])
+    ids, xy = kf.current()
+    assert xy[0, 0] == pytest.approx(1.0, abs=0.05)  # propagated, not held
+    _, cov_coast = kf.predict([1])
+    assert np.all(cov_coast[0, :, 0, 0] > cov_seen[0, :, 0, 0])
+    kf.observe(12, [2], [[5.0, 5.0]])  # 0.3 s unseen: still kept
+    np.testing.assert_array_equal(kf.tracked_ids, [1, 2])
+    kf.observe(13, [1, 2], [[1.3, 0.0], [5.0, 5.0]])  # back: the same track, same velocity
+    assert kf.velocity(1)[0] == pytest.approx(1.0, abs=0.1)
+    for k in range(14, 18):  # 0.4 s unseen: dropped
+        kf.observe(k, [2], [[5.0, 5.0]])
+    np.testing.assert_array_equal(kf.tracked_ids, [2])
+    with pytest.raises(ValueError, match="not tracked"):
+        kf.predict([1])
+
+
+def test_kalman_same_step_again_replaces_and_bad_input():
+    kf = kalman()
+    kf.observe(0, [3], [[0.0, 0.0]])
+    kf.observe(1, [3], [[0.1, 0.0]])
+    once = kf.predict([3])
+    kf.observe(1, [3], [[0.5, 0.0]])
+    kf.observe(1, [3], [[0.1, 0.0]])  # the same step again, as at first
+    for a, b in zip(once, kf.predict([3]), strict=True):
+        np.testing.assert_array_equal(a, b)
+    with pytest.raises(ValueError, match="duplicate"):
+        kf.observe(2, [1, 1], [[0.0, 0.0], [1.0, 1.0]])
+    with pytest.raises(ValueError, match="ids for"):
+        kf.observe(2, [1], [[0.0, 0.0], [1.0, 1.0]])
+    assert kf.predict([])[0].shape == (0, 10, 2)
+
+
+def test_kalman_is_the_default_and_built_from_the_config():
+    cfg = ControllerConfig()
+    assert cfg.predictor == "kalman" and cfg.chance == "conservative"
+    kf = build_tracker(replace(cfg, kalman_coast_time=0.7, horizon=4), DT)
+    assert isinstance(kf, KalmanTracker) and (kf.coast_time, kf.horizon) == (0.7, 4)
+    assert kf.q == cfg.kalman_accel_noise
+    assert isinstance(build_tracker(replace(cfg, predictor="constant_velocity"), DT),
+                      HumanPredictor)
+    with pytest.raises(ScenarioError, match=r"controller\.kalman_measurement_noise"):
+        controller_from_table({"kalman_measurement_noise": 0.0})
+    with pytest.raises(ScenarioError, match=r"controller\.chance"):
+        controller_from_table({"chance": "exact"})

@@ -39,7 +39,8 @@ STREAM_NOISE = 3
 CONTROLLER_KINDS = ("hmpcc", "baseline")
 COVERAGE_SCALES = ("mass", "none")
 ROBOT_AVOIDANCE = ("bvc", "none")
-PREDICTORS = ("constant_velocity", "static")
+PREDICTORS = ("kalman", "constant_velocity", "static")
+CHANCE_FORMS = ("conservative", "paper")
 
 
 def rng_for(seed: int, stream: int) -> np.random.Generator:
@@ -124,10 +125,18 @@ class ControllerConfig:
     sqp_tolerance: float = setting(1e-3, number(ge=0))  # [m] stop SQP when the plan moves less
     robot_avoidance: str = setting("bvc", choice(ROBOT_AVOIDANCE))
     # a built-in, or a user's "package.module:Name" built as Name(controller, dt) (docs/api.md)
-    predictor: str = setting("constant_velocity", choice_or_reference(PREDICTORS))
+    predictor: str = setting("kalman", choice_or_reference(PREDICTORS))
     history: int = setting(5, integer(2))  # M, sensed positions used by the predictor
     human_cov0: float = setting(0.1, number(gt=0))  # [m^2] isotropic Sigma^0
     human_cov_growth: float = setting(0.1, number(ge=0))  # [m^2] isotropic Q added per step
+    # kalman: a constant-velocity Kalman filter per human; the defaults are fitted on recorded
+    # pedestrians (benchmarks/fit_kalman.py, docs/design.md §5)
+    kalman_accel_noise: float = setting(1.0, number(gt=0))  # [m^2/s^3] white-acceleration PSD
+    kalman_measurement_noise: float = setting(0.05, number(gt=0))  # [m] sensing sigma per axis
+    kalman_velocity_prior: float = setting(1.0, number(gt=0))  # [m/s] a new track's velocity sigma
+    kalman_coast_time: float = setting(1.0, number(ge=0))  # [s] an unseen track is kept this long
+    # the chance rows: "conservative" keeps P <= alpha at every Sigma, "paper" the small disk
+    chance: str = setting("conservative", choice(CHANCE_FORMS))
     # [m] added to D_s in the QP, to absorb the solver tolerance
     obstacle_margin: float = setting(0.01, number(ge=0))
     max_obstacles: int = setting(6, integer(0))  # reserved obstacle rows per step (nearest first)

@@ -42,7 +42,9 @@ _RATE_SCALARS = ("robots.v_max", "humans.speed", "humans.turn_sigma")
 _WEIGHT_SCALARS = (
     "density.random_cov", "controller.slack_weight", "controller.input_weight",
     "controller.human_cov0", "controller.human_cov_growth", "controller.gain",
-    "controller.repulsion_gamma", "controller.velocity_gain",
+    "controller.repulsion_gamma", "controller.velocity_gain", "controller.kalman_accel_noise",
+    "controller.kalman_measurement_noise", "controller.kalman_velocity_prior",
+    "controller.kalman_coast_time",
 )
 _INT_SCALARS = {
     "seed": MAX_SEED, "robots.count": MAX_ROBOTS, "humans.count": MAX_HUMANS,

@@ -1,0 +1,217 @@
+"""A constant-velocity Kalman filter per sensed human (docs/design.md §5, `predictor = "kalman"`).
+
+State [x, y, vx, vy] per track; the motion model is a white-noise acceleration of spectral
+density q [m^2/s^3] per axis, discretized exactly over any interval tau:
+
+    F(tau) = [[I, tau I], [0, I]],   Q(tau) = q [[tau^3/3 I, tau^2/2 I], [tau^2/2 I, tau I]]
+
+and the sensed position is the state's position plus N(0, sigma_m^2 I). Every track is
+propagated to the observed step, then updated with its sensed position if it has one. A track
+that is not sensed (missed, occluded, out of range) coasts: it is propagated only, its
+covariance growing, for at most `coast_time` [s] since it was last sensed, then it is dropped.
+A new id starts a track at its sensed position (covariance sigma_m^2 I) with the velocity
+prior N(0, sigma_v^2 I), so a human seen once is predicted standing still with a covariance
+that grows as fast as a walker can move away.
+
+Prediction over the horizon is the filter's own: for tau_j = j dt, j = 1..T,
+
+    mu^j = p + tau_j v,   Sigma^j = P_pp + tau_j (P_pv + P_vp) + tau_j^2 P_vv + q tau_j^3 / 3 I
+
+the full 2 x 2 position block of F(tau_j) P F(tau_j)' + Q(tau_j).
+
+>>> import numpy as np
+>>> kf = KalmanTracker(horizon=2, dt=0.1, accel_noise=1.0, measurement_noise=0.01,
+...                    velocity_prior=1.0, coast_time=0.5)
+>>> for k in range(20):
+...     kf.observe(k, [4], [[0.1 * k, 0.0]])  # 1 m/s along x
+>>> means, covs = kf.predict([4])
+>>> means[0, :, 0].round(2), kf.velocity(4).round(2)
+(array([2. , 2.1]), array([1., 0.]))
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from hmpcc.contract.scenario import ControllerConfig
+
+_DEFAULTS = ControllerConfig()  # the one source of the filter's default parameters
+
+
+class KalmanTracker:
+    """Per-robot multi-human tracker and predictor, vectorized over the tracks.
+
+    horizon:            T, number of predicted steps
+    dt:                 [s] step length
+    accel_noise:        q [m^2/s^3], white-acceleration spectral density per axis
+    measurement_noise:  sigma_m [m], std of a sensed position per axis
+    velocity_prior:     sigma_v [m/s], std of a new track's velocity per axis (mean 0)
+    coast_time:         [s] how long a track is predicted without being sensed
+
+    Same interface as `agents.prediction.HumanPredictor`: observe, predict, motion, velocity,
+    tracked_ids, current.
+    """
+
+    def __init__(
+        self,
+        horizon: int,
+        dt: float,
+        accel_noise: float = _DEFAULTS.kalman_accel_noise,
+        measurement_noise: float = _DEFAULTS.kalman_measurement_noise,
+        velocity_prior: float = _DEFAULTS.kalman_velocity_prior,
+        coast_time: float = _DEFAULTS.kalman_coast_time,
+    ):
+        self.horizon = int(horizon)
+        self.dt = float(dt)
+        self.q = float(accel_noise)
+        self.r2 = float(measurement_noise) ** 2
+        self.v2 = float(velocity_prior) ** 2
+        self.coast_time = float(coast_time)
+        self._step: int | None = None
+        self._ids = np.zeros(0, dtype=int)  # sorted
+        self._x = np.zeros((0, 4))  # [m, m, m/s, m/s]
+        self._p = np.zeros((0, 4, 4))
+        self._seen = np.zeros(0, dtype=int)  # step each track was last sensed
+        self._before: tuple | None = None  # the tracks before the last observe (a re-observe)
+
+    @classmethod
+    def from_config(cls, controller, dt: float) -> KalmanTracker:
+        """Build from a ``hmpcc.contract.scenario.ControllerConfig`` and the step length dt [s]."""
+        return cls(
+            horizon=controller.horizon,
+            dt=dt,
+            accel_noise=controller.kalman_accel_noise,
+            measurement_noise=controller.kalman_measurement_noise,
+            velocity_prior=controller.kalman_velocity_prior,
+            coast_time=controller.kalman_coast_time,
+        )
+
+    @property
+    def tracked_ids(self) -> np.ndarray:
+        """(H,) int, every live track (sensed at the last step or coasting), ascending."""
+        return self._ids.copy()
+
+    def current(self) -> tuple[np.ndarray, np.ndarray]:
+        """The live tracks' ids (H,) and filtered positions (H, 2) [m] at the last step."""
+        return self._ids.copy(), self._x[:, :2].copy()
+
+    def coasting(self) -> np.ndarray:
+        """(H,) bool, per live track (as `tracked_ids`): not sensed at the last step."""
+        return self._seen != self._step
+
+    def _propagate(self, tau: np.ndarray | float) -> None:
+        """Every track's state and covariance tau [s] ahead (tau scalar or (N,))."""
+        tau = np.broadcast_to(np.asarray(tau, dtype=float), self._ids.shape)
+        x, p = self._x, self._p
+        t = tau[:, None, None]
+        # P' = F P F' + Q written in 2 x 2 blocks: pp, pv, vv
+        pp, pv, vp, vv = p[:, :2, :2], p[:, :2, 2:], p[:, 2:, :2], p[:, 2:, 2:]
+        eye = np.eye(2)
+        new = np.empty_like(p)
+        new[:, :2, :2] = pp + t * (pv + vp) + t * t * vv + (self.q * t**3 / 3.0) * eye
+        new[:, :2, 2:] = pv + t * vv + (self.q * t * t / 2.0) * eye
+        new[:, 2:, :2] = np.swapaxes(new[:, :2, 2:], 1, 2)
+        new[:, 2:, 2:] = vv + (self.q * t) * eye
+        xn = x.copy()
+        xn[:, :2] += tau[:, None] * x[:, 2:]
+        self._x, self._p = xn, new
+
+    def observe(self, step: int, ids, positions) -> None:
+        """Record the humans sensed at ``step``: ids (H,) int, positions (H, 2) [m].
+
+        Every track is propagated to ``step`` and the sensed ones updated; unsensed ones coast
+        until `coast_time` has passed since they were last sensed; new ids start tracks.
+        Observing the same step again replaces that step's observation; a step before the last
+        one starts every track anew.
+        """
+        ids = np.asarray(ids, dtype=int).ravel()
+        z = np.asarray(positions, dtype=float).reshape(-1, 2)
+        if len(ids) != len(z):
+            raise ValueError(f"{len(ids)} ids for {len(z)} positions")
+        if len(np.unique(ids)) != len(ids):
+            raise ValueError(f"duplicate human ids {ids.tolist()}")
+        step = int(step)
+        if self._step is not None and step == self._step and self._before is not None:
+            self._step, self._ids, self._x, self._p, self._seen = self._before
+        if self._step is not None and step < self._step:
+            self._step = None
+        if self._step is None:
+            self._ids, self._x = np.zeros(0, dtype=int), np.zeros((0, 4))
+            self._p, self._seen = np.zeros((0, 4, 4)), np.zeros(0, dtype=int)
+        self._before = (self._step, self._ids, self._x, self._p, self._seen)
+        if self._step is not None and step > self._step:
+            self._propagate((step - self._step) * self.dt)
+        order = np.argsort(ids, kind="stable")
+        ids, z = ids[order], z[order]
+        sensed = np.isin(self._ids, ids)
+        keep = sensed | ((step - self._seen) * self.dt <= self.coast_time + 1e-9)
+        old_ids, x, p, seen = self._ids[keep], self._x[keep], self._p[keep], self._seen[keep]
+        have = np.isin(ids, old_ids)
+        fresh = ids[~have]
+        x0 = np.zeros((len(fresh), 4))
+        x0[:, :2] = z[~have]
+        p0 = np.zeros((len(fresh), 4, 4))
+        p0[:, [0, 1], [0, 1]] = self.r2
+        p0[:, [2, 3], [2, 3]] = self.v2
+        all_ids = np.concatenate([old_ids, fresh])
+        order = np.argsort(all_ids, kind="stable")
+        self._ids = all_ids[order]
+        self._x = np.concatenate([x, x0])[order]
+        self._p = np.concatenate([p, p0])[order]
+        self._seen = np.concatenate([seen, np.full(len(fresh), step)])[order]
+        self._step = step
+        rows = np.searchsorted(self._ids, ids[have])  # the sensed old tracks
+        if len(rows):
+            self._update(rows, z[have])
+            self._seen[rows] = step
+
+    def _update(self, rows: np.ndarray, z: np.ndarray) -> None:
+        """The Kalman update of tracks ``rows`` with their sensed positions z (n, 2) [m]."""
+        x, p = self._x[rows], self._p[rows]
+        s = p[:, :2, :2] + self.r2 * np.eye(2)
+        det = s[:, 0, 0] * s[:, 1, 1] - s[:, 0, 1] * s[:, 1, 0]
+        s_inv = np.empty_like(s)
+        s_inv[:, 0, 0], s_inv[:, 1, 1] = s[:, 1, 1] / det, s[:, 0, 0] / det
+        s_inv[:, 0, 1], s_inv[:, 1, 0] = -s[:, 0, 1] / det, -s[:, 1, 0] / det
+        gain = p[:, :, :2] @ s_inv  # (n, 4, 2)
+        x = x + (gain @ (z - x[:, :2])[:, :, None])[:, :, 0]
+        p = p - gain @ p[:, :2, :]
+        self._x[rows] = x
+        self._p[rows] = 0.5 * (p + np.swapaxes(p, 1, 2))
+
+    def _rows(self, ids) -> np.ndarray:
+        ids = np.asarray(ids, dtype=int).ravel()
+        rows = np.searchsorted(self._ids, ids)
+        rows = np.minimum(rows, max(len(self._ids) - 1, 0))
+        ok = (rows < len(self._ids)) & (self._ids[rows] == ids) if len(self._ids) else ids != ids
+        if not ok.all():
+            missing = ids[~ok].tolist()
+            raise ValueError(f"humans {missing} are not tracked (not sensed or coasting)")
+        return rows
+
+    def velocity(self, human_id: int) -> np.ndarray:
+        """(2,) [m/s] the filtered velocity of one tracked human."""
+        return self._x[self._rows([human_id])[0], 2:].copy()
+
+    def motion(self, ids) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Of tracked humans ids (H,): the filtered positions (H, 2) [m] and velocities (H, 2)
+        [m/s], twice: the filter's velocity is also its best estimate of the latest motion (a
+        raw sensed displacement over dt would carry sqrt(2) sigma_m / dt of noise)."""
+        rows = self._rows(ids)
+        return self._x[rows, :2].copy(), self._x[rows, 2:].copy(), self._x[rows, 2:].copy()
+
+    def predict(self, ids) -> tuple[np.ndarray, np.ndarray]:
+        """Predicted means (H, T, 2) [m] and covariances (H, T, 2, 2) [m^2] for j = 1..T.
+
+        ``ids`` (H,) must all be tracked (sensed at the last step or coasting), else ValueError.
+        """
+        rows = self._rows(ids)
+        t = self.horizon
+        tau = self.dt * np.arange(1, t + 1, dtype=float)  # (T,) [s]
+        x, p = self._x[rows], self._p[rows]
+        means = x[:, None, :2] + tau[None, :, None] * x[:, None, 2:]
+        pp, cross, vv = p[:, :2, :2], p[:, :2, 2:] + p[:, 2:, :2], p[:, 2:, 2:]
+        tt = tau[None, :, None, None]
+        covs = (pp[:, None] + tt * cross[:, None] + tt * tt * vv[:, None]
+                + (self.q * tt**3 / 3.0) * np.eye(2))
+        return means, covs
