@@ -72,6 +72,9 @@ class KalmanTracker:
         self._x = np.zeros((0, 4))  # [m, m, m/s, m/s]
         self._p = np.zeros((0, 4, 4))
         self._seen = np.zeros(0, dtype=int)  # step each track was last sensed
+        self._z = np.zeros((0, 2))  # [m] its last sensed position
+        self._prev_seen = np.zeros(0, dtype=int)  # the step it was sensed before that
+        self._prev_z = np.zeros((0, 2))  # [m] and where
         self._before: tuple | None = None  # the tracks before the last observe (a re-observe)
 
     @classmethod
@@ -132,38 +135,47 @@ class KalmanTracker:
             raise ValueError(f"duplicate human ids {ids.tolist()}")
         step = int(step)
         if self._step is not None and step == self._step and self._before is not None:
-            self._step, self._ids, self._x, self._p, self._seen = self._before
+            self._set_tracks(self._before)
         if self._step is not None and step < self._step:
             self._step = None
         if self._step is None:
-            self._ids, self._x = np.zeros(0, dtype=int), np.zeros((0, 4))
-            self._p, self._seen = np.zeros((0, 4, 4)), np.zeros(0, dtype=int)
-        self._before = (self._step, self._ids, self._x, self._p, self._seen)
+            empty = np.zeros(0, dtype=int)
+            self._set_tracks((None, empty, np.zeros((0, 4)), np.zeros((0, 4, 4)), empty,
+                              np.zeros((0, 2)), empty, np.zeros((0, 2))))
+        self._before = self._tracks()
         if self._step is not None and step > self._step:
             self._propagate((step - self._step) * self.dt)
         order = np.argsort(ids, kind="stable")
         ids, z = ids[order], z[order]
         sensed = np.isin(self._ids, ids)
         keep = sensed | ((step - self._seen) * self.dt <= self.coast_time + 1e-9)
-        old_ids, x, p, seen = self._ids[keep], self._x[keep], self._p[keep], self._seen[keep]
-        have = np.isin(ids, old_ids)
+        old = [a[keep] for a in self._tracks()[1:]]
+        have = np.isin(ids, old[0])
         fresh = ids[~have]
+        n_new = len(fresh)
         x0 = np.zeros((len(fresh), 4))
         x0[:, :2] = z[~have]
         p0 = np.zeros((len(fresh), 4, 4))
         p0[:, [0, 1], [0, 1]] = self.r2
         p0[:, [2, 3], [2, 3]] = self.v2
-        all_ids = np.concatenate([old_ids, fresh])
-        order = np.argsort(all_ids, kind="stable")
-        self._ids = all_ids[order]
-        self._x = np.concatenate([x, x0])[order]
-        self._p = np.concatenate([p, p0])[order]
-        self._seen = np.concatenate([seen, np.full(len(fresh), step)])[order]
-        self._step = step
+        never = np.full(n_new, np.iinfo(np.int64).min // 2)  # (no earlier sighting)
+        new = (fresh, x0, p0, np.full(n_new, step), z[~have], never, z[~have])
+        order = np.argsort(np.concatenate([old[0], fresh]), kind="stable")
+        self._set_tracks((step, *(np.concatenate([a, b])[order]
+                                  for a, b in zip(old, new, strict=True))))
         rows = np.searchsorted(self._ids, ids[have])  # the sensed old tracks
         if len(rows):
             self._update(rows, z[have])
-            self._seen[rows] = step
+            self._prev_seen[rows], self._prev_z[rows] = self._seen[rows], self._z[rows]
+            self._seen[rows], self._z[rows] = step, z[have]
+
+    def _tracks(self) -> tuple:
+        return (self._step, self._ids, self._x, self._p, self._seen, self._z, self._prev_seen,
+                self._prev_z)
+
+    def _set_tracks(self, tracks: tuple) -> None:
+        (self._step, self._ids, self._x, self._p, self._seen, self._z, self._prev_seen,
+         self._prev_z) = tracks
 
     def _update(self, rows: np.ndarray, z: np.ndarray) -> None:
         """The Kalman update of tracks ``rows`` with their sensed positions z (n, 2) [m]."""
@@ -195,10 +207,14 @@ class KalmanTracker:
 
     def motion(self, ids) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Of tracked humans ids (H,): the filtered positions (H, 2) [m] and velocities (H, 2)
-        [m/s], twice: the filter's velocity is also its best estimate of the latest motion (a
-        raw sensed displacement over dt would carry sqrt(2) sigma_m / dt of noise)."""
+        [m/s], and the latest sensed displacements over dt (H, 2) [m/s], which see a turn or a
+        bounce at once where the filter takes a few steps (the filter's velocity for a track
+        not sensed at both of the last two steps)."""
         rows = self._rows(ids)
-        return self._x[rows, :2].copy(), self._x[rows, 2:].copy(), self._x[rows, 2:].copy()
+        vel = self._x[rows, 2:].copy()
+        both = (self._seen[rows] == self._step) & (self._prev_seen[rows] == self._step - 1)
+        recent = np.where(both[:, None], (self._z[rows] - self._prev_z[rows]) / self.dt, vel)
+        return self._x[rows, :2].copy(), vel, recent
 
     def predict(self, ids) -> tuple[np.ndarray, np.ndarray]:
         """Predicted means (H, T, 2) [m] and covariances (H, T, 2, 2) [m^2] for j = 1..T.

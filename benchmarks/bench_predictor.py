@@ -1,9 +1,11 @@
 """The robot-side predictors on recorded pedestrians: error and calibration, held-out apart.
 
-    .venv/bin/python benchmarks/bench_predictor.py --tracks-dir DIR [--json FILE]
+    .venv/bin/python benchmarks/bench_predictor.py --tracks-dir DIR [--json FILE] [--set K=V]
 
-DIR holds the ETH/UCY `frame ped x y` files, every one read at 0.4 s per sample (ETH's
-`biwi_eth.txt` too, the benchmarks' convention; its video says 0.667 s). Scored side by side:
+DIR holds the ETH/UCY `frame ped x y` files, read at 0.4 s per sample, except ETH's
+`biwi_eth.txt` in the robot protocol: 0.667 s, its video's clock (10 frames at 15 fps; read at
+0.4 s its people walk at 2.45 m/s; that reading is reported apart, as `biwi_eth@0.4s`, not a
+target). The field's convention reads every file at 0.4 s, ETH too. Scored side by side:
 `kalman` at the `[controller]` defaults (fitted on the tuning scenes by
 `benchmarks/fit_kalman.py`), the paper's `constant_velocity` (M = 5, Sigma^j = 0.1 (j+1) I) and
 `static`, on the tuning scenes and, separately, the held-out ones (never used to fit).
@@ -19,8 +21,10 @@ DIR holds the ETH/UCY `frame ped x y` files, every one read at 0.4 s per sample 
   published tables (which read ETH at 0.4 s, as here).
 
 Prints tables and the targets (kalman's 90 % ellipse holds 85-95 % at one step, T/2 and T on
-every held-out scene; its FDE at T no worse than constant velocity's), writes every number to
-the JSON (default bench_predictor.json). About a minute on a quiet 2-core machine.
+every held-out scene; its FDE at T no worse than constant velocity's), clean and with 5 cm of
+noise, and writes every number to the JSON (default bench_predictor.json). ``--set
+kalman_measurement_noise=0.000147`` (any kalman_* field, repeatable) scores other values, e.g.
+those `fit_kalman.py` prints for exact sensing. About a minute of CPU.
 """
 
 from __future__ import annotations
@@ -36,7 +40,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import predictor_eval as pe  # noqa: E402
 
-from hmpcc.contract.scenario import ControllerConfig  # noqa: E402
+from hmpcc.contract.scenario import (  # noqa: E402
+    ControllerConfig,
+    ScenarioError,
+    controller_from_table,
+)
 
 CONDITIONS = {  # name: (noise [m], miss rate)
     "clean": (0.0, 0.0),
@@ -46,8 +54,22 @@ CONDITIONS = {  # name: (noise [m], miss rate)
 STEPS_SHOWN = (1, 5, 10)  # one step, T/2, T (of T = 10)
 
 
-def kalman_defaults() -> dict:
-    c = ControllerConfig()
+def kalman_params(overrides: list[str]) -> dict:
+    """The filter's parameters: the `[controller]` defaults, with ``KEY=VALUE`` overrides of
+    its kalman_* fields validated as a scenario file's (e.g. kalman_measurement_noise=0.01)."""
+    table = {}
+    for item in overrides:
+        key, sep, value = item.partition("=")
+        if not sep or not key.startswith("kalman_"):
+            raise SystemExit(f"--set {item}: expected kalman_<field>=<number>")
+        try:
+            table[key] = float(value)
+        except ValueError:
+            raise SystemExit(f"--set {item}: {value!r} is not a number") from None
+    try:
+        c = controller_from_table(table, "--set")
+    except ScenarioError as e:
+        raise SystemExit(str(e)) from None
     return dict(accel_noise=c.kalman_accel_noise, measurement_noise=c.kalman_measurement_noise,
                 velocity_prior=c.kalman_velocity_prior, coast_time=c.kalman_coast_time)
 
@@ -95,18 +117,19 @@ def field_protocol(scenes: dict, kal: dict, seed: int) -> dict:
 
 
 def targets(robot: dict) -> list[str]:
-    """The calibration and error targets on the held-out scenes, clean observations."""
+    """The calibration and error targets on the held-out scenes, per sensing condition."""
     lines = []
-    for scene, r in robot["clean"].items():
-        if r["split"] != "held-out":
-            continue
-        k, cv = r["kalman"], r["constant_velocity"]
-        in90 = [k["inside"]["90"][j - 1] for j in STEPS_SHOWN]
-        ok = all(0.85 <= v <= 0.95 for v in in90) and k["fde"] <= cv["fde"]
-        lines.append(f"{scene:14s} kalman inside 90 % at 1, T/2, T: "
-                     + ", ".join(f"{100 * v:.1f}" for v in in90)
-                     + f" %; FDE {k['fde']:.3f} vs constant velocity {cv['fde']:.3f} m: "
-                     + ("met" if ok else "NOT met"))
+    for cond in ("clean", "noise 5 cm"):
+        for scene, r in robot[cond].items():
+            if r["split"] != "held-out":
+                continue
+            k, cv = r["kalman"], r["constant_velocity"]
+            in90 = [k["inside"]["90"][j - 1] for j in STEPS_SHOWN]
+            ok = all(0.85 <= v <= 0.95 for v in in90) and k["fde"] <= cv["fde"]
+            lines.append(f"{cond:10s} {scene:14s} kalman inside 90 % at 1, T/2, T: "
+                         + ", ".join(f"{100 * v:.1f}" for v in in90)
+                         + f" %; FDE {k['fde']:.3f} vs constant velocity {cv['fde']:.3f} m: "
+                         + ("met" if ok else "NOT met"))
     return lines
 
 
@@ -117,15 +140,21 @@ def main() -> int:
     ap.add_argument("--json", type=Path, default=Path("bench_predictor.json"),
                     help="where to write every number (default bench_predictor.json)")
     ap.add_argument("--seed", type=int, default=0, help="noise and misses seed (default 0)")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="a kalman_* [controller] field instead of its default (repeatable)")
     args = ap.parse_args()
     t0 = time.perf_counter()
-    kal = kalman_defaults()
-    print("kalman parameters (the [controller] defaults):", kal)
+    kal = kalman_params(args.set)
+    print("kalman parameters:", kal, "(defaults)" if not args.set else f"(--set {args.set})")
     scenes = {s: ("tuning", pe.load_scene(args.tracks_dir, s)) for s in pe.TUNING}
     scenes |= {s: ("held-out", pe.load_scene(args.tracks_dir, s)) for s in pe.HELD_OUT}
+    # ETH on the field's clock too, for the record (not a target: its people at 2.45 m/s)
+    scenes["biwi_eth@0.4s"] = ("other", pe.load_scene(args.tracks_dir, "biwi_eth", False))
     robot = robot_protocol(scenes, kal, args.seed)
-    field = field_protocol(scenes, kal, args.seed)
-    print("\n## targets (held-out scenes, clean)")
+    field_scenes = {s: (split, pe.load_scene(args.tracks_dir, s, False))
+                    for s, (split, _) in scenes.items() if "@" not in s}
+    field = field_protocol(field_scenes, kal, args.seed)
+    print("\n## targets (held-out scenes)")
     lines = targets(robot)
     print("\n".join(lines))
     seconds = time.perf_counter() - t0

@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
+import re
 import subprocess
 import sys
 import tempfile
@@ -44,10 +45,11 @@ def _case(name: str, tmp: Path) -> str:
     # The ablation: the resolved hmpcc scenario with the static predictor, as a file.
     _run([scenario, "--controller", "hmpcc", "--seed", seed], out.with_name(out.name + "-cv"))
     text = (out.with_name(out.name + "-cv") / "scenario.toml").read_text()
-    if 'predictor = "constant_velocity"' not in text:
-        raise RuntimeError("the resolved scenario has no constant-velocity predictor line")
+    line = re.compile(r'^predictor = "[^"]*"$', re.MULTILINE)  # the default's (kalman) line
+    if len(line.findall(text)) != 1:
+        raise RuntimeError("the resolved scenario has not exactly one predictor line")
     path = tmp / f"{out.name}.toml"
-    path.write_text(text.replace('predictor = "constant_velocity"', 'predictor = "static"'))
+    path.write_text(line.sub('predictor = "static"', text))
     return _run([str(path)], out)
 
 

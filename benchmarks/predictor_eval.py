@@ -31,7 +31,10 @@ from hmpcc.model.tracks import read_tracks  # noqa: E402
 
 TUNING = ("biwi_hotel", "crowds_zara01", "crowds_zara02", "students003")
 HELD_OUT = ("biwi_eth", "crowds_zara03", "uni_examples", "students001")
-TRACK_DT = 0.4  # [s] per sample, every file (ETH too: the benchmarks' convention)
+TRACK_DT = 0.4  # [s] per sample: the field's convention, every file (ETH too)
+# [s] per sample as recorded, for the robot protocol (physical speeds): ETH's samples are 10
+# frames of a 15 fps video (read at 0.4 s its people would walk at 2.45 m/s)
+RECORDED_DT = {"biwi_eth": 10.0 / 15.0}
 LEVELS = (0.5, 0.9, 0.99)  # ellipse probabilities scored
 PAPER = {"history": 5, "cov0": 0.1, "cov_growth": 0.1}  # the paper's predictor: 0.1 (j+1) I
 PREDICTORS = ("kalman", "constant_velocity", "static")
@@ -172,9 +175,10 @@ def score_field(windows, name: str, kalman: dict, observed: int = 8, dt: float =
     return Scores(np.hypot(e[..., 0], e[..., 1]), _mahalanobis2(e, covs))
 
 
-def load_scene(tracks_dir: Path, scene: str):
-    """The tracks of ``scene`` (``<tracks_dir>/<scene>.txt``), every file read at 0.4 s."""
+def load_scene(tracks_dir: Path, scene: str, recorded: bool = True):
+    """The tracks of ``scene`` (``<tracks_dir>/<scene>.txt``) on its recorded clock
+    (`RECORDED_DT`, else 0.4 s), or, ``recorded`` False, at the field's 0.4 s."""
     path = Path(tracks_dir) / f"{scene}.txt"
     if not path.is_file():
         raise SystemExit(f"--tracks-dir: {path} not found (the ETH/UCY 'frame ped x y' files)")
-    return read_tracks(path, TRACK_DT)
+    return read_tracks(path, RECORDED_DT.get(scene, TRACK_DT) if recorded else TRACK_DT)

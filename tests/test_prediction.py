@@ -283,3 +283,53 @@ def test_kalman_is_the_default_and_built_from_the_config():
         controller_from_table({"kalman_measurement_noise": 0.0})
     with pytest.raises(ScenarioError, match=r"controller\.chance"):
         controller_from_table({"chance": "exact"})
+
+
+def test_controller_predicts_an_occluded_human_while_it_coasts():
+    """The HMPCC controller takes its humans from the tracker: a human it stops sensing is
+    still predicted (and constrained) for kalman_coast_time, then no more."""
+    from dataclasses import replace as copy_with
+
+    from agents.controller import make_controller
+    from hmpcc.contract.scenario import load_scenario, resolve, with_overrides
+    from world.sim import Simulation
+
+    s = resolve(with_overrides(load_scenario("crowd"), seed=1))
+    sim = Simulation(s)
+    sim.add_robot(0, sim.slot_state(0))
+    ctrl = make_controller(0, sim.spec())
+    view = sim.sense(0)
+    hid, xy = 42, view.state[:2] + [1.5, 0.0]  # a human 1.5 m ahead, walking at 1 m/s
+    coast = s.controller.kalman_coast_time
+    for k in range(8):
+        v = copy_with(view, step=k, human_ids=np.array([hid]),
+                      humans=np.array([xy + [0.0, 0.1 * k]]))
+        assert hid in ctrl.step(v).prediction_ids
+    hidden = copy_with(view, human_ids=np.zeros(0, int), humans=np.zeros((0, 2)))
+    k = 8
+    while (k - 7) * s.dt <= coast + 1e-9:
+        cmd = ctrl.step(copy_with(hidden, step=k))
+        assert list(cmd.prediction_ids) == [hid]
+        np.testing.assert_allclose(cmd.prediction_means[0, 0], xy + [0, 0.1 * (k + 1)],
+                                   atol=0.1)  # where it walks, not where it was last seen
+        k += 1
+    assert len(ctrl.step(copy_with(hidden, step=k)).prediction_ids) == 0
+
+
+def test_kalman_motion_gives_the_latest_sensed_displacement():
+    """For the safety score: filtered position and velocity, and the latest sensed displacement
+    over dt (a bounce seen at once), the filter's velocity when the last two steps were not
+    both sensed."""
+    kf = kalman()
+    for k in range(10):
+        kf.observe(k, [1], [[0.1 * k, 0.0]])
+    kf.observe(10, [1], [[0.9, 0.0]])  # bounced: back by 0.1 m
+    last, vel, recent = kf.motion([1])
+    np.testing.assert_allclose(recent[0], [-1.0, 0.0], atol=1e-12)
+    assert vel[0, 0] > 0.0 and 0.85 < last[0, 0] < 1.0  # the filter has not turned yet
+    kf.observe(11, [], np.zeros((0, 2)))  # coasting
+    _, vel, recent = kf.motion([1])
+    np.testing.assert_array_equal(recent, vel)
+    kf.observe(12, [1], [[0.8, 0.0]])  # sensed again after a gap: no displacement over dt
+    _, vel, recent = kf.motion([1])
+    np.testing.assert_array_equal(recent, vel)

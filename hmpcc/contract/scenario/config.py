@@ -130,11 +130,12 @@ class ControllerConfig:
     human_cov0: float = setting(0.1, number(gt=0))  # [m^2] isotropic Sigma^0
     human_cov_growth: float = setting(0.1, number(ge=0))  # [m^2] isotropic Q added per step
     # kalman: a constant-velocity Kalman filter per human; the defaults are fitted on recorded
-    # pedestrians (benchmarks/fit_kalman.py, docs/design.md §5)
-    kalman_accel_noise: float = setting(1.0, number(gt=0))  # [m^2/s^3] white-acceleration PSD
-    kalman_measurement_noise: float = setting(0.05, number(gt=0))  # [m] sensing sigma per axis
-    kalman_velocity_prior: float = setting(1.0, number(gt=0))  # [m/s] a new track's velocity sigma
-    kalman_coast_time: float = setting(1.0, number(ge=0))  # [s] an unseen track is kept this long
+    # pedestrians sensed with 5 cm of noise (benchmarks/fit_kalman.py --noise 0.05; §5 of
+    # docs/design.md gives the values for exact sensing)
+    kalman_accel_noise: float = setting(0.0267, number(gt=0))  # [m^2/s^3] white-accel. PSD
+    kalman_measurement_noise: float = setting(0.0517, number(gt=0))  # [m] sensing sigma per axis
+    kalman_velocity_prior: float = setting(0.94, number(gt=0))  # [m/s] a new track's sigma_v
+    kalman_coast_time: float = setting(2.0, number(ge=0))  # [s] an unseen track is kept this long
     # the chance rows: "conservative" keeps P <= alpha at every Sigma, "paper" the small disk
     chance: str = setting("conservative", choice(CHANCE_FORMS))
     # [m] added to D_s in the QP, to absorb the solver tolerance
