@@ -323,13 +323,13 @@ def test_kalman_motion_gives_the_latest_sensed_displacement():
     kf = kalman()
     for k in range(10):
         kf.observe(k, [1], [[0.1 * k, 0.0]])
-    kf.observe(10, [1], [[0.9, 0.0]])  # bounced: back by 0.1 m
+    kf.observe(10, [1], [[0.8, 0.0]])  # bounced: back by 0.1 m
     last, vel, recent = kf.motion([1])
     np.testing.assert_allclose(recent[0], [-1.0, 0.0], atol=1e-12)
-    assert vel[0, 0] > 0.0 and 0.85 < last[0, 0] < 1.0  # the filter has not turned yet
+    assert vel[0, 0] > 0.0 and 0.8 < last[0, 0] < 1.0  # the filter has not turned yet
     kf.observe(11, [], np.zeros((0, 2)))  # coasting
     _, vel, recent = kf.motion([1])
     np.testing.assert_array_equal(recent, vel)
-    kf.observe(12, [1], [[0.8, 0.0]])  # sensed again after a gap: no displacement over dt
+    kf.observe(12, [1], [[0.6, 0.0]])  # sensed again after a gap: no displacement over dt
     _, vel, recent = kf.motion([1])
     np.testing.assert_array_equal(recent, vel)
