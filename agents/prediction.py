@@ -48,8 +48,8 @@ class HumanPredictor:
     history:     M >= 2, number of sensed positions kept per human
     cov0:        [m^2] isotropic variance of Sigma^0
     cov_growth:  [m^2] isotropic variance added per predicted step (Q)
-    kind:        "constant_velocity" (the paper's) | "static" (the ablation); the default
-                 predictor, "kalman", is `agents.tracking.KalmanTracker` (`build_tracker`)
+    kind:        "constant_velocity" (the paper's) | "static" (the ablation); "kalman" is
+                 `agents.tracking.KalmanTracker` (`build_tracker`)
 
     The values are those of a validated ``ControllerConfig`` (see `from_config`); they are not
     checked again here.
@@ -62,7 +62,7 @@ class HumanPredictor:
         history: int = _DEFAULTS.history,
         cov0: float = _DEFAULTS.human_cov0,
         cov_growth: float = _DEFAULTS.human_cov_growth,
-        kind: str = "constant_velocity",
+        kind: str = _DEFAULTS.predictor,
     ):
         self.horizon = int(horizon)
         self.dt = float(dt)

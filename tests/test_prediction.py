@@ -1,5 +1,5 @@
 """Robot-side human prediction: the paper's constant velocity from the last M positions with a
-growing covariance, and the Kalman filter (the default)."""
+growing covariance, and the Kalman filter (`predictor = "kalman"`)."""
 
 from dataclasses import replace
 
@@ -271,9 +271,9 @@ def test_kalman_same_step_again_replaces_and_bad_input():
     assert kf.predict([])[0].shape == (0, 10, 2)
 
 
-def test_kalman_is_the_default_and_built_from_the_config():
-    cfg = ControllerConfig()
-    assert cfg.predictor == "kalman" and cfg.chance == "conservative"
+def test_kalman_is_built_from_the_config():
+    cfg = ControllerConfig(predictor="kalman")
+    assert ControllerConfig().chance == "conservative"
     kf = build_tracker(replace(cfg, kalman_coast_time=0.7, horizon=4), DT)
     assert isinstance(kf, KalmanTracker) and (kf.coast_time, kf.horizon) == (0.7, 4)
     assert kf.q == cfg.kalman_accel_noise
@@ -295,6 +295,7 @@ def test_controller_predicts_an_occluded_human_while_it_coasts():
     from world.sim import Simulation
 
     s = resolve(with_overrides(load_scenario("crowd"), seed=1))
+    s = replace(s, controller=replace(s.controller, predictor="kalman"))
     sim = Simulation(s)
     sim.add_robot(0, sim.slot_state(0))
     ctrl = make_controller(0, sim.spec())

@@ -39,7 +39,7 @@ STREAM_NOISE = 3
 CONTROLLER_KINDS = ("hmpcc", "baseline")
 COVERAGE_SCALES = ("mass", "none")
 ROBOT_AVOIDANCE = ("bvc", "none")
-PREDICTORS = ("kalman", "constant_velocity", "static")
+PREDICTORS = ("constant_velocity", "static", "kalman")
 CHANCE_FORMS = ("conservative", "paper")
 
 
@@ -125,7 +125,7 @@ class ControllerConfig:
     sqp_tolerance: float = setting(1e-3, number(ge=0))  # [m] stop SQP when the plan moves less
     robot_avoidance: str = setting("bvc", choice(ROBOT_AVOIDANCE))
     # a built-in, or a user's "package.module:Name" built as Name(controller, dt) (docs/api.md)
-    predictor: str = setting("kalman", choice_or_reference(PREDICTORS))
+    predictor: str = setting("constant_velocity", choice_or_reference(PREDICTORS))
     history: int = setting(5, integer(2))  # M, sensed positions used by the predictor
     human_cov0: float = setting(0.1, number(gt=0))  # [m^2] isotropic Sigma^0
     human_cov_growth: float = setting(0.1, number(ge=0))  # [m^2] isotropic Q added per step
