@@ -40,7 +40,8 @@ HUMAN_MODELS = ("walkers", "replay", "social_force")  # docs/design.md §5
 CONTROLLER_KINDS = ("hmpcc", "baseline")
 COVERAGE_SCALES = ("mass", "none")
 ROBOT_AVOIDANCE = ("bvc", "none")
-PREDICTORS = ("constant_velocity", "static")
+PREDICTORS = ("constant_velocity", "static", "kalman")
+CHANCE_FORMS = ("conservative", "paper")
 
 
 def rng_for(seed: int, stream: int) -> np.random.Generator:
@@ -170,6 +171,15 @@ class ControllerConfig:
     history: int = setting(5, integer(2))  # M, sensed positions used by the predictor
     human_cov0: float = setting(0.1, number(gt=0))  # [m^2] isotropic Sigma^0
     human_cov_growth: float = setting(0.1, number(ge=0))  # [m^2] isotropic Q added per step
+    # kalman: a constant-velocity Kalman filter per human; the defaults are fitted on recorded
+    # pedestrians sensed with 5 cm of noise (benchmarks/fit_kalman.py --noise 0.05; §5 of
+    # docs/design.md gives the values for exact sensing)
+    kalman_accel_noise: float = setting(0.0267, number(gt=0))  # [m^2/s^3] white-accel. PSD
+    kalman_measurement_noise: float = setting(0.0517, number(gt=0))  # [m] sensing sigma per axis
+    kalman_velocity_prior: float = setting(0.94, number(gt=0))  # [m/s] a new track's sigma_v
+    kalman_coast_time: float = setting(2.0, number(ge=0))  # [s] an unseen track is kept this long
+    # the chance rows: "conservative" keeps P <= alpha at every Sigma, "paper" the small disk
+    chance: str = setting("conservative", choice(CHANCE_FORMS))
     # [m] added to D_s in the QP, to absorb the solver tolerance
     obstacle_margin: float = setting(0.01, number(ge=0))
     max_obstacles: int = setting(6, integer(0))  # reserved obstacle rows per step (nearest first)
