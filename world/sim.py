@@ -17,6 +17,7 @@ from hmpcc.model.density import Density
 from hmpcc.model.dynamics import make_dynamics
 from hmpcc.model.geometry import Environment
 from world.humans import HumanCrowd
+from world.perception import Perception
 from world.sensing import sense, sense_all
 
 log = logging.getLogger("hmpcc.world")
@@ -35,6 +36,9 @@ class Simulation:
         self.u_max = np.asarray(scenario.robots.u_max, float)
         self.crowd = HumanCrowd(scenario.humans, self.env, rng_for(scenario.seed, STREAM_HUMANS))
         self._poses_rng = rng_for(scenario.seed, STREAM_NOISE)
+        perception = Perception(scenario.sensing, self.env, scenario.seed)
+        # a perfect sensor takes the plain path: the runs without [sensing] stay as they were
+        self.perception = perception if perception.active else None
         self.robots: dict[int, np.ndarray] = {}
         self.step = 0
         self._next_id = scenario.robots.count
@@ -130,13 +134,13 @@ class Simulation:
     def sense(self, robot: int) -> SensedView:
         ids, states = self.robot_arrays()
         return sense(robot, self.step, self.t, ids, states, self.crowd.ids, self.crowd.xy,
-                     self.env, self.scenario.robots.sensing_range)
+                     self.env, self.scenario.robots.sensing_range, self.perception)
 
     def sense_all(self) -> dict[int, SensedView]:
         """The views of every robot, by id (the same as `sense` of each, in one pass)."""
         ids, states = self.robot_arrays()
         return sense_all(self.step, self.t, ids, states, self.crowd.ids, self.crowd.xy,
-                         self.env, self.scenario.robots.sensing_range)
+                         self.env, self.scenario.robots.sensing_range, self.perception)
 
     def advance(self, inputs: dict[int, np.ndarray]) -> None:
         """Apply one input per robot (saturated; a missing one stops the robot), move humans."""

@@ -16,6 +16,7 @@ from hmpcc.contract.scenario.fields import (
     choice,
     choice_or_reference,
     cov,
+    flag,
     inputs,
     integer,
     list_of,
@@ -35,6 +36,7 @@ STREAM_DENSITY = 0
 STREAM_INITIAL = 1
 STREAM_HUMANS = 2
 STREAM_NOISE = 3
+STREAM_SENSING = 4  # what the world's sensor adds: noise on, and misses of, sensed humans
 
 CONTROLLER_KINDS = ("hmpcc", "baseline")
 COVERAGE_SCALES = ("mass", "none")
@@ -109,6 +111,15 @@ class HumansConfig:
 
 
 @dataclass(frozen=True, slots=True)
+class SensingConfig:
+    """What the world tells the robots of the humans (docs/design.md §5, "Perception")."""
+
+    noise: float = setting(0.0, number(ge=0))  # sigma [m] per axis and step on a sensed human
+    occlusion: bool = setting(False, flag)  # obstacles block the line of sight to a human
+    miss_rate: float = setting(0.0, number(ge=0, lt=1))  # chance per step a seen human is not
+
+
+@dataclass(frozen=True, slots=True)
 class ControllerConfig:
     # a built-in, or a user's "package.module:Name" built as Name(robot, spec) (docs/api.md)
     kind: str = setting("hmpcc", choice_or_reference(CONTROLLER_KINDS))
@@ -161,6 +172,7 @@ class Scenario:
     density: DensityConfig = setting(factory=DensityConfig)
     robots: RobotsConfig = setting(factory=RobotsConfig)
     humans: HumansConfig = setting(factory=HumansConfig)
+    sensing: SensingConfig = setting(factory=SensingConfig)
     controller: ControllerConfig = setting(factory=ControllerConfig)
     runtime: RuntimeConfig = setting(factory=RuntimeConfig)
 

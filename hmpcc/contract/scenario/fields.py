@@ -89,6 +89,8 @@ def number(*, gt: float | None = None, ge: float | None = None, lt: float | None
         what = "a non-negative number"
     elif gt is not None and lt is not None:
         what = f"a number in ({gt:g}, {lt:g})"
+    elif ge is not None and lt is not None:
+        what = f"a number in [{ge:g}, {lt:g})"
     else:
         what = "a finite number"
 
@@ -100,6 +102,13 @@ def number(*, gt: float | None = None, ge: float | None = None, lt: float | None
         return float(v)
 
     return parse
+
+
+def flag(key, v) -> bool:
+    """A TOML boolean (true / false), nothing else (not 0 / 1)."""
+    if not isinstance(v, bool | np.bool_):
+        raise Invalid(key, f"must be true or false, got {_show(v)}")
+    return bool(v)
 
 
 def choice(options: tuple[str, ...]):

@@ -36,7 +36,7 @@ MAX_TICKS = 10_000  # controller.late_ticks, runtime.missed_steps
 _COORD_SCALARS = (
     "robots.sensing_range", "robots.radius", "robots.start_clearance", "humans.radius",
     "controller.safety_distance", "controller.sqp_tolerance", "controller.obstacle_margin",
-    "controller.repulsion_range",
+    "controller.repulsion_range", "sensing.noise",
 )
 _RATE_SCALARS = ("robots.v_max", "humans.speed", "humans.turn_sigma")
 _WEIGHT_SCALARS = (
