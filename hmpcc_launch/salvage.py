@@ -4,8 +4,9 @@ The world writes each step's rows in one write as it records them (world.recorde
 before metrics, so a metrics row for step k means that states.csv holds all of step k.  After
 the world died without its summary, `salvage_run` cuts states.csv and metrics.csv after the last
 step that metrics.csv holds whole, drops a cut-off last line of the other CSVs, and writes a
-summary.json with ``"complete": false`` and what the files tell (docs/design.md §8).  The
-launcher does this without loading the simulation (no world import).
+summary.json with ``"complete": false`` and what the files tell (docs/design.md §8): the
+contacts and proxemic shares are replayed from states.csv by the world's own `ContactLog`.  The
+launcher does this without loading the simulation.
 """
 
 from __future__ import annotations
@@ -16,7 +17,10 @@ import math
 import os
 from pathlib import Path
 
+import numpy as np
+
 from hmpcc.contract.scenario import Scenario
+from world.contacts import ContactLog
 
 _TAIL = 1 << 20  # [bytes] the first tail read when cutting a CSV (a whole step is far less)
 _DISTANCES = ("robot_human", "robot_obstacle", "robot_robot")
@@ -99,6 +103,34 @@ def _number(row: dict | None, key: str) -> float | None:
     return x if math.isfinite(x) else None
 
 
+def _contacts(out: Path, scenario: Scenario, last: int | None) -> ContactLog:
+    """The world's contact log replayed from states.csv's steps up to `last` (its rows hold the
+    ground truth the world judged, written with repr: the same numbers)."""
+    log = ContactLog(scenario.robots.radius, scenario.humans.radius, scenario.dt)
+    path = out / "states.csv"
+    if last is None or not path.exists():
+        return log
+    step, rows = None, {"robot": [], "human": []}
+
+    def flush():
+        if step is not None:
+            robots, humans = (np.array(rows[k], float).reshape(-1, 3) for k in ("robot", "human"))
+            log.update(step, robots[:, 0].astype(int), robots[:, 1:], humans[:, 0].astype(int),
+                       humans[:, 1:])
+
+    with open(path, newline="") as f:
+        for row in csv.DictReader(f):
+            k = int(row["step"])
+            if k > last:
+                break
+            if k != step:
+                flush()
+                step, rows = k, {"robot": [], "human": []}
+            rows[row["kind"]].append((int(row["id"]), float(row["x"]), float(row["y"])))
+    flush()
+    return log
+
+
 def salvage_run(out: Path, scenario: Scenario, reason: str, mode: str) -> dict:
     """Cut the CSVs of run folder `out` to whole steps and write its summary.json with
     ``"complete": false``, `reason` (what happened to the world) as ``error``; the summary."""
@@ -106,6 +138,7 @@ def salvage_run(out: Path, scenario: Scenario, reason: str, mode: str) -> dict:
     last, row, mins = _metrics(out)
     for name in ("metrics.csv", "states.csv", "plans.csv", "predictions.csv"):
         _cut(out / name, last)
+    contacts = _contacts(out, scenario, last)
     summary = {
         "scenario": scenario.name,
         "controller": scenario.controller.kind,
@@ -119,6 +152,8 @@ def salvage_run(out: Path, scenario: Scenario, reason: str, mode: str) -> dict:
         "failures": None,
         "final": {k: _number(row, k) for k in ("H", "E", "Hr")},
         "min_distances": mins,
+        "contacts": contacts.contacts,
+        "proxemics": contacts.proxemics(),
         "mode": mode,
         "complete": False,
         "error": reason,

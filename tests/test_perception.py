@@ -196,3 +196,5 @@ def test_lockstep_equals_inprocess_with_imperfect_sensing(tmp_path):
     assert a != (tmp_path / "perfect" / "states.csv").read_bytes()
     summary = json.loads((tmp_path / "dist" / "summary.json").read_text())
     assert summary["mode"] == "lockstep" and summary["steps"] == s.steps
+    local = json.loads((tmp_path / "inproc" / "summary.json").read_text())
+    assert (summary["contacts"], summary["proxemics"]) == (local["contacts"], local["proxemics"])

@@ -17,6 +17,7 @@ from hmpcc.model.density import Density
 from hmpcc.model.geometry import Environment, disk_xy, voronoi_partition
 from hmpcc.model.polygons import polygonal
 from hmpcc.model.quadrature import batch_moments, moments
+from world.contacts import ContactLog
 
 # [m] a D_s intrusion is judged with the solver's tolerance (docs/design.md §7, §9)
 SAFETY_TOLERANCE = 1e-3
@@ -65,11 +66,12 @@ class CoverageMetrics:
 class SafetyMonitor:
     """Minimum distances and failure events over a run (judged on robot centres every step).
 
-    A failure is recorded when a contact begins (not again at every step while it lasts).
+    A failure is recorded when a contact begins (not again at every step while it lasts);
+    `contact_log` says, for the human ones, who moved into whom (and keeps the proxemic shares).
     """
 
     def __init__(self, env: Environment, robot_radius: float, human_radius: float,
-                 safety_distance: float):
+                 safety_distance: float, dt: float = 0.1):
         self.env = env
         self.robot_radius = robot_radius
         self.human_radius = human_radius
@@ -79,6 +81,7 @@ class SafetyMonitor:
         self.min_robot_robot = np.inf
         self.failures: list[Failure] = []
         self._contacts: set[tuple[int, str, int]] = set()
+        self.contact_log = ContactLog(robot_radius, human_radius, dt)
 
     def check(self, step: int, robot_ids, robot_xy, human_ids, human_xy) -> dict:
         """Update with one step; returns this step's minimum distances [m] (inf if none)."""
@@ -93,6 +96,7 @@ class SafetyMonitor:
         d_rh = np.hypot(*(robot_xy[:, None] - human_xy[None]).transpose(2, 0, 1))
         d_rr = np.hypot(*(robot_xy[:, None] - robot_xy[None]).transpose(2, 0, 1))
         d_rr[np.diag_indices(len(robot_xy))] = np.inf
+        self.contact_log.update(step, robot_ids, robot_xy, human_ids, human_xy, d_rh)
         for i, rid in enumerate(robot_ids):
             if d_obs[i] < self.robot_radius:
                 contacts.add((int(rid), "obstacle", -1))

@@ -140,7 +140,7 @@ class RunRecorder:
         s = sim.scenario
         self.coverage = CoverageMetrics(sim.env, sim.density, s.robots.sensing_range)
         self.safety = SafetyMonitor(sim.env, s.robots.radius, s.humans.radius,
-                                    s.controller.safety_distance)
+                                    s.controller.safety_distance, dt=s.dt)
         self.step_ms: list[float] = []
         self.per_robot: dict[int, dict] = {}
         self.missed = 0
@@ -266,6 +266,9 @@ class RunRecorder:
             "final": {"H": self.last_metrics.get("H"), "E": self.last_metrics.get("E"),
                       "Hr": self.last_metrics.get("Hr")},
             "min_distances": self.safety.min_distances(),
+            # human contacts with who moved into whom, and the proxemic shares (world/contacts)
+            "contacts": list(self.safety.contact_log.contacts),
+            "proxemics": self.safety.contact_log.proxemics(),
             "solver": {
                 "step_ms_mean": float(np.mean(self.step_ms)) if self.step_ms else 0.0,
                 "step_ms_p50": percentile(self.step_ms, 50),
