@@ -1,0 +1,363 @@
+"""People the robots were not built for: HMPCC and the baseline on the same episodes, for every
+human model x perception setting (docs/design.md §5, "Perception"; §7; summary.json `contacts`).
+
+Populations (the humans of a cell):
+- set C (the `crowd` scenario, 9 humans): `walkers` (the paper's), `social_force` (reactive);
+- replay, tuning scenes: `hotel`, `zara1`, `zara2`, `univ` (the built-in scenes);
+- replay, held out (tune nothing on them, report them apart): `biwi_eth`, `crowds_zara03`,
+  `uni_examples`, `students001`, read from ``--tracks-dir DIR`` (user-supplied, not shipped),
+  each on the built-in scene of its camera (eth, zara1, univ, univ).
+An episode is a seed (robot starts, density, human motion); on a replay scene it is also a
+window of the recording: episode i of n starts at i / n of the recording's span that leaves a
+whole run (`humans.start`), so the episodes see different people.
+
+Perception: `sensing.noise` in ``--noise`` [m] x `sensing.occlusion` in ``--occlusion``.  Per
+cell (population x noise x occlusion x controller) the table gives contact-free and
+intrusion-free (no robot centre closer than D_s - 1 mm to a person) counts with Wilson 95 %
+intervals, contacts split by who moved into whom (summary.json `contacts`: the robot moved toward
+the person over the 0.5 s before, or the person walked into it), the mean shares of robot-time
+within 0.45 m and 1.2 m of a person, the closest approach (min / median over episodes), E (mean
+final), and the controller step p50 / p99 [ms] (medians over episodes).  Every run is in-process
+(the same closed loop as a lockstep run), in ``--jobs`` worker processes.
+
+    python benchmarks/bench_humans.py --episodes 30 --populations walkers --noise 0 0.05 \\
+        --out /tmp/humans-c                          # the key set C cells
+    python benchmarks/bench_humans.py --episodes 5 --out /tmp/humans-all   # every cell, quick
+    python benchmarks/bench_humans.py --populations zara1 --episodes 10 --set duration=20
+    python benchmarks/bench_humans.py --tracks-dir ~/eth-ucy --populations biwi_eth students001
+    python benchmarks/bench_humans.py --tick     # the world's sensing cost per tick on `hall`
+
+With ``--out DIR`` it writes DIR/cells.json (the table, machine-readable, with the command),
+DIR/cells.csv, DIR/runs.csv (one row per run) and the run folders under DIR/runs/ (each
+reproducible with `launch.py run DIR/runs/…/scenario.toml`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import shlex
+import statistics
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+TOLERANCE = 1e-3  # [m] the solver's on D_s: an intrusion is closer than D_s - TOLERANCE
+
+
+@dataclass(frozen=True, slots=True)
+class Population:
+    """The humans of a cell: a built-in scenario and the settings that pick its human model."""
+
+    name: str
+    scenario: str
+    settings: tuple = ()
+    humans: int | None = None  # humans.count (the walkers and social force; replay has none)
+    tracks: str | None = None  # a held-out file name, read from --tracks-dir
+    held_out: bool = False
+
+    @property
+    def replay(self) -> bool:
+        return self.scenario != "crowd"
+
+
+POPULATIONS = {p.name: p for p in (
+    Population("walkers", "crowd", humans=9),
+    Population("social_force", "crowd", (("humans.model", "social_force"),), humans=9),
+    Population("hotel", "hotel"),
+    Population("zara1", "zara1"),
+    Population("zara2", "zara2"),
+    Population("univ", "univ"),
+    Population("biwi_eth", "eth", tracks="biwi_eth.txt", held_out=True),
+    Population("crowds_zara03", "zara1", tracks="crowds_zara03.txt", held_out=True),
+    Population("uni_examples", "univ", tracks="uni_examples.txt", held_out=True),
+    Population("students001", "univ", tracks="students001.txt", held_out=True),
+)}
+TUNING = ("walkers", "social_force", "hotel", "zara1", "zara2", "univ")
+HELD_OUT = ("biwi_eth", "crowds_zara03", "uni_examples", "students001")
+
+
+def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """Wilson score 95 % interval of a rate k / n."""
+    if n == 0:
+        return (0.0, 1.0)
+    p = k / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+# -- the episodes ---------------------------------------------------------------------------
+
+
+def _settings(pop: Population, tracks_dir: Path | None, extra: tuple) -> tuple:
+    settings = pop.settings
+    if pop.tracks is not None:
+        if tracks_dir is None:
+            raise SystemExit(f"{pop.name} is held out (not shipped): give --tracks-dir DIR "
+                             f"with {pop.tracks}")
+        path = (tracks_dir / pop.tracks).resolve()
+        if not path.exists():
+            raise SystemExit(f"{pop.name}: {path} does not exist (--tracks-dir)")
+        settings += (("humans.tracks", str(path)), ("humans.start", 0.0))
+    return settings + extra
+
+
+def _recording_span(scenario) -> float:
+    """[s] recording time a replay scenario's tracks cover (first to last sample)."""
+    from hmpcc.model.tracks import read_tracks
+
+    h = scenario.humans
+    tracks = read_tracks(h.tracks, h.track_dt)
+    return max(t.end for t in tracks) - min(t.start for t in tracks)
+
+
+def episodes(pop: Population, settings: tuple, n: int, first_seed: int,
+             duration: float | None) -> list[tuple[int, tuple]]:
+    """[(seed, settings)] of the n episodes; replay episodes spread their windows over the
+    recording (the span that leaves a whole run), the others differ by seed only."""
+    seeds = range(first_seed, first_seed + n)
+    if not pop.replay:
+        return [(seed, settings) for seed in seeds]
+    from hmpcc.contract.scenario import load_scenario, with_overrides
+
+    s = with_overrides(load_scenario(pop.scenario), duration=duration, settings=settings)
+    usable = max(0.0, _recording_span(s) - s.duration * s.humans.time_scale)
+    return [(seed, settings + (("humans.start", round(usable * i / n, 3)),))
+            for i, seed in enumerate(seeds)]
+
+
+def prepare(run_dir: Path, pop: Population, seed: int, settings: tuple, controller: str,
+            duration: float | None) -> None:
+    """Write the resolved scenario of one run into its folder."""
+    from hmpcc.contract.scenario import dump_scenario, load_scenario, with_overrides
+
+    s = with_overrides(load_scenario(pop.scenario), seed=seed, humans=pop.humans,
+                       controller=controller, duration=duration, settings=settings)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    dump_scenario(s, run_dir / "scenario.toml")
+
+
+# -- one run, one cell ----------------------------------------------------------------------
+
+
+def run_record(run_dir: Path, cell: dict, seed: int) -> dict:
+    """What the table needs of one finished run (its summary.json and scenario)."""
+    from hmpcc.contract.scenario import load_scenario
+
+    s = load_scenario(run_dir / "scenario.toml")
+    summary = json.loads((run_dir / "summary.json").read_text())
+    d = summary["min_distances"]["robot_human"]
+    closest = math.inf if d is None else d
+    contacts = summary["contacts"]
+    return {**cell, "seed": seed, "start": s.humans.start if cell["replay"] else None,
+            "closest": closest, "contacts": len(contacts),
+            "by_robot": sum(c["by"] == "robot" for c in contacts),
+            "by_human": sum(c["by"] == "human" for c in contacts),
+            "intrusion": closest < s.controller.safety_distance - TOLERANCE,
+            "intimate": summary["proxemics"]["intimate"],
+            "personal": summary["proxemics"]["personal"],
+            "E": summary["final"]["E"], "p50": summary["solver"]["step_ms_p50"],
+            "p99": summary["solver"]["step_ms_p99"], "wall_s": summary.get("wall_s"),
+            "humans_seen": summary.get("humans"), "run_dir": str(run_dir)}
+
+
+def cell_row(runs: list[dict]) -> dict:
+    """One table row from the runs of a cell."""
+    n = len(runs)
+    free = sum(r["contacts"] == 0 for r in runs)
+    clear = sum(r["contacts"] == 0 and not r["intrusion"] for r in runs)
+    closest = [r["closest"] for r in runs]
+    head = {k: runs[0][k] for k in ("population", "held_out", "noise", "occlusion",
+                                    "controller")}
+    return {**head, "episodes": n, "contact_free": free,
+            "contact_free_ci": wilson(free, n), "intrusion_free": clear,
+            "intrusion_free_ci": wilson(clear, n),
+            "contacts": sum(r["contacts"] for r in runs),
+            "contacts_by_robot": sum(r["by_robot"] for r in runs),
+            "contacts_by_human": sum(r["by_human"] for r in runs),
+            "share_within_0.45": statistics.mean(r["intimate"] for r in runs),
+            "share_within_1.2": statistics.mean(r["personal"] for r in runs),
+            "closest_min": min(closest), "closest_median": statistics.median(closest),
+            "E_mean": statistics.mean(r["E"] for r in runs),
+            "step_ms_p50": statistics.median(r["p50"] for r in runs),
+            "step_ms_p99": statistics.median(r["p99"] for r in runs)}
+
+
+HEADER = ("| population | noise [m] | occlusion | controller | contact-free [95 % CI] | "
+          "intrusion-free [95 % CI] | contacts by robot / human | time within 0.45 / 1.2 m | "
+          "closest min / median [m] | E | step p50 / p99 [ms] |")
+
+
+def markdown(row: dict) -> str:
+    lo1, hi1 = row["contact_free_ci"]
+    lo2, hi2 = row["intrusion_free_ci"]
+    n = row["episodes"]
+    name = row["population"] + (" (held out)" if row["held_out"] else "")
+    return (f"| {name} | {row['noise']:g} | {'on' if row['occlusion'] else 'off'} | "
+            f"{row['controller']} | {row['contact_free']}/{n} [{lo1:.2f}, {hi1:.2f}] | "
+            f"{row['intrusion_free']}/{n} [{lo2:.2f}, {hi2:.2f}] | "
+            f"{row['contacts_by_robot']} / {row['contacts_by_human']} | "
+            f"{100 * row['share_within_0.45']:.1f} % / {100 * row['share_within_1.2']:.1f} % | "
+            f"{row['closest_min']:.3f} / {row['closest_median']:.3f} | {row['E_mean']:.3f} | "
+            f"{row['step_ms_p50']:.2f} / {row['step_ms_p99']:.2f} |")
+
+
+# -- the grid -------------------------------------------------------------------------------
+
+
+def run_grid(a, extra: tuple, out: Path) -> tuple[list[dict], list[dict]]:
+    """Prepare every run's folder, run them all, print each cell's row as it completes."""
+    from hmpcc_launch.experiments.runner import RunTask, executor, run_task
+    from hmpcc_launch.experiments.scheduler import run_tasks
+
+    tracks_dir = Path(a.tracks_dir).expanduser() if a.tracks_dir else None
+    cells, tasks, where = [], [], []
+    for name in a.populations:
+        pop = POPULATIONS[name]
+        eps = episodes(pop, _settings(pop, tracks_dir, extra), a.episodes, a.first_seed,
+                       a.duration)
+        for noise in a.noise:
+            for occlusion in a.occlusion:
+                sensing = (("sensing.noise", noise), ("sensing.occlusion", occlusion == "on"))
+                for controller in a.controllers:
+                    cell = {"population": name, "held_out": pop.held_out, "replay": pop.replay,
+                            "noise": noise, "occlusion": occlusion == "on",
+                            "controller": controller}
+                    folder = f"{name}-n{noise:g}-{occlusion}-{controller}"
+                    for k, (seed, settings) in enumerate(eps):
+                        run_dir = out / "runs" / folder / f"{k:03d}-seed{seed}"
+                        prepare(run_dir, pop, seed, settings + sensing, controller, a.duration)
+                        tasks.append(RunTask(str(run_dir), True, False, "", 0.0))
+                        where.append((len(cells), seed))
+                    cells.append(cell)
+    done: dict[int, list[dict]] = {}
+    rows: list[dict | None] = [None] * len(cells)
+    runs: list[dict] = []
+    todo = {c: sum(w[0] == c for w in where) for c in range(len(cells))}
+    shown = 0
+    print(HEADER)
+    print("|" + "---|" * (HEADER.count("|") - 1), flush=True)
+
+    def on_done(i, outcome, _attempts):
+        nonlocal shown
+        c, seed = where[i]
+        if outcome.ok:
+            done.setdefault(c, []).append(run_record(Path(tasks[i].run_dir), cells[c], seed))
+        else:
+            print(f"run failed: {tasks[i].run_dir}: {outcome.message}", file=sys.stderr)
+        todo[c] -= 1
+        while shown < len(cells) and todo[shown] == 0:  # print the cells in order
+            if done.get(shown):
+                cell_runs = sorted(done[shown], key=lambda r: r["seed"])
+                rows[shown] = cell_row(cell_runs)
+                runs.extend(cell_runs)
+                print(markdown(rows[shown]), flush=True)
+            shown += 1
+
+    with executor(True, a.jobs) as pool:
+        run_tasks(tasks, run_task, pool, on_done=on_done)
+    table = [r for r in rows if r is not None]
+    return table, runs
+
+
+def write_outputs(out: Path, table: list[dict], runs: list[dict], argv: list[str],
+                  wall: float) -> None:
+    command = "python benchmarks/bench_humans.py " + " ".join(shlex.quote(x) for x in argv)
+    (out / "cells.json").write_text(json.dumps(
+        {"command": command, "wall_s": wall, "cells": table}, indent=1) + "\n")
+    for name, rows in (("cells.csv", table), ("runs.csv", runs)):
+        if rows:
+            with open(out / name, "w", newline="") as f:
+                w = csv.DictWriter(f, fieldnames=list(rows[0]))
+                w.writeheader()
+                w.writerows(rows)
+
+
+# -- the sensing tick -----------------------------------------------------------------------
+
+
+def tick(scenario: str, steps: int) -> None:
+    """The world's `sense_all` per tick on a team at scale, with each perception setting."""
+    from dataclasses import replace
+
+    from hmpcc.contract.scenario import SensingConfig, load_scenario, resolve
+    from world.perception import Perception
+    from world.sim import Simulation
+
+    base = resolve(load_scenario(scenario))
+    print(f"{scenario}: {base.robots.count} robots, {base.humans.count} humans, {steps} ticks")
+    print("| sensing | sense_all per tick: mean / p50 / max [ms] |\n|---|---|")
+    for label, cfg in (("perfect (the plain path)", SensingConfig()),
+                       ("noise 0.05", SensingConfig(noise=0.05)),
+                       ("miss_rate 0.1", SensingConfig(miss_rate=0.1)),
+                       ("occlusion", SensingConfig(occlusion=True)),
+                       ("noise 0.05 + occlusion + miss 0.1",
+                        SensingConfig(noise=0.05, occlusion=True, miss_rate=0.1))):
+        sim = Simulation(replace(base, sensing=cfg))
+        assert (sim.perception is None) == (not Perception(cfg, sim.env, 0).active)
+        for rid in range(base.robots.count):
+            sim.add_robot(rid, sim.slot_state(rid))
+        times = []
+        for _ in range(steps):
+            t0 = time.perf_counter()
+            sim.sense_all()
+            times.append(1e3 * (time.perf_counter() - t0))
+            sim.advance({})  # the humans walk on; the robots stand
+        print(f"| {label} | {np.mean(times):.2f} / {np.median(times):.2f} / "
+              f"{np.max(times):.2f} |", flush=True)
+
+
+def main(argv: list[str]) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--populations", nargs="+", choices=list(POPULATIONS),
+                    help=f"default: {' '.join(TUNING)} (and the held-out ones with "
+                         "--tracks-dir)")
+    ap.add_argument("--noise", type=float, nargs="+", default=[0.0, 0.05, 0.10],
+                    help="sensing.noise values [m]")
+    ap.add_argument("--occlusion", nargs="+", choices=["off", "on"], default=["off", "on"])
+    ap.add_argument("--controllers", nargs="+", default=["hmpcc", "baseline"])
+    ap.add_argument("--episodes", type=int, default=30, help="episodes per cell")
+    ap.add_argument("--first-seed", type=int, default=0)
+    ap.add_argument("--duration", type=float, help="[s] per run (default: the scenario's)")
+    ap.add_argument("--jobs", type=int, default=2, help="worker processes")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="a scenario field for every run, as `launch.py run --set`")
+    ap.add_argument("--tracks-dir", help="folder of the held-out track files (not shipped)")
+    ap.add_argument("--out", help="folder for cells.json, cells.csv, runs.csv, runs/")
+    ap.add_argument("--tick", action="store_true",
+                    help="measure the world's sensing cost per tick instead (--scenario)")
+    ap.add_argument("--scenario", default="hall", help="the --tick scenario (default hall)")
+    ap.add_argument("--steps", type=int, default=100, help="the --tick ticks")
+    a = ap.parse_args(argv)
+    if a.tick:
+        tick(a.scenario, a.steps)
+        return 0
+    if a.populations is None:
+        a.populations = list(TUNING) + (list(HELD_OUT) if a.tracks_dir else [])
+    from hmpcc.contract.scenario import parse_setting
+
+    extra = tuple(parse_setting(x) for x in a.set)
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(a.out) if a.out else Path(tmp)
+        out.mkdir(parents=True, exist_ok=True)
+        table, runs = run_grid(a, extra, out)
+        wall = time.perf_counter() - t0
+        if a.out:
+            write_outputs(out, table, runs, argv, wall)
+    print(f"{len(runs)} runs in {wall:.0f} s", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
