@@ -51,3 +51,28 @@ def test_simulation_senses_every_robot_at_once():
         sim.add_robot(rid, sim.slot_state(rid))
     views = sim.sense_all()
     assert all(proto.encode(views[r]) == proto.encode(sim.sense(r)) for r in sim.robots)
+
+
+@pytest.mark.parametrize("name", ["hall", "crowd"])
+def test_sense_all_equals_sense_with_imperfect_perception(name):
+    """Occlusion, misses and noise on: each robot's view from the one pass is still, byte for
+    byte, the view `sense` gives it alone (the draws are keyed by step and robot)."""
+    from hmpcc.contract.scenario import SensingConfig
+    from world.perception import Perception
+
+    sim = Simulation(resolve(load_scenario(name)))
+    perception = Perception(SensingConfig(noise=0.05, occlusion=True, miss_rate=0.2), sim.env,
+                            seed=1)
+    rng = np.random.default_rng(8)
+    minx, miny, maxx, maxy = sim.env.boundary.bounds
+    for n, h in ((1, 3), (12, 9), (50, 20)):
+        xy = rng.uniform([minx, miny], [maxx, maxy], size=(n, 2))
+        states = np.column_stack([xy, rng.uniform(-3, 3, n)])
+        ids = np.sort(rng.choice(1000, size=n, replace=False))
+        humans = rng.uniform([minx, miny], [maxx, maxy], size=(h, 2))
+        human_ids = np.arange(100, 100 + h)
+        batch = sense_all(3, 0.3, ids, states, human_ids, humans, sim.env, 5.0, perception)
+        for rid in ids:
+            one = sense(int(rid), 3, 0.3, ids, states, human_ids, humans, sim.env, 5.0,
+                        perception)
+            assert proto.encode(batch[int(rid)]) == proto.encode(one)
