@@ -11,7 +11,8 @@ An episode is a seed (robot starts, density, human motion); on a replay scene it
 window of the recording: episode i of n starts at i / n of the recording's span that leaves a
 whole run (`humans.start`), so the episodes see different people.
 
-Perception: `sensing.noise` in ``--noise`` [m] x `sensing.occlusion` in ``--occlusion``.  Per
+Perception: `sensing.noise` in ``--noise`` [m] x `sensing.occlusion` in ``--occlusion`` (a scene
+without obstacles runs occlusion off only: on would be the same runs, byte for byte).  Per
 cell (population x noise x occlusion x controller) the table gives contact-free and
 intrusion-free (no robot centre closer than D_s - 1 mm to a person) counts with Wilson 95 %
 intervals, contacts split by who moved into whom (summary.json `contacts`: the robot moved toward
@@ -136,6 +137,13 @@ def episodes(pop: Population, settings: tuple, n: int, first_seed: int,
             for i, seed in enumerate(seeds)]
 
 
+def _has_obstacles(scenario: str) -> bool:
+    from hmpcc.contract.scenario import load_scenario
+
+    env = load_scenario(scenario).environment
+    return bool(env.obstacles or env.circles)
+
+
 def prepare(run_dir: Path, pop: Population, seed: int, settings: tuple, controller: str,
             duration: float | None) -> None:
     """Write the resolved scenario of one run into its folder."""
@@ -226,8 +234,12 @@ def run_grid(a, extra: tuple, out: Path) -> tuple[list[dict], list[dict]]:
         pop = POPULATIONS[name]
         eps = episodes(pop, _settings(pop, tracks_dir, extra), a.episodes, a.first_seed,
                        a.duration)
+        walls = _has_obstacles(pop.scenario)
+        if not walls and "on" in a.occlusion:
+            print(f"{name}: no obstacles, occlusion on is occlusion off (not run twice)",
+                  file=sys.stderr)
         for noise in a.noise:
-            for occlusion in a.occlusion:
+            for occlusion in [o for o in a.occlusion if walls or o == "off"]:
                 sensing = (("sensing.noise", noise), ("sensing.occlusion", occlusion == "on"))
                 for controller in a.controllers:
                     cell = {"population": name, "held_out": pop.held_out, "replay": pop.replay,
