@@ -299,7 +299,8 @@ def write_outputs(out: Path, table: list[dict], runs: list[dict], argv: list[str
 
 
 def tick(scenario: str, steps: int) -> None:
-    """The world's `sense_all` per tick on a team at scale, with each perception setting."""
+    """The world's `sense_all` per tick on a team at scale, with each perception setting: CPU
+    time of this process (a shared machine's other load does not count), and wall time."""
     from dataclasses import replace
 
     from hmpcc.contract.scenario import SensingConfig, load_scenario, resolve
@@ -308,7 +309,8 @@ def tick(scenario: str, steps: int) -> None:
 
     base = resolve(load_scenario(scenario))
     print(f"{scenario}: {base.robots.count} robots, {base.humans.count} humans, {steps} ticks")
-    print("| sensing | sense_all per tick: mean / p50 / max [ms] |\n|---|---|")
+    print("| sensing | CPU per tick: mean / p50 [ms] | wall per tick: p50 / max [ms] |\n"
+          "|---|---|---|")
     for label, cfg in (("perfect (the plain path)", SensingConfig()),
                        ("noise 0.05", SensingConfig(noise=0.05)),
                        ("miss_rate 0.1", SensingConfig(miss_rate=0.1)),
@@ -319,14 +321,15 @@ def tick(scenario: str, steps: int) -> None:
         assert (sim.perception is None) == (not Perception(cfg, sim.env, 0).active)
         for rid in range(base.robots.count):
             sim.add_robot(rid, sim.slot_state(rid))
-        times = []
+        cpu, wall = [], []
         for _ in range(steps):
-            t0 = time.perf_counter()
+            c0, t0 = time.process_time(), time.perf_counter()
             sim.sense_all()
-            times.append(1e3 * (time.perf_counter() - t0))
+            cpu.append(1e3 * (time.process_time() - c0))
+            wall.append(1e3 * (time.perf_counter() - t0))
             sim.advance({})  # the humans walk on; the robots stand
-        print(f"| {label} | {np.mean(times):.2f} / {np.median(times):.2f} / "
-              f"{np.max(times):.2f} |", flush=True)
+        print(f"| {label} | {np.mean(cpu):.2f} / {np.median(cpu):.2f} | "
+              f"{np.median(wall):.2f} / {np.max(wall):.2f} |", flush=True)
 
 
 def main(argv: list[str]) -> int:
