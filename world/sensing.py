@@ -55,7 +55,7 @@ def sense(
     humans = human_xy[seen_h]
     if perception is not None:
         [(seen_h, humans)] = perception.apply(step, robot_ids[row:row + 1], p[None], [seen_h],
-                                             human_ids, human_xy)
+                                               human_ids, human_xy)
     return _view(robot, step, t, robot_states[row], robot_ids, robot_states, seen, human_ids,
                  humans, seen_h, env, piece_ids, circle_ids)
 
