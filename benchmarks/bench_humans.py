@@ -27,6 +27,7 @@ final), and the controller step p50 / p99 [ms] (medians over episodes).  Every r
     python benchmarks/bench_humans.py --populations zara1 --episodes 10 --set duration=20
     python benchmarks/bench_humans.py --tracks-dir ~/eth-ucy --populations biwi_eth students001
     python benchmarks/bench_humans.py --tick     # the world's sensing cost per tick on `hall`
+    python benchmarks/bench_humans.py --table /tmp/humans-c /tmp/humans-all   # one table again
 
 With ``--out DIR`` it writes DIR/cells.json (the table, machine-readable, with the command),
 DIR/cells.csv, DIR/runs.csv (one row per run) and the run folders under DIR/runs/ (each
@@ -295,6 +296,20 @@ def write_outputs(out: Path, table: list[dict], runs: list[dict], argv: list[str
                 w.writerows(rows)
 
 
+def print_tables(folders: list[str]) -> None:
+    """The markdown table of earlier runs of this benchmark, each with its command and time."""
+    print(HEADER)
+    print("|" + "---|" * (HEADER.count("|") - 1))
+    notes = []
+    for folder in folders:
+        table = json.loads((Path(folder) / "cells.json").read_text())
+        for row in table["cells"]:
+            print(markdown(row))
+        runs = sum(row["episodes"] for row in table["cells"])
+        notes.append(f"- `{table['command']}`: {runs} runs in {table['wall_s'] / 60:.0f} min")
+    print("\n" + "\n".join(notes))
+
+
 # -- the sensing tick -----------------------------------------------------------------------
 
 
@@ -353,9 +368,14 @@ def main(argv: list[str]) -> int:
                     help="measure the world's sensing cost per tick instead (--scenario)")
     ap.add_argument("--scenario", default="hall", help="the --tick scenario (default hall)")
     ap.add_argument("--steps", type=int, default=100, help="the --tick ticks")
+    ap.add_argument("--table", nargs="+", metavar="DIR",
+                    help="print the table of earlier --out folders (their cells.json) instead")
     a = ap.parse_args(argv)
     if a.tick:
         tick(a.scenario, a.steps)
+        return 0
+    if a.table:
+        print_tables(a.table)
         return 0
     if a.populations is None:
         a.populations = list(TUNING) + (list(HELD_OUT) if a.tracks_dir else [])
