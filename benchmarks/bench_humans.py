@@ -8,8 +8,8 @@ Populations (the humans of a cell):
   `uni_examples`, `students001`, read from ``--tracks-dir DIR`` (user-supplied, not shipped),
   each on the built-in scene of its camera (eth, zara1, univ, univ).
 An episode is a seed (robot starts, density, human motion); on a replay scene it is also a
-window of the recording: episode i of n starts at i / n of the recording's span that leaves a
-whole run (`humans.start`), so the episodes see different people.
+window of the recording: episode i of n starts at i / n of the span from the scene's own
+`humans.start` that leaves a whole run, so the episodes see different people.
 
 Perception: `sensing.noise` in ``--noise`` [m] x `sensing.occlusion` in ``--occlusion`` (a scene
 without obstacles runs occlusion off only: on would be the same runs, byte for byte).  Per
@@ -116,10 +116,9 @@ def _settings(pop: Population, tracks_dir: Path | None, extra: tuple) -> tuple:
 
 def _recording_span(scenario) -> float:
     """[s] recording time a replay scenario's tracks cover (first to last sample)."""
-    from hmpcc.model.tracks import read_tracks
+    from hmpcc.contract.scenario.replay import replay_tracks
 
-    h = scenario.humans
-    tracks = read_tracks(h.tracks, h.track_dt)
+    tracks = replay_tracks(scenario.humans)  # a shipped (builtin:) file or a path
     return max(t.end for t in tracks) - min(t.start for t in tracks)
 
 
@@ -133,8 +132,9 @@ def episodes(pop: Population, settings: tuple, n: int, first_seed: int,
     from hmpcc.contract.scenario import load_scenario, with_overrides
 
     s = with_overrides(load_scenario(pop.scenario), duration=duration, settings=settings)
-    usable = max(0.0, _recording_span(s) - s.duration * s.humans.time_scale)
-    return [(seed, settings + (("humans.start", round(usable * i / n, 3)),))
+    first = s.humans.start  # the scene's own start (zara2's recording fills from 20 s on)
+    usable = max(0.0, _recording_span(s) - first - s.duration * s.humans.time_scale)
+    return [(seed, settings + (("humans.start", round(first + usable * i / n, 3)),))
             for i, seed in enumerate(seeds)]
 
 
