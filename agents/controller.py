@@ -25,6 +25,7 @@ from hmpcc.contract.scenario import (
     PREDICTORS,
     ControllerConfig,
     PluginError,
+    check_dynamics,
     import_reference,
 )
 from hmpcc.model.dynamics import make_dynamics
@@ -184,13 +185,31 @@ def controller_factory(kind: str):
 
 def make_controller(robot: int, spec: RobotSpec):
     """The controller named by the map's `controller.kind`: a built-in, or a user's
-    ``package.module:Name`` called as ``Name(robot, spec)``; it must have ``step(view)``."""
+    ``package.module:Name`` called as ``Name(robot, spec)``; it must have ``step(view)``, and
+    handle the spec's dynamics if it declares which it handles (`check_dynamics`)."""
     kind = spec.controller.kind
-    controller = controller_factory(kind)(robot, spec)
+    factory = controller_factory(kind)
+    check_dynamics(factory, kind, spec.dynamics)
+    controller = factory(robot, spec)
     if not callable(getattr(controller, "step", None)):
         raise PluginError(f"controller.kind: {kind}(robot, spec) gave a "
                           f"{type(controller).__name__}, which has no step(view) method")
     return controller
+
+
+ERROR_TEXT_MAX = 1000  # [characters] of an exception's text carried in a command
+
+
+def error_command(view: SensedView, spec: RobotSpec, error: BaseException) -> Command:
+    """The command of a robot whose controller raised `error` on `view`: the dynamics' stop
+    input, and ``"Type: message"`` in ``stats.error``, so that the world records the failure
+    and ends the run (docs/design.md §7) instead of waiting for a command that never comes."""
+    u = make_dynamics(spec.dynamics).stopped_input(view.state, spec.u_min, spec.u_max, spec.dt)
+    text = f"{type(error).__name__}: {error}"[:ERROR_TEXT_MAX]
+    return Command(robot=view.robot, step=view.step, u=np.asarray(u, float),
+                   plan=np.zeros((0, 2)), prediction_ids=np.zeros(0, int),
+                   prediction_means=np.zeros((0, 0, 2)), prediction_covs=np.zeros((0, 0, 2, 2)),
+                   stats=SolverStats(status="controller_error", error=text))
 
 
 def make_predictor(cfg: ControllerConfig, dt: float):

@@ -1,5 +1,5 @@
-"""`python launch.py …` (or `hmpcc …`): run, add, kill, stop, list, echo, hz, router,
-experiment, plot, certs, view, record.
+"""`python launch.py …` (or `hmpcc …`): run, add, kill, stop, list, echo, hz, keys, router,
+experiment, sweep, plot, certs, view, record.
 
 argparse lives here and only here: each subcommand's adapter turns the parsed flags into typed
 values and calls a function that takes them (as zenoh-python's examples do).
@@ -8,10 +8,15 @@ values and calls a function that takes them (as zenoh-python's examples do).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import logging
+import platform
+import re
 import sys
 import time
+import traceback
+from importlib import metadata
 from math import inf
 from pathlib import Path
 
@@ -19,7 +24,10 @@ from hmpcc.contract.scenario import (
     CONTROLLER_KINDS,
     PluginError,
     ScenarioError,
+    check_dynamics,
     check_plugins,
+    import_reference,
+    is_reference,
     load_scenario,
     parse_setting,
     resolve,
@@ -28,6 +36,8 @@ from hmpcc.contract.scenario import (
 from hmpcc.contract.scenario.plugins import short_name
 from hmpcc.transport.zenoh_io import add_zenoh_args
 from hmpcc_launch import tools
+from hmpcc_launch.batch.command import add_sweep_parser
+from hmpcc_launch.batch.engine import ClusterError
 from hmpcc_launch.certs import add_certs_parser
 from hmpcc_launch.children import experiment_argv
 from hmpcc_launch.distributed import DistributedOptions, run_distributed
@@ -43,19 +53,34 @@ DEFAULT_SCENARIO = "default"
 def _zenoh(args: argparse.Namespace) -> ZenohFlags:
     """The flags of `add_zenoh_args` (with --secure), parsed; exit 2 when they do not fit."""
     try:
-        return ZenohFlags.from_args(args)
+        flags = ZenohFlags.from_args(args)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         raise SystemExit(2) from None
+    if flags.config:  # the children start in the repository root, not in this directory
+        flags = dataclasses.replace(flags, config=str(Path(flags.config).expanduser().absolute()))
+    return flags
 
 
 # -- run -------------------------------------------------------------------------------------
 
 
+_UNSAFE = re.compile(r"[^A-Za-z0-9_.+-]+")
+
+
+def folder_name(text: str) -> str:
+    """`text` as one path component: runs of characters other than letters, digits and
+    ``_.+-`` become ``_`` (so no separator, no control character), and leading dots go (no
+    ``..``, no hidden folder); never empty."""
+    return _UNSAFE.sub("_", str(text)).lstrip(".") or "_"
+
+
 def _default_out(scenario) -> Path:
+    """``runs/<stamp>-<name>-<controller>-s<seed>``: one folder right under runs/, whatever the
+    scenario's name says (``x/../y`` or ``../../tmp/z`` stay inside, as ``x_.._y``)."""
     stamp = time.strftime("%Y%m%d-%H%M%S")
     kind = short_name(scenario.controller.kind)  # a user's package.module:Name gives Name
-    return Path("runs") / f"{stamp}-{scenario.name}-{kind}-s{scenario.seed}"
+    return Path("runs") / folder_name(f"{stamp}-{scenario.name}-{kind}-s{scenario.seed}")
 
 
 def _setting(text: str) -> tuple[str, object]:
@@ -77,6 +102,9 @@ def build_scenario(source: str | None, *, seed: int | None = None, robots: int |
     s = with_overrides(s, seed=seed, robots=robots, humans=humans, duration=duration,
                        controller=controller, settings=settings)
     check_plugins(s.controller)
+    if is_reference(s.controller.kind):  # before anything starts, not in every robot
+        check_dynamics(import_reference(s.controller.kind, "controller.kind"),
+                       s.controller.kind, s.robots.dynamics)
     return resolve(s)
 
 
@@ -91,16 +119,23 @@ def cmd_run(args) -> int:
     record_plans = args.record_plans or args.mcap  # run.mcap carries the plans too
     if args.inprocess:
         # here, not at the top: the distributed runtime's launcher never loads the simulation
-        from hmpcc_launch.inprocess import run_inprocess
+        from hmpcc_launch.inprocess import ControllerFailed, run_inprocess
 
-        summary = run_inprocess(scenario, out, record_plans=record_plans,
-                                progress=not args.quiet)
+        try:
+            summary = run_inprocess(scenario, out, record_plans=record_plans,
+                                    progress=not args.quiet, keep_going=args.keep_going)
+        except ControllerFailed as e:
+            summary = e.summary
+            traceback.print_exception(e.__cause__, file=sys.stderr)
+        except OSError as e:  # a full disk: the file it names, what it could write is there
+            print(f"error: {e}", file=sys.stderr)
+            return 1
     else:
         options = DistributedOptions(
             run_id=args.run_id, zenoh=_zenoh(args), realtime=args.realtime,
             world_only=args.world_only, start_timeout=args.start_timeout,
             step_timeout=args.step_timeout, record_plans=record_plans, unbounded=unbounded,
-            quiet=args.quiet, verbose=args.verbose)
+            quiet=args.quiet, verbose=args.verbose, keep_going=args.keep_going)
         summary = run_distributed(scenario, out, options)
         if summary is None:
             return 1
@@ -109,6 +144,10 @@ def cmd_run(args) -> int:
         print(json.dumps(summary))
     else:
         print_summary(summary, out)
+    if summary["solver"].get("controller_errors") and not args.keep_going:
+        print(f"error: {summary['error']}; the run stopped there (--keep-going runs on with "
+              "the stop input for each failed step)", file=sys.stderr)
+        return 1
     return 0
 
 
@@ -134,6 +173,10 @@ def add_run_parser(sub) -> None:
                    help="also write plans.csv and predictions.csv")
     p.add_argument("--quiet", action="store_true", help="no progress display")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.add_argument("--keep-going", action="store_true",
+                   help="a robot whose controller raises gets the stop input for that step and "
+                        "the run goes on (default: the run ends there, exit code 1; either way "
+                        "summary.json says success false and why)")
     add_mcap_argument(p)
     p.set_defaults(func=cmd_run)
     # the distributed runtime's flags
@@ -156,7 +199,11 @@ def _add(args) -> int:
     if args.at is not None and len(args.at) not in (2, 3):
         print(f"error: --at takes X Y or X Y THETA, got {len(args.at)} numbers", file=sys.stderr)
         return 2
-    return tools.add_robot(args.run_id, _zenoh(args), args.at, args.log, args.verbose)
+    if args.robot_id is not None and not 0 <= args.robot_id <= 999_999:
+        print(f"error: --robot-id must be in [0, 999999], got {args.robot_id}", file=sys.stderr)
+        return 2
+    return tools.add_robot(args.run_id, _zenoh(args), args.at, args.log, args.verbose,
+                           args.robot_id)
 
 
 def add_tool_parsers(sub) -> None:
@@ -172,6 +219,9 @@ def add_tool_parsers(sub) -> None:
                    help="start pose [m, m, rad] (default: the next scenario slot, or a free pose)")
     p.add_argument("--log", help="keep the robot's log in this file (default: none kept; a "
                                  "robot that fails to join has its reason printed)")
+    p.add_argument("--robot-id", type=int, default=None, metavar="I",
+                   help="join as robot I only; with --secure it shows its own certificate "
+                        "DIR/robot-I.pem (`certs DIR --robots N`)")
     p = tool("kill", "make robot ID leave the live run",
              lambda a: tools.kill_robot(a.run_id, _zenoh(a), a.id, a.hard))
     p.add_argument("id", type=int, help="the robot's id (as `launch.py list` shows it)")
@@ -181,16 +231,22 @@ def add_tool_parsers(sub) -> None:
     tool("list", "the live world and robots, with each robot's last solve time",
          lambda a: tools.list_run(a.run_id, _zenoh(a)))
     p = tool("echo", "print the messages on KEYEXPR decoded, one line each",
-             lambda a: tools.echo(a.keyexpr, _zenoh(a), a.count, a.timeout, a.full))
-    p.add_argument("keyexpr", help="absolute key expression, e.g. 'hmpcc/default/**'")
+             lambda a: tools.echo(a.keyexpr, a.run_id, _zenoh(a), a.count, a.timeout, a.full))
+    p.add_argument("keyexpr", help="key expression relative to the run, e.g. 'world/metrics', "
+                                   "'robot/0/**' or '**' (a full 'hmpcc/RUN/…' works too)")
     p.add_argument("--count", type=int, default=0, help="stop after N messages")
     p.add_argument("--timeout", type=float, default=0, help="[s] stop after this long")
     p.add_argument("--full", action="store_true", help="do not shorten long messages")
     p = tool("hz", "message rates on KEYEXPR, per key",
-             lambda a: tools.hz(a.keyexpr, _zenoh(a), a.window, a.windows))
-    p.add_argument("keyexpr", help="absolute key expression, e.g. 'hmpcc/default/robot/*/cmd'")
+             lambda a: tools.hz(a.keyexpr, a.run_id, _zenoh(a), a.window, a.windows))
+    p.add_argument("keyexpr", help="key expression relative to the run, e.g. 'robot/*/cmd' "
+                                   "(a full 'hmpcc/RUN/…' works too)")
     p.add_argument("--window", type=float, default=1.0, help="[s] averaging window")
     p.add_argument("--windows", type=int, default=0, help="stop after N windows")
+    p = tool("keys", "the live keys of the run with their message types and rates "
+                     "(as `ros2 topic list -t`)",
+             lambda a: tools.list_keys(a.run_id, _zenoh(a), a.window))
+    p.add_argument("--window", type=float, default=2.0, help="[s] how long to listen")
     p = sub.add_parser("router", help="a Zenoh router for a fleet over several hosts",
                        description="A Zenoh session in router mode (Zenoh's own routing).")
     add_zenoh_args(p)
@@ -245,8 +301,9 @@ def cmd_experiment(args) -> int:
             figures=not args.no_figures,
             progress=not args.quiet,
             command=command,
+            cluster=args.cluster,
         )
-    except ValueError as e:
+    except (ValueError, ClusterError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     for t in result.timings:
@@ -307,6 +364,8 @@ def add_experiment_parsers(sub) -> None:
                    help="set a scenario field in every run, e.g. controller.horizon=8 "
                         "(repeatable, as for run)")
     p.add_argument("--jobs", type=int, default=2, help="concurrent runs (default 2)")
+    p.add_argument("--cluster", metavar="ADDRESS",
+                   help="tcp://HOST:PORT of a Dask scheduler that runs the runs (docs/sweeps.md)")
     p.add_argument(
         "--inprocess",
         action="store_true",
@@ -335,15 +394,30 @@ def add_experiment_parsers(sub) -> None:
 # -- main ------------------------------------------------------------------------------------
 
 
+def version_text() -> str:
+    """``hmpcc 0.1.0 (eclipse-zenoh 1.x, osqp 1.x, Python 3.x)``, from the installed packages."""
+    def installed(name: str) -> str:
+        try:
+            return metadata.version(name)
+        except metadata.PackageNotFoundError:
+            return "not installed"
+
+    deps = ", ".join(f"{n} {installed(n)}" for n in ("eclipse-zenoh", "osqp"))
+    return f"hmpcc {installed('hmpcc')} ({deps}, Python {platform.python_version()})"
+
+
 def make_parser(prog: str = "launch.py") -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog=prog, description="HMPCC: human-aware model predictive coverage control, "
                                       "one process per robot over Eclipse Zenoh.")
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more logging")
+    parser.add_argument("--version", action="version", version=version_text(),
+                        help="the versions of hmpcc, zenoh, OSQP and Python, then exit")
     sub = parser.add_subparsers(dest="command", required=True)
     add_run_parser(sub)
     add_tool_parsers(sub)
     add_experiment_parsers(sub)
+    add_sweep_parser(sub)
     add_certs_parser(sub)
     add_view_parsers(sub)
     return parser
@@ -363,3 +437,7 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+
+
+if __name__ == "__main__":  # `python -m hmpcc_launch.cli …`, as the `hmpcc` command
+    sys.exit(main())

@@ -5,8 +5,9 @@ before metrics, so a metrics row for step k means that states.csv holds all of s
 the world died without its summary, `salvage_run` cuts states.csv and metrics.csv after the last
 step that metrics.csv holds whole, drops a cut-off last line of the other CSVs, and writes a
 summary.json with ``"complete": false`` and what the files tell (docs/design.md §8): the
-contacts and proxemic shares are replayed from states.csv by the world's own `ContactLog`.  The
-launcher does this without loading the simulation.
+contacts and proxemic shares are replayed from states.csv by the world's own `ContactLog`.  When
+even that does not fit (a full disk) it raises an OSError naming the file and leaves no
+``.tmp``.  The launcher does this without loading the simulation.
 """
 
 from __future__ import annotations
@@ -158,7 +159,12 @@ def salvage_run(out: Path, scenario: Scenario, reason: str, mode: str) -> dict:
         "complete": False,
         "error": reason,
     }
+    path = out / "summary.json"
     tmp = out / "summary.json.tmp"
-    tmp.write_text(json.dumps(summary, indent=2) + "\n")
-    os.replace(tmp, out / "summary.json")
+    try:
+        tmp.write_text(json.dumps(summary, indent=2) + "\n")
+        os.replace(tmp, path)
+    except OSError as e:  # a full disk: no .tmp left, an error that names the file
+        tmp.unlink(missing_ok=True)
+        raise OSError(e.errno, f"cannot write: {e.strerror}", str(path)) from None
     return summary

@@ -24,8 +24,8 @@ from hmpcc.contract.scenario import (
     resolve,
     with_overrides,
 )
+from hmpcc.contract.scenario.model import environment_from
 from hmpcc.contract.scenario.replay import track_file
-from hmpcc.model.geometry import Environment
 from hmpcc.model.tracks import positions_at, read_tracks, transform
 from hmpcc_launch.inprocess import run_inprocess
 from world.humans import ReplayCrowd, SocialForceCrowd
@@ -252,7 +252,7 @@ def test_a_shipped_scene_replays_its_file(name):
     assert path.is_file() and path.parent.name == "scenes"
     samples = _file_samples(path, s.humans.track_dt)
     tracks = {tr.id: tr.ped for tr in read_tracks(path, s.humans.track_dt)}
-    crowd = ReplayCrowd(s.humans, Environment.from_config(s.environment))
+    crowd = ReplayCrowd(s.humans, environment_from(s.environment))
     checked = 0
     for k in range(s.steps + 1):
         tau = round(s.humans.start + k * s.dt, 6)
@@ -287,7 +287,7 @@ def test_the_eth_scene_states_the_video_time_step():
 
 
 def social(initial, *, circles=(), react=True, speed=1.3):
-    env = Environment.from_config(EnvironmentConfig(
+    env = environment_from(EnvironmentConfig(
         boundary=((0.0, 0.0), (20.0, 0.0), (20.0, 10.0), (0.0, 10.0)), circles=circles))
     cfg = HumansConfig(model="social_force", count=len(initial), speed=speed,
                        initial=tuple(tuple(float(x) for x in r) for r in initial),

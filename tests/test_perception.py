@@ -20,7 +20,7 @@ from hmpcc.contract.scenario import (
     with_overrides,
 )
 from hmpcc.contract.scenario.config import Circle
-from hmpcc.model.geometry import Environment
+from hmpcc.contract.scenario.model import environment_from
 from hmpcc_launch.inprocess import run_inprocess
 from world.perception import Occluders, Perception
 from world.sensing import sense, sense_all
@@ -36,7 +36,7 @@ ROOM = EnvironmentConfig(boundary=((0.0, 0.0), (10.0, 0.0), (10.0, 10.0), (0.0, 
 
 @pytest.fixture(scope="module")
 def room():
-    return Environment.from_config(ROOM)
+    return environment_from(ROOM)
 
 
 @pytest.mark.parametrize("eye, person, clear", [

@@ -131,6 +131,9 @@ class RobotSpec:
     realtime: bool = flag(default=False)
     # the scenario's [controller] table, every field resolved
     controller: ControllerConfig = table(_controller)
+    # this run of the world, drawn afresh each time it starts (0: none): commands carry it, so
+    # a command recorded in another run with the same run id is not this run's
+    instance: int = integer(default=0, omit=True)
 
 
 @dataclass(frozen=True, slots=True)
@@ -148,6 +151,9 @@ class JoinReply:
     robot: int = integer()
     state: np.ndarray = floats((None,), min_rows=1)
     spec: RobotSpec = nested(RobotSpec)
+    # a secret of this membership (0: none): the world keeps only commands that carry it, and
+    # only the querier sees the reply
+    ticket: int = integer(default=0, omit=True)
 
 
 @dataclass(frozen=True, slots=True)
@@ -164,6 +170,7 @@ class ErrorReply:
 
 @dataclass(frozen=True, slots=True)
 class SolverStats:
+    """How a controller step went, as a robot reports it with its command."""
     status: str = text(default="solved")  # OSQP status of the last solve, or "closed_form"
     iterations: int = integer(default=0)  # SQP iterations (HMPCC), 0 for the baseline
     qp_iterations: int = integer(default=0)  # OSQP iterations summed over the SQP iterations
@@ -174,6 +181,10 @@ class SolverStats:
     # the robot's dropped messages so far in this membership, by reason (docs/design.md §2);
     # left out of the message while there are none
     dropped: dict = counts(omit=True)
+    # the controller raised on this view: "ExceptionType: message" (the input is then the
+    # dynamics' stop input); the world records it as a failure and ends the run unless told to
+    # keep going (docs/design.md §7).  Left out of the message while empty
+    error: str = text(default="", omit=True)
 
 
 @dataclass(frozen=True, slots=True)
@@ -190,6 +201,8 @@ class Command:
     # (H, T, 2, 2) [m^2]
     prediction_covs: np.ndarray = floats(("prediction_ids", ("prediction_means", 1), 2, 2))
     stats: SolverStats = nested(SolverStats)
+    instance: int = integer(default=0, omit=True)  # the run's (RobotSpec.instance)
+    ticket: int = integer(default=0, omit=True)  # the membership's (JoinReply.ticket)
 
 
 # -- world -> anyone ---------------------------------------------------------------------------

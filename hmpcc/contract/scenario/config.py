@@ -56,12 +56,14 @@ class ScenarioError(ValueError):
 
 @dataclass(frozen=True, slots=True)
 class Circle:
+    """A round obstacle (``[[environment.circles]]``)."""
     center: Point = setting(parse=point)
     radius: float = setting(parse=number(gt=0))  # [m]
 
 
 @dataclass(frozen=True, slots=True)
 class Component:
+    """One Gaussian of the density (``[[density.components]]``)."""
     weight: float = setting(parse=number(gt=0))
     mean: Point = setting(parse=point)  # [m]
     cov: tuple[Point, Point] = setting(parse=cov)  # [m^2], symmetric positive definite
@@ -69,6 +71,7 @@ class Component:
 
 @dataclass(frozen=True, slots=True)
 class EnvironmentConfig:
+    """The map (``[environment]``): boundary, polygon obstacles, circles."""
     boundary: Polygon = setting(((0.0, 0.0), (10.0, 0.0), (10.0, 10.0), (0.0, 10.0)), polygon)
     obstacles: tuple[Polygon, ...] = setting((), list_of(polygon, "a list of polygons"))  # [m]
     circles: tuple[Circle, ...] = setting((), list_of(table(Circle)))
@@ -76,6 +79,7 @@ class EnvironmentConfig:
 
 @dataclass(frozen=True, slots=True)
 class DensityConfig:
+    """The density of interest (``[density]``): explicit or drawn from the seed."""
     components: tuple[Component, ...] = setting((), list_of(table(Component)))
     # used when `components` is empty: drawn from the seed
     random_components: int = setting(2, integer(0))
@@ -84,6 +88,7 @@ class DensityConfig:
 
 @dataclass(frozen=True, slots=True)
 class RobotsConfig:
+    """The team (``[robots]``): count, dynamics, sensing, starts, input bounds."""
     count: int = setting(6, integer(0))
     dynamics: str = setting("single_integrator", choice(DYNAMICS_NAMES))
     sensing_range: float = setting(5.0, number(gt=0))  # R [m]; cells have radius R/2
@@ -104,6 +109,7 @@ STREAM_SOCIAL_FORCE = 5
 
 
 def boolean(key, v) -> bool:
+    """A TOML boolean, nothing else (1 and "yes" are refused)."""
     if not isinstance(v, bool):
         raise Invalid(key, f"must be true or false, got {v!r}")
     return v
@@ -120,6 +126,8 @@ def track_path(key, v) -> str:
 
 @dataclass(frozen=True, slots=True)
 class HumansConfig:
+    """The people (``[humans]``): which model moves them, how many, size, speed, its keys."""
+
     model: str = setting("walkers", choice(HUMAN_MODELS))  # which motion model (§5)
     count: int = setting(0, integer(0))  # walkers and social_force; replay: the file says
     radius: float = setting(0.25, number(gt=0))  # [m]
@@ -154,6 +162,7 @@ class SensingConfig:
 
 @dataclass(frozen=True, slots=True)
 class ControllerConfig:
+    """The controller of every robot (``[controller]``) and its parameters."""
     # a built-in, or a user's "package.module:Name" built as Name(robot, spec) (docs/api.md)
     kind: str = setting("hmpcc", choice_or_reference(CONTROLLER_KINDS))
     horizon: int = setting(10, integer(1))  # T
@@ -197,6 +206,7 @@ class RuntimeConfig:
 
 @dataclass(frozen=True, slots=True)
 class Scenario:
+    """A whole scenario: its name, seed, time step, duration and sections."""
     name: str = setting("default", text)
     seed: int = setting(0, integer(0))
     dt: float = setting(0.1, number(gt=0))  # [s]
