@@ -16,6 +16,7 @@ from hmpcc.contract.scenario import STREAM_NOISE, Scenario, rng_for
 from hmpcc.contract.scenario.model import density_from, environment_from
 from hmpcc.model.dynamics import make_dynamics
 from world.humans import make_humans
+from world.perception import Perception
 from world.sensing import sense, sense_all
 
 log = logging.getLogger("hmpcc.world")
@@ -34,6 +35,9 @@ class Simulation:
         self.u_max = np.asarray(scenario.robots.u_max, float)
         self.crowd = make_humans(scenario, self.env)  # walkers, replay or social force (§5)
         self._poses_rng = rng_for(scenario.seed, STREAM_NOISE)
+        perception = Perception(scenario.sensing, self.env, scenario.seed)
+        # a perfect sensor takes the plain path: the runs without [sensing] stay as they were
+        self.perception = perception if perception.active else None
         self.robots: dict[int, np.ndarray] = {}
         self.step = 0
         self._next_id = scenario.robots.count
@@ -129,13 +133,13 @@ class Simulation:
     def sense(self, robot: int) -> SensedView:
         ids, states = self.robot_arrays()
         return sense(robot, self.step, self.t, ids, states, self.crowd.ids, self.crowd.xy,
-                     self.env, self.scenario.robots.sensing_range)
+                     self.env, self.scenario.robots.sensing_range, self.perception)
 
     def sense_all(self) -> dict[int, SensedView]:
         """The views of every robot, by id (the same as `sense` of each, in one pass)."""
         ids, states = self.robot_arrays()
         return sense_all(self.step, self.t, ids, states, self.crowd.ids, self.crowd.xy,
-                         self.env, self.scenario.robots.sensing_range)
+                         self.env, self.scenario.robots.sensing_range, self.perception)
 
     def advance(self, inputs: dict[int, np.ndarray]) -> None:
         """Apply one input per robot (saturated; a missing one stops the robot), move humans

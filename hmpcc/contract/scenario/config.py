@@ -16,6 +16,7 @@ from hmpcc.contract.scenario.fields import (
     choice,
     choice_or_reference,
     cov,
+    flag,
     inputs,
     integer,
     list_of,
@@ -35,6 +36,7 @@ STREAM_DENSITY = 0
 STREAM_INITIAL = 1
 STREAM_HUMANS = 2
 STREAM_NOISE = 3
+STREAM_SENSING = 4  # what the world's sensor adds: noise on, and misses of, sensed humans
 
 HUMAN_MODELS = ("walkers", "replay", "social_force")  # docs/design.md §5
 CONTROLLER_KINDS = ("hmpcc", "baseline")
@@ -107,13 +109,6 @@ class RobotsConfig:
 STREAM_SOCIAL_FORCE = 5
 
 
-def boolean(key, v) -> bool:
-    """A TOML boolean, nothing else (1 and "yes" are refused)."""
-    if not isinstance(v, bool):
-        raise Invalid(key, f"must be true or false, got {v!r}")
-    return v
-
-
 def track_path(key, v) -> str:
     """A track file's path ("" for none), or ``builtin:NAME`` for a shipped one; a relative
     path is made absolute when the scenario is loaded (from the file's folder) or resolved
@@ -139,15 +134,24 @@ class HumansConfig:
     track_dt: float = setting(0.4, number(gt=0))  # [s]
     start: float = setting(0.0, number(ge=0))  # [s]
     time_scale: float = setting(1.0, number(gt=0))
-    mirror: bool = setting(False, boolean)
+    mirror: bool = setting(False, flag)
     rotate: float = setting(0.0, number())  # [deg]
     offset: Point = setting((0.0, 0.0), point)  # [m]
     # social_force: robots repel the pedestrians as other pedestrians do
-    react_to_robots: bool = setting(True, boolean)
+    react_to_robots: bool = setting(True, flag)
     # rows [x, y, heading]
     initial: tuple[tuple[float, float, float], ...] | None = setting(
         None, optional(rows((3,), "[x, y, heading]"))
     )
+
+
+@dataclass(frozen=True, slots=True)
+class SensingConfig:
+    """What the world tells the robots of the humans (docs/design.md §5, "Perception")."""
+
+    noise: float = setting(0.0, number(ge=0))  # sigma [m] per axis and step on a sensed human
+    occlusion: bool = setting(False, flag)  # obstacles block the line of sight to a human
+    miss_rate: float = setting(0.0, number(ge=0, lt=1))  # chance per step a seen human is not
 
 
 @dataclass(frozen=True, slots=True)
@@ -214,6 +218,7 @@ class Scenario:
     density: DensityConfig = setting(factory=DensityConfig)
     robots: RobotsConfig = setting(factory=RobotsConfig)
     humans: HumansConfig = setting(factory=HumansConfig)
+    sensing: SensingConfig = setting(factory=SensingConfig)
     controller: ControllerConfig = setting(factory=ControllerConfig)
     runtime: RuntimeConfig = setting(factory=RuntimeConfig)
 
