@@ -17,7 +17,7 @@ import numpy as np
 
 from agents.baseline import BaselineLaw
 from agents.cell import CellModel
-from agents.mpc import HmpccMpc, safety
+from agents.mpc import HmpccMpc
 from agents.prediction import HumanPredictor
 from hmpcc.contract.messages import Command, RobotSpec, SensedView, SolverStats
 from hmpcc.contract.scenario import (
@@ -50,68 +50,21 @@ class _Controller:
 
 
 class HmpccController(_Controller):
-    """The paper's HMPCC with our additions (BVC rows, progress relaxation, fallbacks)."""
+    """The paper's HMPCC with our additions (BVC rows, progress relaxation, fallbacks, the
+    safety stage of `agents.mpc.safety`).
+
+    The sensed view goes through each stage once: the cell, the predictor (the built-in
+    `HumanPredictor` or a user's), then the MPC with its safety stage, which knows people only
+    through the predicted means and covariances.
+    """
 
     def __init__(self, robot: int, spec: RobotSpec):
         super().__init__(robot, spec)
         cfg = self.cfg
         self.mpc = HmpccMpc(self.dynamics, cfg, spec.dt, spec.u_min, spec.u_max, spec.v_max,
                             spec.radius, convex_halfplanes(spec.boundary))
-        # the boundary itself (the model's is shrunk by the robot radius): walkers turn there
-        self._hull = self.mpc.model.boundary_normals, self.mpc.model.boundary_offsets + spec.radius
-        # the built-in tracker keeps every walker's track (the safety score's hypotheses); it
-        # also predicts, unless the scenario names a predictor of the user's
-        self.tracker = HumanPredictor.from_config(cfg, spec.dt)
-        self.predictor = make_predictor(cfg, spec.dt) or self.tracker
-        self._walls_key: tuple | None = None  # the sensed obstacles of the cached walls
-        self._walls = None
-        self._fan = safety.fan(cfg.alpha)  # [rad] the score's walkers turned both ways
-
-    def _walls_for(self, obstacles, circles) -> safety.Walls | None:
-        """The walls the walkers turn at (boundary, sensed pieces and round obstacles), cached
-        on the obstacles."""
-        key = tuple(np.ascontiguousarray(v, dtype=float).tobytes() for v in obstacles)
-        key += (np.ascontiguousarray(circles, dtype=float).tobytes(),)
-        if key != self._walls_key:
-            self._walls_key = key
-            self._walls = safety.walls_of(self._hull, tuple(obstacles), circles=circles)
-        return self._walls
-
-    def _threats(self, ids, view: SensedView, means, p) -> tuple[np.ndarray, np.ndarray | None]:
-        """Hypotheses of the walkers' paths for the MPC's safety score (K, T + L, 2) [m], all
-        reflected off the walls: per walker the predictor's velocity (a user's predictor: its
-        first predicted step), the latest sensed displacement (which sees a turn or a bounce
-        at once, where the predictor's windowed speed lags M steps behind), and, at a risk level
-        stricter than the paper's, the predicted heading turned both ways (`safety.fan`). The
-        static predictor (the ablation) holds every walker still. Returns the paths and the
-        turned ones (or None), only those that can come near the robot at p (2,) [m] (the MPC
-        drops the others)."""
-        steps = self.cfg.horizon + self.mpc.look_ahead
-        if not len(ids):
-            return np.zeros((0, steps, 2)), None
-        last, predicted, recent = self.tracker.motion(ids)
-        if self.predictor is not self.tracker:
-            predicted = (means[:, 0] - last) / self.spec.dt
-        if self.cfg.predictor == "static":
-            vels = np.zeros((2 * len(last), 2))
-        else:
-            vels = [predicted, recent]
-            if self._fan > 0.0:
-                c, s = np.cos(self._fan), np.sin(self._fan)
-                vels += [np.column_stack([c * predicted[:, 0] - sign * s * predicted[:, 1],
-                                          sign * s * predicted[:, 0] + c * predicted[:, 1]])
-                         for sign in (1.0, -1.0)]
-            vels = np.concatenate(vels)
-        starts = np.tile(last, (len(vels) // len(last), 1))
-        # a path stays within |v| t of its start (reflections keep the speed)
-        reach = np.hypot(*(starts - p).T) - np.hypot(*vels.T) * steps * self.spec.dt
-        near = reach < self.mpc.threat_range - 1e-6
-        paths = safety.walker_paths(starts[near], vels[near], steps, self.spec.dt,
-                                    walls=self._walls_for(view.obstacles, view.circles))
-        if self._fan == 0.0 or self.cfg.predictor == "static":
-            return paths, None
-        turned = (np.arange(len(vels)) >= 2 * len(last))[near]
-        return paths[~turned], paths[turned]
+        self.predictor = make_predictor(cfg, spec.dt) or HumanPredictor.from_config(cfg, spec.dt)
+        self._checked = not isinstance(self.predictor, HumanPredictor)  # a user's: check it
 
     def step(self, view: SensedView) -> Command:
         t0 = time.perf_counter()
@@ -119,19 +72,16 @@ class HmpccController(_Controller):
         p = view.state[:2]
         cell = self.cells.compute(view)
         t1 = time.perf_counter()
-        self.tracker.observe(view.step, view.human_ids, view.humans)
-        keep = _nearest_first(view.humans, p, cfg.max_humans)
-        ids = view.human_ids[keep]
-        if self.predictor is self.tracker:
-            means, covs = self.predictor.predict(ids)
-        else:
-            self.predictor.observe(view.step, view.human_ids, view.humans)
-            means, covs = _checked_prediction(self.predictor.predict(ids), len(ids), cfg.horizon)
+        self.predictor.observe(view.step, view.human_ids, view.humans)
+        ids = view.human_ids[_nearest_first(view.humans, p, cfg.max_humans)]
+        prediction = self.predictor.predict(ids)
+        if self._checked:
+            prediction = _checked_prediction(prediction, len(ids), cfg.horizon)
+        means, covs = prediction
         t2 = time.perf_counter()
         near_n = _nearest_first(view.neighbors, p, cfg.max_neighbors)
-        threats, turned = self._threats(ids, view, means, p)
         plan = self.mpc.solve(view.state, cell.centroid, cell.mass, view.obstacles, view.circles,
-                              view.neighbors[near_n], means, covs, threats=threats, turned=turned)
+                              view.neighbors[near_n], means, covs)
         t3 = time.perf_counter()
         if plan.fallback:
             self.log.warning("step %d: fallback (%s)", view.step, plan.status)
@@ -140,7 +90,7 @@ class HmpccController(_Controller):
         stats = SolverStats(status=plan.status, iterations=plan.iterations,
                             qp_iterations=plan.qp_iterations, solve_ms=1e3 * (t3 - t0),
                             slack=float(np.sum(plan.slack)), fallback=plan.fallback,
-                            timings=timings)
+                            timings=timings, source=plan.source)
         return Command(robot=self.robot, step=view.step, u=np.asarray(plan.u[0], float).copy(),
                        plan=plan.states[1:, :2].copy(), prediction_ids=np.asarray(ids, int),
                        prediction_means=means, prediction_covs=covs, stats=stats)
@@ -162,8 +112,9 @@ class BaselineController(_Controller):
         if not np.all(np.isfinite(u)):  # never send garbage
             u = self.dynamics.stopped_input(view.state, self.spec.u_min, self.spec.u_max,
                                             self.spec.dt)
+        ok = bool(np.all(np.isfinite(v)))
         stats = SolverStats(status="closed_form", solve_ms=1e3 * (time.perf_counter() - t0),
-                            fallback=not np.all(np.isfinite(v)))
+                            fallback=not ok, source="closed_form" if ok else "fallback")
         empty = np.zeros((0, self.cfg.horizon, 2))
         return Command(robot=self.robot, step=view.step, u=u, plan=np.zeros((0, 2)),
                        prediction_ids=np.zeros(0, int), prediction_means=empty,

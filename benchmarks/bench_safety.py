@@ -13,7 +13,8 @@ and a classification of every contact from states.csv:
     python benchmarks/bench_safety.py --seeds 30 --jobs 2     # the README's table (~15 min)
     python benchmarks/bench_safety.py --seeds 5 --humans 9    # a quick look
     python benchmarks/bench_safety.py --scenario hall --set robots.count=10 --set duration=20
-    python benchmarks/bench_safety.py --humans 9 --alpha 0.01 --controllers hmpcc --no-escape
+    python benchmarks/bench_safety.py --humans 9 --alpha 0.01 --controllers hmpcc \
+        --set controller.safety=none    # the paper's controller, no safety stage
     python benchmarks/bench_safety.py --seeds 20 --humans 9 --controllers hmpcc --runs
 
 Another built-in scenario (``--scenario``, with ``--set KEY=VALUE`` as `launch.py run` takes
@@ -87,11 +88,8 @@ def classify(states_csv: Path, failures: list[dict], dt: float) -> list[str]:
 
 
 def one_run(job: tuple) -> dict:
-    humans, seed, alpha, controller, scenario, settings, escapes = job
+    humans, seed, alpha, controller, scenario, settings = job
     logging.disable(logging.WARNING)
-    import agents.mpc.escape
-
-    agents.mpc.escape.ENABLED = escapes  # set in the worker: it may not be a fork of main()
     from hmpcc.contract.scenario import load_scenario, resolve, with_overrides
     from hmpcc_launch.inprocess import run_inprocess
 
@@ -108,6 +106,7 @@ def one_run(job: tuple) -> dict:
             "closest": math.inf if d is None else d, "E": summary["final"]["E"],
             "fallbacks": summary["solver"]["fallbacks"], "labels": labels,
             "escapes": summary["solver"].get("escapes", 0),
+            "sources": summary["solver"].get("command_sources", {}),
             "p50": summary["solver"]["step_ms_p50"], "p99": summary["solver"]["step_ms_p99"]}
 
 
@@ -119,9 +118,9 @@ def _with_alpha(s, alpha: float):
 
 def print_header() -> None:
     print("| humans | alpha | controller | contact-free [95 % CI] | intrusion-free [95 % CI] | "
-          "closest min / median [m] | E | fallbacks | escapes | step p50 / p99 [ms] | "
-          "contacts: toward / stopped / evading |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|", flush=True)
+          "closest min / median [m] | E | fallbacks | escapes | solve share (min run) | "
+          "step p50 / p99 [ms] | contacts: toward / stopped / evading |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|", flush=True)
 
 
 def print_row(cell: list[dict]) -> None:
@@ -138,11 +137,15 @@ def print_row(cell: list[dict]) -> None:
     p50 = statistics.median(r["p50"] for r in cell)
     p99 = statistics.median(r["p99"] for r in cell)
     alpha = f"{cell[0]['alpha']:g}" if c == "hmpcc" else "-"
+    steps = [sum(r["sources"].values()) for r in cell]
+    solves = [r["sources"].get("solve", 0) for r in cell]
+    share = (f"{sum(solves) / max(sum(steps), 1):.3f} "
+             f"({min(s / max(n, 1) for s, n in zip(solves, steps, strict=True)):.3f})")
     print(f"| {h} | {alpha} | {c} | {free}/{n} [{lo1:.2f}, {hi1:.2f}] | "
           f"{clear}/{n} [{lo2:.2f}, {hi2:.2f}] | {min(closest):.3f} / "
           f"{statistics.median(closest):.3f} | {statistics.mean(r['E'] for r in cell):.3f} | "
           f"{sum(r['fallbacks'] for r in cell)} | {sum(r['escapes'] for r in cell)} | "
-          f"{p50:.2f} / {p99:.2f} | {counts} |", flush=True)
+          f"{share} | {p50:.2f} / {p99:.2f} | {counts} |", flush=True)
 
 
 def main() -> int:
@@ -159,8 +162,6 @@ def main() -> int:
     ap.add_argument("--detail", action="store_true", help="list the runs with an intrusion")
     ap.add_argument("--runs", action="store_true",
                     help="list every run (closest distance, E, contacts): to pair seeds")
-    ap.add_argument("--no-escape", action="store_true",
-                    help="HMPCC without the escape layer (agents.mpc.escape.ENABLED = False)")
     a = ap.parse_args()
     from hmpcc.contract.scenario import parse_setting
 
@@ -173,7 +174,7 @@ def main() -> int:
     with ProcessPoolExecutor(a.jobs) as pool:
         for h, al, c in cells:  # a row as soon as its cell is done
             seeds = range(a.first_seed, a.first_seed + a.seeds)
-            jobs = [(h, s, al, c, a.scenario, settings, not a.no_escape) for s in seeds]
+            jobs = [(h, s, al, c, a.scenario, settings) for s in seeds]
             cell = list(pool.map(one_run, jobs))
             print_row(cell)
             rows += cell

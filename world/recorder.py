@@ -220,10 +220,12 @@ class RunRecorder:
             st = c.stats
             self.step_ms.append(st.solve_ms)
             r = self.per_robot.setdefault(rid, {"steps": 0, "fallbacks": 0, "escapes": 0,
-                                                "solve_ms": [], "iterations": 0, "slack": 0.0})
+                                                "solve_ms": [], "iterations": 0, "slack": 0.0,
+                                                "sources": {}})
             r["steps"] += 1
             r["fallbacks"] += int(st.fallback)
             r["escapes"] += int("escape" in st.status)  # a safer plan than the first one
+            r["sources"][st.source] = r["sources"].get(st.source, 0) + 1
             r["solve_ms"].append(st.solve_ms)
             r["iterations"] += st.iterations
             r["slack"] += st.slack
@@ -273,6 +275,7 @@ class RunRecorder:
                 "step_ms_max": float(max(self.step_ms)) if self.step_ms else 0.0,
                 "fallbacks": sum(r["fallbacks"] for r in self.per_robot.values()),
                 "escapes": sum(r["escapes"] for r in self.per_robot.values()),
+                "command_sources": _command_sources(self.per_robot.values()),
                 "missed_commands": self.missed,
                 "per_robot": per_robot,
             },
@@ -314,3 +317,13 @@ def write_summary(out: Path, summary: dict) -> None:
         json.dump(summary, f, indent=2, sort_keys=False)
         f.write("\n")
     os.replace(tmp, Path(out) / "summary.json")
+
+
+def _command_sources(robots) -> dict[str, int]:
+    """Robot-steps by where the applied input came from: solve, fallback and manoeuvre always
+    (DESIGN: summary.json solver.command_sources), and whatever else a user's controller says."""
+    total = {"solve": 0, "fallback": 0, "manoeuvre": 0}
+    for r in robots:
+        for source, n in sorted(r["sources"].items()):
+            total[source] = total.get(source, 0) + n
+    return total

@@ -66,11 +66,14 @@ def iterate_ok(layout, qp, x0, states, u, zeta):
 
 
 def clean_inputs(model, x0: np.ndarray, u: np.ndarray) -> np.ndarray:
-    """Inputs (T, nu) clipped into the bounds and, for the double integrator, into the
-    velocity limits along the rollout (the QP meets them only to its tolerance)."""
+    """Inputs (T, nu), or a batch (N, T, nu), clipped into the bounds and, for a model with a
+    velocity, into the velocity limits along the rollout (the QP meets them only to its
+    tolerance)."""
     u = np.minimum(np.maximum(u, model.u_min), model.u_max)
     if not model.has_velocity:
         return u
+    if u.ndim == 3:  # the limits are met step by step, one sequence at a time
+        return np.stack([clean_inputs(model, x0, one) for one in u]) if len(u) else u
     vmax, dt = model.v_max, model.dt
     v = x0[2:4] + dt * np.cumsum(u, axis=0)
     if np.all(np.abs(v) <= vmax):

@@ -13,7 +13,7 @@ class Plan:
 
     ok:             True when the plan comes from this solve's QP (converged, or an iterate at
                     the iteration limit that meets the hard rows: status "... (accepted)");
-                    False for a fallback and for an escape manoeuvre flown as it is
+                    False for a fallback and for an emergency manoeuvre
     u:              (T, nu) inputs u^0..u^(T-1), within the bounds, always finite
     states:         (T+1, nx) the inputs rolled through the true dynamics; states[0] = x^0
     iterations:     SQP iterations run
@@ -24,6 +24,9 @@ class Plan:
                     (nonlinear) chance rows, whatever the plan's origin (fallbacks included)
     timings:        [ms] "setup" (per-solve geometry), "linearize" (rows, values, bounds),
                     "update" (osqp.update), "solve" (osqp.solve), "total"
+    source:         where u comes from (summary.json solver.command_sources): "solve" (an
+                    OSQP solution of the MPC), "fallback" (the shifted previous plan or
+                    braking), "manoeuvre" (an emergency manoeuvre no QP produced)
     """
 
     ok: bool
@@ -35,6 +38,7 @@ class Plan:
     fallback: bool
     slack: np.ndarray
     timings: dict
+    source: str = "solve"
 
     @property
     def positions(self) -> np.ndarray:

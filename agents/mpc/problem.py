@@ -95,7 +95,7 @@ def robot_model(dynamics, config: ControllerConfig, dt, u_min, u_max, v_max, rad
         boundary_normals=a / norm[:, None],
         boundary_offsets=b / norm - radius,  # [m] shrunk by the robot radius
         linear=dynamics.name != "unicycle",
-        has_velocity=dynamics.name == "double_integrator",
+        has_velocity=bool(dynamics.has_velocity),
     )
 
 

@@ -7,12 +7,13 @@ and dual, or a seed), then up to ``sqp_iterations`` QPs, each assembled at the l
 less than ``sqp_tolerance``. ``max_iter`` bounds the ADMM iterations of the whole solve: a
 refinement gets what is left (none is started with fewer than MIN_QP_ITERATIONS); only a
 first QP whose iterate at the limit fails the check goes on for another ``max_iter``. Without
-a usable iterate the solve falls back (`agents.mpc.fallback`); a unicycle pinned by a conflict
-looks for an escape (`agents.mpc.escape`).
+a usable iterate the solve falls back (`agents.mpc.fallback`). The safety stage
+(`agents.mpc.safety`) then decides which plan flies.
 """
 
 from __future__ import annotations
 
+import functools
 import logging
 import time
 from dataclasses import dataclass, replace
@@ -20,7 +21,6 @@ from dataclasses import dataclass, replace
 import numpy as np
 import scipy.sparse as sp
 
-from agents.mpc import escape, safety
 from agents.mpc.acceptance import Iterate, take
 from agents.mpc.assemble import Assembly, assemble
 from agents.mpc.constants import ANCHOR, MIN_QP_ITERATIONS
@@ -32,6 +32,7 @@ from agents.mpc.obstacles import EdgeCache
 from agents.mpc.osqp_adapter import OSQP_DEFAULTS, OsqpAdapter, QpResult
 from agents.mpc.plan import Plan, PreviousPlan
 from agents.mpc.problem import Problem, coverage_scale, parse_problem, robot_model
+from agents.mpc.safety import SafetyStage, StageHooks
 from hmpcc.contract.scenario import ControllerConfig
 
 log = logging.getLogger("hmpcc.mpc")
@@ -126,11 +127,7 @@ class HmpccMpc:
         self._ctx_key: tuple | None = None  # the data of the last solve's prepared rows
         self._ctx: SolveContext | None = None
         self._edges = EdgeCache()
-        # [m] of the safety score
-        self._clearance = safety.clearance(config.safety_distance, config.alpha)
-        self.look_ahead = safety.look_ahead(config.alpha)
-        # [m] walkers' paths that keep this far from x^0 are no threat to any plan
-        self.threat_range = self._clearance + escape.THREAT_RANGE
+        self.stage = SafetyStage(m, config, self.budget)
 
     # ------------------------------------------------------------------ public
     @property
@@ -157,8 +154,6 @@ class HmpccMpc:
         neighbors=None,
         human_means=None,
         human_covs=None,
-        threats=None,
-        turned=None,
     ) -> Plan:
         """Plan T steps from the sensed state.
 
@@ -170,16 +165,11 @@ class HmpccMpc:
         neighbors:    (K, 2) [m] sensed neighbour positions
         human_means:  (H, T, 2) [m] predicted means for j = 1..T
         human_covs:   (H, T, 2, 2) [m^2] predicted covariances for j = 1..T
-        threats:      (K, T + L, 2) [m] walkers' centres at j = 1..T+L for the safety score
-                      (several hypotheses per walker welcome; `safety.walker_paths`); None:
-                      the predicted means, extrapolated
-        turned:       (K', T + L, 2) [m] more hypotheses (the walkers turned, `safety.fan`)
-                      that only break ties between plans equally safe against ``threats``
 
         Non-finite data gives a fallback plan (never an exception, never NaN); wrong shapes
-        raise ValueError. A plan that is not clear of the walkers, needs slack or falls back
-        looks for an escape (`agents.mpc.escape`). ``Plan.slack`` is the shortfall on the
-        paper's own chance rows, whatever the plan's origin.
+        raise ValueError. The safety stage (`agents.mpc.safety`, ``controller.safety``) decides
+        which plan flies; ``Plan.source`` says where it came from. ``Plan.slack`` is the
+        shortfall on the paper's own chance rows, whatever the plan's origin.
         """
         t_start = self._clock()
         prob = parse_problem(
@@ -188,79 +178,36 @@ class HmpccMpc:
         last = self._prev
         plan, prev = self._solve_once(prob, last)
         if prob.finite:
-            threat = self._threats(prob, threats)
-            spread = self._threats(prob, turned) if turned is not None else None
-            # a robot with momentum is scored braking from its plan's end, which needs the hard
-            # rows; with no walker near, every plan scores 0 anyway
-            near = len(threat) or (spread is not None and len(spread))
-            feasible = self._feasible(prob) if self.model.has_velocity and near else None
-            held = self._held(plan.states, feasible)
-            score = safety.intrusion(held, threat, self._clearance)
-            if spread is not None:
-                score = max(score, safety.intrusion(held, spread, self._clearance))
-            if escape.wanted(plan, score):
-                keep = None if last is None else self.model.shifted(last.u, last.states)
-                feasible = feasible or self._feasible(prob)
-                moves = escape.manoeuvres(self.model, self._clearance, prob.x0, threat, feasible,
-                                          spread, keep,
-                                          held=lambda states: self._held(states, feasible))
-                budget = min(self.budget, escape.ESCAPE_BUDGET)
-                plan, prev = escape.best_escape(
-                    plan, prev, moves,
-                    lambda seed: self._solve_once(prob, None, seed, budget),
-                    lambda p: self._rank(p, prob, threat, spread, feasible),
-                    lambda u, states: PreviousPlan(u, states, np.zeros(self.T),
-                                                   np.zeros(self.layout.m)),
-                )
+            hooks = StageHooks(
+                solve_seed=lambda seed, budget, gain, last_means: self._solve_once(
+                    replace(prob, means=_with_last(prob.means, last_means)), None, seed, budget,
+                    gain),
+                # worked out once, when the stage first needs it
+                feasible=functools.cache(lambda: self._feasible(prob)),
+                cost=lambda p: self._cost(p, prob),
+                keep=None if last is None else self.model.shifted(last.u, last.states),
+                empty_prev=lambda u, states: PreviousPlan(u, states, np.zeros(self.T),
+                                                          np.zeros(self.layout.m)),
+            )
+            plan, prev = self.stage.select(plan, prev, prob.x0, prob.means, hooks)
             plan = replace(plan, slack=self._true_slack(plan, prob))
+        else:
+            plan = replace(plan, source="fallback")
         self._prev = prev
         plan.timings["total"] = 1e3 * (self._clock() - t_start)
         return plan
-
-    def _threats(self, prob: Problem, threats) -> np.ndarray:
-        """Walkers' centres (K, T + L, 2) whose paths come within reach of a plan."""
-        steps = self.T + self.look_ahead
-        if threats is not None:
-            centres = np.asarray(threats, dtype=float).reshape(-1, steps, 2)
-            centres = centres[np.isfinite(centres).all(axis=(1, 2))]
-        elif len(prob.means):
-            centres = safety.extrapolate(prob.means, self.look_ahead)
-        else:
-            return np.zeros((0, steps, 2))
-        x0 = prob.x0
-        d = np.hypot(centres[..., 0] - x0[0], centres[..., 1] - x0[1]).min(axis=1)
-        return centres[d < self.threat_range]
 
     def _true_slack(self, plan: Plan, prob: Problem) -> np.ndarray:
         cfg = self.config
         return true_slack(plan.positions, prob.means, prob.covs, cfg.alpha, cfg.safety_distance)
 
-    def _rank(self, plan: Plan, prob: Problem, threat, spread, feasible) -> tuple:
-        """A plan's key for `escape.best_escape` (`escape.rank`): safety scores, then cost on
-        the paper's rows. ``feasible``: the hard rows' check of `_feasible`."""
-        held = self._held(plan.states, feasible)
-        score = safety.intrusion(held, threat, self._clearance)
-        second = 0.0 if spread is None else safety.intrusion(held, spread, self._clearance)
-        carried = 0.0  # a robot that sets its velocity can stop at its plan's end: exact
-        if self.model.has_velocity:  # one with momentum cannot: score it carrying on too
-            onward = safety.carry_on(plan.states, self.look_ahead, feasible)
-            carried = safety.intrusion(np.vstack([plan.positions, onward]), threat,
-                                       self._clearance)
+    def _cost(self, plan: Plan, prob: Problem) -> float:
+        """Coverage + input cost + the slack's price of a plan, on its nonlinear rollout."""
         scale = coverage_scale(self.config, prob.mass)
-        cost = escape.plan_cost(replace(plan, slack=self._true_slack(plan, prob)), prob.centroid,
-                           scale, self.config.input_weight, self.values.slack_w)
-        return escape.rank(score, second, cost, carried=carried)
-
-    def _held(self, states, feasible) -> np.ndarray:
-        """The positions a plan's safety score holds the robot at: its plan, then where it
-        stops ((..., T or T + L, 2) [m] of rollouts (..., T+1, nx)). A robot that sets its
-        velocity stops at its plan's end (the score repeats it); one with momentum brakes from
-        there (`safety.brake_tail`), unless ``feasible`` is None (no walker near: nothing to
-        score)."""
-        if not self.model.has_velocity or feasible is None:
-            return states[..., 1:, :2]
-        tail = safety.brake_tail(self.model, states, self.look_ahead, feasible)
-        return np.concatenate([states[..., 1:, :2], tail], axis=-2)
+        slack = self._true_slack(plan, prob)
+        cover = scale * np.sum((plan.states[1:, :2] - prob.centroid) ** 2)
+        return float(cover + self.config.input_weight * np.sum(plan.u**2)
+                     + np.sum(self.values.slack_w * slack))
 
     def _feasible(self, prob: Problem):
         """Which rollouts (N, T'+1, nx) from x^0 meet the hard constraints (obstacles,
@@ -273,12 +220,15 @@ class HmpccMpc:
         )
 
     # ------------------------------------------------------------------ one solve
-    def _solve_once(self, prob: Problem, prev: PreviousPlan | None, seed=None, budget=None):
+    def _solve_once(self, prob: Problem, prev: PreviousPlan | None, seed=None, budget=None,
+                    slack_gain: float = 1.0):
         """A plan and what the next solve keeps of it.
 
         prev: the previous plan (warm start and fallback). seed: (T, nu) inputs to linearize
         around first (a cold start) instead of the shifted previous plan; with a seed a failed
         solve returns (None, None) (no fallback). budget: ADMM iterations (default max_iter).
+        slack_gain: the slack's linear price times this (the safety stage's escape solves hold
+        to the chance rows linearized on the side the robot escapes to).
         """
         t_start = self._clock()
         run = _SqpRun({"setup": 0.0, "linearize": 0.0, "update": 0.0, "solve": 0.0})
@@ -286,7 +236,7 @@ class HmpccMpc:
             return self._fallback(prob, prev, "non-finite input", run, t_start)
         ts = self._clock()
         ctx = self._context(prob)
-        obj = self._objective(prob)
+        obj = self._objective(prob, slack_gain)
         if seed is None:
             u_bar, y0, zeta0 = self._start(prob.x0, prev)
         else:
@@ -322,13 +272,14 @@ class HmpccMpc:
             self._ctx_key, self._ctx = key, ctx
         return self._ctx
 
-    def _objective(self, prob: Problem) -> _Objective:
-        """min s |p^j - C|^2 + r |u^k|^2 + w_j delta_j + delta_j^2 in centred coordinates."""
+    def _objective(self, prob: Problem, slack_gain: float = 1.0) -> _Objective:
+        """min s |p^j - C|^2 + r |u^k|^2 + g w_j delta_j + delta_j^2 in centred coordinates
+        (g = slack_gain, 1 but in the safety stage's escape solves)."""
         L, v = self.layout, self.values
         scale = coverage_scale(self.config, prob.mass)
         q = np.zeros(L.n)
         q[L.ix[:, 0:2]] = -2.0 * scale * (prob.centroid - prob.x0[:2])
-        q[L.idl] = v.slack_w * v.zeta
+        q[L.idl] = slack_gain * v.slack_w * v.zeta
         p_diag = self._p_unit
         if scale != 1.0:
             p_diag = p_diagonal(L, scale, self.config.input_weight, v.zeta)
@@ -357,6 +308,7 @@ class HmpccMpc:
             fallback=True,
             slack=np.zeros(self.T),
             timings=run.timings,
+            source="fallback",
         )
         return plan, keep
 
@@ -432,3 +384,12 @@ class HmpccMpc:
             run.qp_iter += res.iter
             step = take(self.model, self.layout, res, it, qp, x0)
         return res, step
+
+
+def _with_last(means: np.ndarray, last: np.ndarray | None) -> np.ndarray:
+    """The predicted means (H, T, 2) with step T's replaced by last (H, 2) (None: as they are)."""
+    if last is None:
+        return means
+    out = means.copy()
+    out[:, -1] = last
+    return out

@@ -170,6 +170,9 @@ class SolverStats:
     solve_ms: float = number(low=0.0, default=0.0)  # [ms] wall time of the controller step
     slack: float = number(low=0.0, default=0.0)  # sum of slack used
     fallback: bool = flag(default=False)  # True when the plan is a fallback (failed solve)
+    # where the input came from (summary.json solver.command_sources): "solve" (an OSQP
+    # solution of the MPC), "fallback", "manoeuvre"; a user's controller says what it likes
+    source: str = text(default="solve", omit=True)
     timings: dict = numbers()  # [ms] per phase: cell, integrals, ...
     # the robot's dropped messages so far in this membership, by reason (docs/design.md §2);
     # left out of the message while there are none

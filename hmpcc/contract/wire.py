@@ -386,9 +386,9 @@ def number(low: float = -math.inf, *, positive: bool = False, allow_inf: bool = 
     return _declare(_Float(low, positive, allow_inf), default, _NO, False, None)
 
 
-def text(choices: tuple[str, ...] | None = None, *, default=_NO):
+def text(choices: tuple[str, ...] | None = None, *, default=_NO, omit: bool = False):
     """A str of at most MAX_STR characters (one of ``choices`` if given)."""
-    return _declare(_Text(choices), default, _NO, False, None)
+    return _declare(_Text(choices), default, _NO, False, None, omit)
 
 
 def flag(*, default=_NO, omit: bool = False):

@@ -11,6 +11,11 @@ All three are forward-Euler discretizations of x' = f(x) + g(x) u (docs/design.m
 Every method accepts one state ``(nx,)`` or a batch ``(..., nx)`` (one row per robot, or one row
 per horizon step), with inputs broadcast the same way.
 
+Each model answers the questions a planner asks of it, so that no caller checks a model's name:
+``has_velocity`` (the state holds a velocity: the robot cannot stop at once), ``braking_rollout``
+(where it comes to rest braking as hard as it may, from a batch of states) and
+``direction_inputs`` (inputs that drive it along given directions: tracking a direction).
+
 >>> import numpy as np
 >>> dyn = make_dynamics("double_integrator")
 >>> dyn.step(np.array([0.0, 0.0, 1.0, 0.0]), np.array([0.0, 1.0]), 0.1)
@@ -27,6 +32,7 @@ import numpy as np
 # [input units] symmetric default bound of every input component: the authors' +-1.5 (velocity
 # [m/s], acceleration [m/s^2], or v [m/s] and omega [rad/s])
 DEFAULT_INPUT_BOUND = 1.5
+TURN_FIRST = 0.35  # [rad] a unicycle's turn-first direction inputs drive only once this lined up
 
 
 def _bounds(nu: int, u_min, u_max) -> tuple[np.ndarray, np.ndarray]:
@@ -48,6 +54,12 @@ def _with_start(x0: np.ndarray, rest: np.ndarray) -> np.ndarray:
     out[..., 0, :] = x0
     out[..., 1:, :] = rest
     return out
+
+
+def _hold(states, steps: int) -> np.ndarray:
+    """Positions (..., steps, 2) of robots that stop at once: their own, repeated."""
+    p = np.asarray(states, dtype=float)[..., :2]
+    return np.repeat(p[..., None, :], max(int(steps), 0), axis=-2)
 
 
 def condensed(a_k, b_k, e_k) -> tuple[np.ndarray, np.ndarray]:
@@ -76,6 +88,7 @@ class SingleIntegrator:
     name: ClassVar[str] = "single_integrator"
     nx: ClassVar[int] = 2  # state size
     nu: ClassVar[int] = 2  # input size
+    has_velocity: ClassVar[bool] = False  # the input is the velocity: it stops at once
 
     def step(self, x, u, dt: float) -> np.ndarray:
         """Next state(s): x (..., 2) [m], u (..., 2) [m/s], dt [s] -> (..., 2) [m]."""
@@ -92,6 +105,19 @@ class SingleIntegrator:
         """States (T+1, 2) and inputs (T, 2) of the stopped input held for ``steps`` steps."""
         us = np.broadcast_to(self.stopped_input(np.asarray(x0, float), u_min, u_max), (steps, 2))
         return self.rollout(x0, us, dt), us.copy()
+
+    def braking_rollout(self, states, steps: int, dt: float, u_min=None, u_max=None):
+        """Positions (..., steps, 2) [m] after braking from states (..., 2): it stops at once."""
+        return _hold(states, steps)
+
+    def direction_inputs(self, x0, directions, shares, horizon: int, dt: float, u_min, u_max,
+                         v_max: float) -> np.ndarray:
+        """Inputs (D, T, 2): the velocity along each unit direction (D, 2) at its share (D,)
+        of the slowest input bound, held for the horizon."""
+        lo, hi = np.asarray(u_min, dtype=float), np.asarray(u_max, dtype=float)
+        speed = np.asarray(shares, dtype=float) * float(np.min(np.abs(np.concatenate([lo, hi]))))
+        u = np.clip(np.asarray(directions, dtype=float) * speed[:, None], lo, hi)
+        return np.repeat(u[:, None, :], horizon, axis=1)
 
     def linearize(self, x, u, dt: float):
         """Discrete model x+ = A x + B u + c around (x, u) (exact: the model is linear).
@@ -129,6 +155,7 @@ class DoubleIntegrator:
     name: ClassVar[str] = "double_integrator"
     nx: ClassVar[int] = 4  # state size
     nu: ClassVar[int] = 2  # input size
+    has_velocity: ClassVar[bool] = True  # momentum: it needs room to stop
 
     def step(self, x, u, dt: float) -> np.ndarray:
         """Next state(s): x (..., 4), u (..., 2) [m/s^2], dt [s] -> (..., 4)."""
@@ -148,20 +175,49 @@ class DoubleIntegrator:
 
     def stopped_rollout(self, x0, steps: int, dt: float, u_min=None, u_max=None):
         """States (T+1, 4) and accelerations (T, 2) of braking toward v = 0 for ``steps`` steps."""
-        lo, hi = _bounds(self.nu, u_min, u_max)
         x0 = np.asarray(x0, dtype=float)
-        v0 = x0[2:4]
-        if np.all(lo <= 0.0) and np.all(hi >= 0.0):  # |v| shrinks by the bound until it is 0
-            k = np.arange(steps + 1)[:, None] * dt
-            v = np.where(v0 > 0.0, np.maximum(v0 + k * lo, 0.0), np.minimum(v0 + k * hi, 0.0))
-            us = np.diff(v, axis=0) / dt
-        else:
-            v = v0.copy()
-            us = np.empty((steps, 2))
-            for k in range(steps):  # the braking input depends on the velocity it has reached
-                us[k] = np.minimum(np.maximum(-v / dt, lo), hi)
-                v = v + us[k] * dt
+        us = self.braking_inputs(x0, steps, dt, u_min, u_max)
         return self.rollout(x0, us, dt), us
+
+    def braking_inputs(self, states, steps: int, dt: float, u_min=None, u_max=None):
+        """Accelerations (..., steps, 2) that brake states (..., 4) toward v = 0 as hard as the
+        bounds allow, step by step (``stopped_input`` with dt: never overshooting 0)."""
+        lo, hi = _bounds(self.nu, u_min, u_max)
+        v = np.array(np.asarray(states, dtype=float)[..., 2:4])
+        us = np.empty((*v.shape[:-1], max(int(steps), 0), 2))
+        for k in range(us.shape[-2]):  # the braking input depends on the velocity reached
+            us[..., k, :] = np.minimum(np.maximum(-v / dt, lo), hi)
+            v = v + us[..., k, :] * dt
+        return us
+
+    def braking_rollout(self, states, steps: int, dt: float, u_min=None, u_max=None):
+        """Positions (..., steps, 2) [m] after 1..steps steps of braking from states (..., 4):
+        from 1.5 m/s at 1.5 m/s^2 the robot comes to rest 0.75 m further on."""
+        states = np.asarray(states, dtype=float)
+        us = self.braking_inputs(states, steps, dt, u_min, u_max)
+        return self.rollout_batch(states, us, dt)[..., 1:, :2]
+
+    def rollout_batch(self, x0s, us, dt: float) -> np.ndarray:
+        """States (..., T+1, 4) from one start per row x0s (..., 4) under us (..., T, 2)."""
+        x0s = np.asarray(x0s, dtype=float)
+        v = _with_start(x0s[..., 2:4], x0s[..., None, 2:4] + np.cumsum(us * dt, axis=-2))
+        p = _with_start(x0s[..., :2],
+                        x0s[..., None, :2] + np.cumsum(v[..., :-1, :] * dt, axis=-2))
+        return np.concatenate([p, v], axis=-1)
+
+    def direction_inputs(self, x0, directions, shares, horizon: int, dt: float, u_min, u_max,
+                         v_max: float) -> np.ndarray:
+        """Accelerations (D, T, 2) toward the velocity along each unit direction (D, 2) at its
+        share (D,) of the per-axis speed limit v_max [m/s], from x0's velocity."""
+        lo, hi = np.asarray(u_min, dtype=float), np.asarray(u_max, dtype=float)
+        dirs = np.asarray(directions, dtype=float)
+        target = dirs * (np.asarray(shares, dtype=float) * v_max)[:, None]
+        vel = np.broadcast_to(np.asarray(x0, dtype=float)[2:4], (len(dirs), 2)).copy()
+        out = np.empty((len(dirs), horizon, 2))
+        for k in range(horizon):
+            out[:, k] = np.clip((target - vel) / dt, lo, hi)
+            vel = vel + out[:, k] * dt
+        return out
 
     def linearize(self, x, u, dt: float):
         """Discrete model x+ = A x + B u + c (exact: the model is linear).
@@ -215,6 +271,7 @@ class Unicycle:
     name: ClassVar[str] = "unicycle"
     nx: ClassVar[int] = 3  # state size
     nu: ClassVar[int] = 2  # input size
+    has_velocity: ClassVar[bool] = False  # v is an input: it stops at once
 
     def step(self, x, u, dt: float) -> np.ndarray:
         """Next state(s): x (..., 3) [m, m, rad], u (..., 2) [m/s, rad/s], dt [s]."""
@@ -244,6 +301,40 @@ class Unicycle:
         """States (T+1, 3) and inputs (T, 2) of the stopped input held for ``steps`` steps."""
         us = np.broadcast_to(self.stopped_input(np.asarray(x0, float), u_min, u_max), (steps, 2))
         return self.rollout(x0, us, dt), us.copy()
+
+    def braking_rollout(self, states, steps: int, dt: float, u_min=None, u_max=None):
+        """Positions (..., steps, 2) [m] after braking from states (..., 3): it stops at once."""
+        return _hold(states, steps)
+
+    def direction_inputs(self, x0, directions, shares, horizon: int, dt: float, u_min, u_max,
+                         v_max: float) -> np.ndarray:
+        """Inputs (2 D, T, 2) along each unit direction (D, 2) at its share (D,) of full speed:
+        turn toward the direction (or its opposite, backing up, when that turns less) and drive
+        at a speed that grows as the heading lines up; then the same turning on the spot first,
+        driving only once within TURN_FIRST [rad] (a unicycle facing a wall can only turn)."""
+        dirs = np.asarray(directions, dtype=float).reshape(-1, 2)
+        shares = np.asarray(shares, dtype=float)
+        lo, hi = np.asarray(u_min, dtype=float), np.asarray(u_max, dtype=float)
+        x0 = np.asarray(x0, dtype=float)
+        dirs2, shares2 = np.concatenate([dirs, dirs]), np.concatenate([shares, shares])
+        turn_first = np.arange(2 * len(dirs)) >= len(dirs)
+        goal = np.arctan2(dirs2[:, 1], dirs2[:, 0])
+        err = np.angle(np.exp(1j * (goal - x0[2])))
+        reverse = np.abs(err) > 0.5 * np.pi  # backing up turns less
+        sign = np.where(reverse, -1.0, 1.0)
+        heading = goal + np.where(reverse, np.pi, 0.0)
+        speed = shares2 * np.where(reverse, -lo[0], hi[0])
+        theta = np.full(len(dirs2), x0[2])
+        out = np.empty((len(dirs2), horizon, 2))
+        for k in range(horizon):
+            e = np.angle(np.exp(1j * (heading - theta)))
+            w = np.clip(e / dt, lo[1], hi[1])
+            line_up = np.where(turn_first & (np.abs(e) >= TURN_FIRST), 0.0,
+                               np.maximum(np.cos(e), 0.0))
+            out[:, k, 0] = np.clip(sign * speed * line_up, lo[0], hi[0])
+            out[:, k, 1] = w
+            theta = theta + w * dt
+        return out
 
     def linearize(self, x, u, dt: float):
         """First-order model x+ ~= A x + B u + c around (x, u), exact at (x, u).

@@ -40,6 +40,9 @@ CONTROLLER_KINDS = ("hmpcc", "baseline")
 COVERAGE_SCALES = ("mass", "none")
 ROBOT_AVOIDANCE = ("bvc", "none")
 PREDICTORS = ("constant_velocity", "static")
+# backup: a plan flies only when its braking backup stays clear of the predicted paths (or as
+# the safest candidate); none: the paper's controller, the first solve as it is
+SAFETY_MODES = ("backup", "none")
 
 
 def rng_for(seed: int, stream: int) -> np.random.Generator:
@@ -123,6 +126,7 @@ class ControllerConfig:
     sqp_iterations: int = setting(3, integer(1))
     sqp_tolerance: float = setting(1e-3, number(ge=0))  # [m] stop SQP when the plan moves less
     robot_avoidance: str = setting("bvc", choice(ROBOT_AVOIDANCE))
+    safety: str = setting("backup", choice(SAFETY_MODES))  # the MPC's safety stage
     # a built-in, or a user's "package.module:Name" built as Name(controller, dt) (docs/api.md)
     predictor: str = setting("constant_velocity", choice_or_reference(PREDICTORS))
     history: int = setting(5, integer(2))  # M, sensed positions used by the predictor

@@ -1,0 +1,56 @@
+"""`Score`: the one typed score every candidate plan gets, and its one ordering key."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+SCORE_EPS = 1e-3  # [m] an intrusion below this is clear
+SCORE_TOL = 0.02  # [m] intrusions closer than this rank as equal (then cost decides)
+EMERGENCY_MARGIN = 0.1  # [m] a plan no OSQP solve produced flies only when its intrusion is
+#                         shallower than every solve's by more than this (an emergency)
+
+
+@dataclass(frozen=True, slots=True)
+class Score:
+    """How safe and how good a candidate plan is.
+
+    intrusion: [m] the deepest a person's predicted path comes inside the clearance of the plan
+               followed by its braking backup (0: clear), over j = 1..T+L
+    turned:    [m] the same against the turned paths (0 when there are none)
+    cost:      coverage + input + the price of the slack on the paper's chance rows, on the
+               nonlinear rollout
+    solved:    the plan is an OSQP solution of the MPC (with the stage's linearization)
+    order:     the candidate's place (the first solve 0): ties go to the earlier
+    """
+
+    intrusion: float
+    turned: float
+    cost: float
+    solved: bool
+    order: int
+
+    @property
+    def clear(self) -> bool:
+        return self.intrusion < SCORE_EPS
+
+    def key(self) -> tuple:
+        """Lower is better: the intrusion in SCORE_TOL steps, EMERGENCY_MARGIN deeper for a
+        plan no QP produced; a solve before such a plan; the turned paths' intrusion likewise
+        (they only break ties: a person turning into a corner may reach all of it); the cost;
+        the order."""
+        handicap = 0.0 if self.solved else EMERGENCY_MARGIN
+        return (int(np.floor((self.intrusion + handicap) / SCORE_TOL)), not self.solved,
+                int(np.floor(self.turned / SCORE_TOL)), float(self.cost), self.order)
+
+
+def intrusion(positions: np.ndarray, centres: np.ndarray, clearance: float) -> np.ndarray:
+    """[m] max over people and steps of (clearance - distance)+ for N plans' positions
+    (N, S, 2) against centres (K, S, 2) at the same steps; (N,), zeros when K = 0."""
+    pos = np.asarray(positions, dtype=float)
+    if len(centres) == 0:
+        return np.zeros(len(pos))
+    d = np.hypot(pos[:, None, :, 0] - centres[None, :, :, 0],
+                 pos[:, None, :, 1] - centres[None, :, :, 1])  # (N, K, S)
+    return np.maximum(clearance - d, 0.0).max(axis=(1, 2))

@@ -1,0 +1,142 @@
+"""`SafetyStage`: which plan the robot flies, with the guarantee written in docs/design.md.
+
+The MPC's first solve is flown when it is clear: its positions followed by its braking backup
+(`backup.held_positions`) keep the clearance from every person's predicted path over
+j = 1..T+L (`paths.predicted_paths`), it needs no slack and is no fallback. Otherwise the stage
+rolls out escape manoeuvres (`backup.manoeuvres`), solves the MPC again from the
+ESCAPE_SEEDS safest of them (the chance rows then linearize on the side the robot escapes to),
+and flies the candidate with the lowest `Score.key`: safety first, an OSQP solution before
+anything no QP produced unless that is a whole EMERGENCY_STEP safer (then it is an emergency
+manoeuvre), then cost. ``controller.safety = "none"`` is the paper's controller: the first
+solve flies as it is. Deterministic; extra solves happen only in conflicts.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from agents.mpc.plan import Plan, PreviousPlan
+from agents.mpc.safety import backup, paths
+from agents.mpc.safety.score import SCORE_EPS, SCORE_TOL, Score, intrusion
+
+ESCAPE_SLACK = 1e-3  # [d_M^2] a first plan needing more slack than this looks for an escape
+ESCAPE_SEEDS = 2  # MPC solves started again from the safest manoeuvres
+ESCAPE_BUDGET = 300  # ADMM iterations per such solve
+ESCAPE_SLACK_GAIN = 10.0  # the slack's price in those solves, times the paper's: they keep to
+#                           the chance rows linearized on the escape's side
+
+SOLVE, FALLBACK, MANOEUVRE = "solve", "fallback", "manoeuvre"  # solver.command_sources
+
+
+@dataclass(frozen=True, slots=True)
+class StageHooks:
+    """What the stage asks of the MPC during one solve.
+
+    solve_seed: (inputs (T, nu), ADMM budget, slack gain, step T's means (H, 2) [m] or None)
+                -> (Plan, PreviousPlan) of the MPC solved from those inputs, or (None, None)
+    feasible:   () -> the hard rows' check of rollouts from x^0 (`backup.Feasible`)
+    cost:       Plan -> its cost (coverage + input + slack on the paper's rows)
+    keep:       the last plan's inputs (T, nu) shifted by one step, or None
+    empty_prev: (u, states) -> the `PreviousPlan` of a plan no QP produced
+    """
+
+    solve_seed: Callable
+    feasible: Callable[[], backup.Feasible]
+    cost: Callable[[Plan], float]
+    keep: np.ndarray | None
+    empty_prev: Callable[[np.ndarray, np.ndarray], PreviousPlan]
+
+
+class SafetyStage:
+    """The safety stage of one robot's MPC (``mode``: ``controller.safety``)."""
+
+    def __init__(self, model, config, budget: int):
+        self.model = model
+        self.mode = config.safety
+        self.clearance = paths.clearance(config.safety_distance, config.alpha)
+        self.look_ahead = paths.look_ahead(config.alpha)
+        self.fan = paths.fan(config.alpha)
+        self.reach = self.clearance + paths.THREAT_RANGE
+        self.budget = min(int(budget), ESCAPE_BUDGET)
+
+    def select(self, first: Plan, first_prev, x0, means, hooks: StageHooks):
+        """The plan to fly and what the next solve keeps of it, from the first solve (``first``,
+        ``first_prev``), the sensed state x0 and the predicted means (H, T, 2) [m]."""
+        first = replace(first, source=FALLBACK if first.fallback else SOLVE)
+        if self.mode == "none":
+            return first, first_prev
+        people = paths.predicted_paths(means, self.look_ahead, self.fan, x0, self.reach)
+        calm = not first.fallback and float(np.sum(first.slack)) < ESCAPE_SLACK
+        if calm and not len(people):
+            return first, first_prev  # nobody near: every plan is clear
+        feasible = hooks.feasible()
+        if calm and self._intrusions([first.states], people, feasible).max() < SCORE_EPS:
+            return first, first_prev
+        return self._escape(first, first_prev, x0, means, people, feasible, hooks)
+
+    def _intrusions(self, rollouts, people: paths.Paths, feasible) -> np.ndarray:
+        """(N, 2) [m]: each rollout's intrusion (`score.intrusion`, the plan then its braking
+        backup) against the predicted and against the turned paths."""
+        held = backup.held_positions(self.model, np.stack(rollouts), self.look_ahead, feasible)
+        return np.column_stack([intrusion(held, people.centres[~people.turned], self.clearance),
+                                intrusion(held, people.centres[people.turned], self.clearance)])
+
+    def _while_held(self, means, end) -> np.ndarray | None:
+        """(H, 2) [m]: per person, the point of its predicted path from step T on (carried on
+        over the backup's L steps) nearest to a plan's end (2,) [m]: where it passes the robot
+        held there. The escape solves put step T's chance rows there (the stage's terminal
+        rows), so that a solve keeps clear of a person walking into where it stops."""
+        if not len(means):
+            return None
+        ahead = paths.extrapolate(means, self.look_ahead)[:, means.shape[1] - 1:]
+        k = np.argmin(np.hypot(ahead[..., 0] - end[0], ahead[..., 1] - end[1]), axis=1)
+        return ahead[np.arange(len(ahead)), k]
+
+    def _ranked_manoeuvres(self, x0, people: paths.Paths, feasible) -> list:
+        """The escape manoeuvres, safest first (intrusion, then the turned paths' in SCORE_TOL
+        steps, then the one ending farthest from where the people end)."""
+        ahead = people.centres[~people.turned]
+        moves = backup.manoeuvres(self.model, x0, ahead, feasible)
+        if not moves:
+            return []
+        into = self._intrusions([x for _, x in moves], people, feasible)
+        end = np.stack([x[-1, :2] for _, x in moves])
+        room = np.min(np.hypot(end[:, None, 0] - ahead[None, :, -1, 0],
+                               end[:, None, 1] - ahead[None, :, -1, 1]), axis=1)
+        order = np.lexsort((-room, np.floor(into[:, 1] / SCORE_TOL),
+                            np.floor(into[:, 0] / SCORE_TOL)))
+        return [moves[i] for i in order]
+
+    def _escape(self, first, first_prev, x0, means, people, feasible, hooks: StageHooks):
+        """The best of the first solve, the escape solves (from the safest manoeuvres and from
+        the last plan shifted) and the safest manoeuvre itself, by `Score.key`."""
+        model = self.model
+        moves = self._ranked_manoeuvres(x0, people, feasible)
+        seeds = [u for u, _ in moves[:ESCAPE_SEEDS]]
+        if hooks.keep is not None:  # the last plan, shifted: solved again from a cold start
+            seeds.append(hooks.keep)
+        options = [(first, first_prev)]  # (plan, what the next solve keeps of it)
+        extra_iter = 0
+        for u in seeds:
+            end = model.dynamics.rollout(x0, u, model.dt)[-1, :2]
+            cand, cand_prev = hooks.solve_seed(u, self.budget, ESCAPE_SLACK_GAIN,
+                                               self._while_held(means, end))
+            if cand is not None and not cand.fallback:
+                extra_iter += cand.qp_iterations
+                options.append((replace(cand, source=SOLVE, status=f"{cand.status} (escape)"),
+                                cand_prev))
+        if moves:
+            u, states = moves[0]
+            raw = Plan(ok=False, u=u, states=states, iterations=0, qp_iterations=0,
+                       status="escape manoeuvre", fallback=False, slack=first.slack,
+                       timings=dict(first.timings), source=MANOEUVRE)
+            options.append((raw, hooks.empty_prev(u, states)))
+        into = self._intrusions([p.states for p, _ in options], people, feasible)
+        scores = [Score(float(a), float(b), hooks.cost(p), p.source == SOLVE, i)
+                  for i, ((p, _), (a, b)) in enumerate(zip(options, into, strict=True))]
+        plan, prev = options[min(range(len(options)), key=lambda i: scores[i].key())]
+        return replace(plan, qp_iterations=first.qp_iterations + extra_iter,
+                       timings=dict(plan.timings)), prev
