@@ -1,6 +1,6 @@
 """Speed of the whole controller step on `crowd`, against the irreducible work of the same step.
 
-    .venv/bin/python benchmarks/bench_step.py [--seeds 3] [--duration 15] [--no-escape]
+    .venv/bin/python benchmarks/bench_step.py [--seeds 3] [--duration 15]
     .venv/bin/python benchmarks/bench_step.py --scenario hall --seeds 1 --duration 5
 
 Runs the crowd scenario (or another built-in, ``--scenario``) in one process (world and
@@ -168,14 +168,5 @@ if __name__ == "__main__":
     p.add_argument("--scenario", default="crowd", help="a built-in scenario (default crowd)")
     p.add_argument("--seeds", type=int, default=3)
     p.add_argument("--duration", type=float, default=15.0)
-    p.add_argument(
-        "--no-escape",
-        action="store_true",
-        help="without the escape re-solves of conflicts (to time the rest alone)",
-    )
     a = p.parse_args()
-    if a.no_escape:
-        import agents.mpc.escape
-
-        agents.mpc.escape.ENABLED = False
     main(a.scenario, a.seeds, a.duration)

@@ -134,17 +134,11 @@ def check_plan_against_humans(plan, means, covs, alpha=0.1, ds=0.5):
     return min(gaps)
 
 
-@pytest.fixture
-def qp_only(monkeypatch):
-    """The QP's own chance rows, without the escape layer (which may fly a manoeuvre instead:
-    tests/test_conflicts.py checks that layer)."""
-    import agents.mpc.escape
-
-    monkeypatch.setattr(agents.mpc.escape, "ENABLED", False)
+QP_ONLY = {"safety": "none"}  # the QP's own rows, without the safety stage (test_safety.py)
 
 
-def test_chance_constraint_static_human_between_robot_and_centroid(qp_only):
-    mpc = make()
+def test_chance_constraint_static_human_between_robot_and_centroid():
+    mpc = make(**QP_ONLY)
     means, covs = isotropic_predictions(np.tile([3.2, 5.05], (1, 10, 1)))
     x = np.array([2.0, 5.0])
     closest = np.inf
@@ -158,8 +152,8 @@ def test_chance_constraint_static_human_between_robot_and_centroid(qp_only):
 
 
 @pytest.mark.parametrize("name", ["single_integrator", "unicycle"])
-def test_chance_constraint_human_walking_at_the_robot(name, qp_only):
-    mpc = make(name)
+def test_chance_constraint_human_walking_at_the_robot(name):
+    mpc = make(name, **QP_ONLY)
     dyn = mpc.dynamics
     pred = HumanPredictor(horizon=10, dt=DT)
     human = np.array([5.0, 5.1])
@@ -233,8 +227,8 @@ def test_pushed_inside_the_safety_distance_is_relaxed_not_infeasible():
     assert np.all(plan.positions[:, 0] <= x[0] + 1e-3)
 
 
-def test_fallback_never_returns_nan(qp_only):
-    mpc = make("double_integrator")
+def test_fallback_never_returns_nan():
+    mpc = make("double_integrator", **QP_ONLY)
     lo, hi = mpc.u_min, mpc.u_max
     x = np.array([5.0, 5.0, 1.0, -0.5])
     plan = mpc.solve(x, [np.nan, 5.0], 1.0)  # no previous plan: brake
@@ -375,13 +369,13 @@ def test_pressed_against_a_box_by_its_centroid(name, heading):
         assert np.mean(admm) < 150
 
 
-def test_admm_budget_covers_the_whole_solve(qp_only):
+def test_admm_budget_covers_the_whole_solve():
     """max_iter bounds a solve's ADMM iterations over all its SQP iterations: each QP may use
     what the earlier ones left (only a first QP that must go on to avoid a fallback gets a
     second max_iter, and then nothing is refined)."""
     budget = 100
     spy = SpyAdapter()
-    mpc = make("single_integrator", osqp_settings={"max_iter": budget}, solver=spy)
+    mpc = make("single_integrator", osqp_settings={"max_iter": budget}, solver=spy, **QP_ONLY)
     assert spy.compiled  # held_max_iter reads the compiled solver's own settings
     calls = spy.solves  # per QP solve: [the limit OSQP held, the iterations it used]
     pred = HumanPredictor(horizon=10, dt=DT)
