@@ -69,6 +69,8 @@ def test_lockstep_run_equals_the_inprocess_run_byte_for_byte(tmp_path):
     summary = json.loads((tmp_path / "dist" / "summary.json").read_text())
     assert summary["mode"] == "lockstep" and summary["steps"] == s.steps
     assert summary["solver"]["missed_commands"] == 0
+    inproc = json.loads((tmp_path / "inproc" / "summary.json").read_text())
+    assert summary["solver"]["command_sources"] == inproc["solver"]["command_sources"]
 
 
 def test_a_far_robot_does_not_change_another_robots_trajectory(tmp_path):

@@ -61,21 +61,27 @@ def test_intrusion_is_the_deepest_reach_into_the_clearance_over_people_and_steps
 
 
 def test_the_key_puts_safety_first_then_an_osqp_solve_unless_a_manoeuvre_is_an_emergency():
-    solve = Score(intrusion=0.30, turned=0.0, cost=1.0, solved=True, order=0)
-    a_bit_safer = Score(intrusion=0.30 - 0.5 * EMERGENCY_MARGIN, turned=0.0, cost=0.0,
-                        solved=False, order=1)
-    much_safer = Score(intrusion=0.30 - EMERGENCY_MARGIN - 2 * SCORE_TOL, turned=0.0, cost=9.0,
-                       solved=False, order=1)
-    assert min([solve, a_bit_safer], key=Score.key) is solve
-    assert min([solve, much_safer], key=Score.key) is much_safer
+    def score(into, solved, cost=0.0, turned=0.0, order=0, margin=0.1):
+        return Score(intrusion=into, inside=max(into - margin, 0.0), turned=turned, cost=cost,
+                     solved=solved, order=order)
+
+    # outside D_s (within the margin): a solve wins unless a manoeuvre is EMERGENCY_MARGIN safer
+    solve = score(0.08, True, cost=1.0)
+    assert min([solve, score(0.0, False, order=1)], key=Score.key) is solve
+    # predicted inside D_s: the shallower wins, whatever its source
+    deep = score(0.30, True, cost=1.0)
+    a_bit_safer = score(0.30 - 3 * SCORE_TOL, False, cost=9.0, order=1)
+    assert min([deep, a_bit_safer], key=Score.key) is a_bit_safer
+    far_safer = score(0.30 - EMERGENCY_MARGIN - 2 * SCORE_TOL, False, order=1)
+    assert min([deep, far_safer], key=Score.key) is far_safer
+    # a manoeuvre as deep inside D_s as a solve does not replace it
+    assert min([deep, score(0.30, False, order=1)], key=Score.key) is deep
     # among solves: the shallower intrusion, then the turned paths, then the cost
-    deeper = Score(0.30 + 2 * SCORE_TOL, 0.0, 0.0, True, 1)
-    assert min([deeper, solve], key=Score.key) is solve
-    turned = Score(0.30, 0.2, 0.0, True, 1)
-    assert min([turned, solve], key=Score.key) is solve
-    cheaper = Score(0.30 + 0.1 * SCORE_TOL, 0.0, 0.5, True, 1)
-    assert min([solve, cheaper], key=Score.key) is cheaper  # the same SCORE_TOL step
-    assert Score(0.0, 0.0, 0.0, True, 0).clear and not solve.clear
+    assert min([score(0.08 + 2 * SCORE_TOL, True), solve], key=Score.key) is solve
+    assert min([score(0.08, True, cost=1.0, turned=0.2, order=1), solve], key=Score.key) is solve
+    cheaper = score(0.08 + 0.1 * SCORE_TOL, True, cost=0.5, order=1)  # the same SCORE_TOL step
+    assert min([solve, cheaper], key=Score.key) is cheaper
+    assert score(0.0, True).clear and not solve.clear
 
 
 # -- the people's paths: the predictor's means, nothing of the world's model -------------------

@@ -8,8 +8,9 @@ import numpy as np
 
 SCORE_EPS = 1e-3  # [m] an intrusion below this is clear
 SCORE_TOL = 0.02  # [m] intrusions closer than this rank as equal (then cost decides)
-EMERGENCY_MARGIN = 0.1  # [m] a plan no OSQP solve produced flies only when its intrusion is
-#                         shallower than every solve's by more than this (an emergency)
+EMERGENCY_MARGIN = 0.1  # [m] a plan no OSQP solve produced flies only when the solves are
+#                         predicted inside D_s and it is shallower, or when it is shallower
+#                         than every solve by more than this (an emergency)
 
 
 @dataclass(frozen=True, slots=True)
@@ -18,6 +19,7 @@ class Score:
 
     intrusion: [m] the deepest a person's predicted path comes inside the clearance of the plan
                followed by its braking backup (0: clear), over j = 1..T+L
+    inside:    [m] how much of that is inside D_s itself (intrusion - (clearance - D_s))+
     turned:    [m] the same against the turned paths (0 when there are none)
     cost:      coverage + input + the price of the slack on the paper's chance rows, on the
                nonlinear rollout
@@ -26,6 +28,7 @@ class Score:
     """
 
     intrusion: float
+    inside: float
     turned: float
     cost: float
     solved: bool
@@ -36,12 +39,14 @@ class Score:
         return self.intrusion < SCORE_EPS
 
     def key(self) -> tuple:
-        """Lower is better: the intrusion in SCORE_TOL steps, EMERGENCY_MARGIN deeper for a
-        plan no QP produced; a solve before such a plan; the turned paths' intrusion likewise
-        (they only break ties: a person turning into a corner may reach all of it); the cost;
-        the order."""
+        """Lower is better: the depth inside D_s in SCORE_TOL steps, whatever the plan's source
+        (a predicted intrusion is never traded for a solve); then the intrusion in SCORE_TOL
+        steps, EMERGENCY_MARGIN deeper for a plan no QP produced; a solve before such a plan;
+        the turned paths' intrusion likewise (they only break ties: a person turning into a
+        corner may reach all of it); the cost; the order."""
         handicap = 0.0 if self.solved else EMERGENCY_MARGIN
-        return (int(np.floor((self.intrusion + handicap) / SCORE_TOL)), not self.solved,
+        return (int(np.floor(self.inside / SCORE_TOL)),
+                int(np.floor((self.intrusion + handicap) / SCORE_TOL)), not self.solved,
                 int(np.floor(self.turned / SCORE_TOL)), float(self.cost), self.order)
 
 

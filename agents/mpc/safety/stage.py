@@ -56,6 +56,7 @@ class SafetyStage:
     def __init__(self, model, config, budget: int):
         self.model = model
         self.mode = config.safety
+        self.safety_distance = float(config.safety_distance)
         self.clearance = paths.clearance(config.safety_distance, config.alpha)
         self.look_ahead = paths.look_ahead(config.alpha)
         self.fan = paths.fan(config.alpha)
@@ -135,7 +136,9 @@ class SafetyStage:
                        timings=dict(first.timings), source=MANOEUVRE)
             options.append((raw, hooks.empty_prev(u, states)))
         into = self._intrusions([p.states for p, _ in options], people, feasible)
-        scores = [Score(float(a), float(b), hooks.cost(p), p.source == SOLVE, i)
+        margin = self.clearance - self.safety_distance
+        scores = [Score(float(a), max(float(a) - margin, 0.0), float(b), hooks.cost(p),
+                        p.source == SOLVE, i)
                   for i, ((p, _), (a, b)) in enumerate(zip(options, into, strict=True))]
         plan, prev = options[min(range(len(options)), key=lambda i: scores[i].key())]
         return replace(plan, qp_iterations=first.qp_iterations + extra_iter,
