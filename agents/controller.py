@@ -18,7 +18,7 @@ import numpy as np
 from agents.baseline import BaselineLaw
 from agents.cell import CellModel
 from agents.mpc import HmpccMpc
-from agents.prediction import HumanPredictor
+from agents.prediction import build_tracker
 from hmpcc.contract.messages import Command, RobotSpec, SensedView, SolverStats
 from hmpcc.contract.scenario import (
     CONTROLLER_KINDS,
@@ -53,9 +53,9 @@ class HmpccController(_Controller):
     """The paper's HMPCC with our additions (BVC rows, progress relaxation, fallbacks, the
     safety stage of `agents.mpc.safety`).
 
-    The sensed view goes through each stage once: the cell, the predictor (the built-in
-    `HumanPredictor` or a user's), then the MPC with its safety stage, which knows people only
-    through the predicted means and covariances.
+    The sensed view goes through each stage once: the cell, the tracker (which predicts too,
+    unless the scenario names a user's predictor), then the MPC with its safety stage, which
+    knows people only through the predicted means and covariances.
     """
 
     def __init__(self, robot: int, spec: RobotSpec):
@@ -63,8 +63,10 @@ class HmpccController(_Controller):
         cfg = self.cfg
         self.mpc = HmpccMpc(self.dynamics, cfg, spec.dt, spec.u_min, spec.u_max, spec.v_max,
                             spec.radius, convex_halfplanes(spec.boundary))
-        self.predictor = make_predictor(cfg, spec.dt) or HumanPredictor.from_config(cfg, spec.dt)
-        self._checked = not isinstance(self.predictor, HumanPredictor)  # a user's: check it
+        # the tracker (the built-in predictor, `agents.prediction`) also picks the people
+        # to predict; a user's predictor, if the scenario names one, predicts them
+        self.tracker = build_tracker(cfg, spec.dt)
+        self.predictor = make_predictor(cfg, spec.dt) or self.tracker
 
     def step(self, view: SensedView) -> Command:
         t0 = time.perf_counter()
@@ -72,12 +74,15 @@ class HmpccController(_Controller):
         p = view.state[:2]
         cell = self.cells.compute(view)
         t1 = time.perf_counter()
-        self.predictor.observe(view.step, view.human_ids, view.humans)
-        ids = view.human_ids[_nearest_first(view.humans, p, cfg.max_humans)]
-        prediction = self.predictor.predict(ids)
-        if self._checked:
-            prediction = _checked_prediction(prediction, len(ids), cfg.horizon)
-        means, covs = prediction
+        self.tracker.observe(view.step, view.human_ids, view.humans)
+        tracked, where = self.tracker.current()  # the sensed humans, and the Kalman's coasting
+        keep = _nearest_first(where, p, cfg.max_humans)
+        ids = tracked[keep]
+        if self.predictor is self.tracker:
+            means, covs = self.predictor.predict(ids)
+        else:
+            self.predictor.observe(view.step, view.human_ids, view.humans)
+            means, covs = _checked_prediction(self.predictor.predict(ids), len(ids), cfg.horizon)
         t2 = time.perf_counter()
         near_n = _nearest_first(view.neighbors, p, cfg.max_neighbors)
         plan = self.mpc.solve(view.state, cell.centroid, cell.mass, view.obstacles, view.circles,
@@ -146,7 +151,8 @@ def make_controller(robot: int, spec: RobotSpec):
 
 def make_predictor(cfg: ControllerConfig, dt: float):
     """A user's predictor, ``Name(controller, dt)`` for `controller.predictor` =
-    ``package.module:Name`` (dt [s]); None for a built-in predictor (`HumanPredictor`)."""
+    ``package.module:Name`` (dt [s]); None for a built-in one (`agents.prediction.build_tracker`
+    builds those)."""
     if cfg.predictor in PREDICTORS:
         return None
     predictor = import_reference(cfg.predictor, "controller.predictor")(cfg, dt)

@@ -138,7 +138,7 @@ QP_ONLY = {"safety": "none"}  # the QP's own rows, without the safety stage (tes
 
 
 def test_chance_constraint_static_human_between_robot_and_centroid():
-    mpc = make(**QP_ONLY)
+    mpc = make(chance="paper", **QP_ONLY)  # the paper's rows (tests/test_chance.py: the default's)
     means, covs = isotropic_predictions(np.tile([3.2, 5.05], (1, 10, 1)))
     x = np.array([2.0, 5.0])
     closest = np.inf
@@ -153,7 +153,7 @@ def test_chance_constraint_static_human_between_robot_and_centroid():
 
 @pytest.mark.parametrize("name", ["single_integrator", "unicycle"])
 def test_chance_constraint_human_walking_at_the_robot(name):
-    mpc = make(name, **QP_ONLY)
+    mpc = make(name, chance="paper", **QP_ONLY)
     dyn = mpc.dynamics
     pred = HumanPredictor(horizon=10, dt=DT)
     human = np.array([5.0, 5.1])
@@ -375,7 +375,8 @@ def test_admm_budget_covers_the_whole_solve():
     second max_iter, and then nothing is refined)."""
     budget = 100
     spy = SpyAdapter()
-    mpc = make("single_integrator", osqp_settings={"max_iter": budget}, solver=spy, **QP_ONLY)
+    mpc = make("single_integrator", osqp_settings={"max_iter": budget}, solver=spy,
+               chance="paper", **QP_ONLY)  # the paper's rows pin the human hard enough
     assert spy.compiled  # held_max_iter reads the compiled solver's own settings
     calls = spy.solves  # per QP solve: [the limit OSQP held, the iterations it used]
     pred = HumanPredictor(horizon=10, dt=DT)
