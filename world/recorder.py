@@ -140,11 +140,12 @@ class RunRecorder:
         s = sim.scenario
         self.coverage = CoverageMetrics(sim.env, sim.density, s.robots.sensing_range)
         self.safety = SafetyMonitor(sim.env, s.robots.radius, s.humans.radius,
-                                    s.controller.safety_distance)
+                                    s.controller.safety_distance, dt=s.dt)
         self.step_ms: list[float] = []
         self.per_robot: dict[int, dict] = {}
         self.missed = 0
         self.took_part: set[int] = set()  # robots present at some recorded step
+        self.humans_seen: set[int] = set()  # humans present at some recorded step (replay)
         self.last_metrics: dict = {}
         self.out = Path(out) if out is not None else None
         self._files = []
@@ -175,6 +176,7 @@ class RunRecorder:
         sim = self.sim
         ids, states = sim.robot_arrays()
         self.took_part.update(int(r) for r in ids)
+        self.humans_seen.update(int(h) for h in sim.crowd.ids)
         xy = states[:, :2].copy()
         dmin = self.safety.check(sim.step, ids, xy, sim.crowd.ids, sim.crowd.xy)
         mon = self.safety
@@ -260,7 +262,8 @@ class RunRecorder:
             "steps": self.sim.step,
             "robots": len(self.took_part),  # that took part (joined ones included)
             "scenario_robots": s.robots.count,  # the scenario's team at step 0
-            "humans": s.humans.count,
+            # a replay's people come and go: how many were in the run
+            "humans": len(self.humans_seen) if s.humans.model == "replay" else s.humans.count,
             "dynamics": s.robots.dynamics,
             "success": self.safety.success,
             "safe": self.safety.safe,
@@ -268,6 +271,9 @@ class RunRecorder:
             "final": {"H": self.last_metrics.get("H"), "E": self.last_metrics.get("E"),
                       "Hr": self.last_metrics.get("Hr")},
             "min_distances": self.safety.min_distances(),
+            # human contacts with who moved into whom, and the proxemic shares (world/contacts)
+            "contacts": list(self.safety.contact_log.contacts),
+            "proxemics": self.safety.contact_log.proxemics(),
             "solver": {
                 "step_ms_mean": float(np.mean(self.step_ms)) if self.step_ms else 0.0,
                 "step_ms_p50": percentile(self.step_ms, 50),
