@@ -11,7 +11,7 @@ import pytest
 from agents.mpc import HmpccMpc
 from agents.mpc.fallback import hard_constraints_ok_batch
 from agents.mpc.safety import MANOEUVRE, SOLVE, Score, backup, paths
-from agents.mpc.safety.score import EMERGENCY_MARGIN, SCORE_TOL, intrusion
+from agents.mpc.safety.score import EMERGENCY_MARGIN, INSIDE_HANDICAP, SCORE_TOL, intrusion
 from hmpcc.contract.scenario import (
     ControllerConfig,
     load_scenario,
@@ -68,14 +68,16 @@ def test_the_key_puts_safety_first_then_an_osqp_solve_unless_a_manoeuvre_is_an_e
     # outside D_s (within the margin): a solve wins unless a manoeuvre is EMERGENCY_MARGIN safer
     solve = score(0.08, True, cost=1.0)
     assert min([solve, score(0.0, False, order=1)], key=Score.key) is solve
-    # predicted inside D_s: the shallower wins, whatever its source
-    deep = score(0.30, True, cost=1.0)
-    a_bit_safer = score(0.30 - 3 * SCORE_TOL, False, cost=9.0, order=1)
-    assert min([deep, a_bit_safer], key=Score.key) is a_bit_safer
-    far_safer = score(0.30 - EMERGENCY_MARGIN - 2 * SCORE_TOL, False, order=1)
+    # predicted inside D_s: a manoeuvre INSIDE_HANDICAP shallower wins, one less does not
+    deep = score(0.315, True, cost=1.0)  # (values off the SCORE_TOL steps' edges)
+    safer = score(0.315 - INSIDE_HANDICAP - 1.5 * SCORE_TOL, False, cost=9.0, order=1)
+    assert min([deep, safer], key=Score.key) is safer
+    barely = score(0.315 - 0.5 * INSIDE_HANDICAP, False, order=1)
+    assert min([deep, barely], key=Score.key) is deep
+    far_safer = score(0.315 - EMERGENCY_MARGIN - 2 * SCORE_TOL, False, order=1)
     assert min([deep, far_safer], key=Score.key) is far_safer
     # a manoeuvre as deep inside D_s as a solve does not replace it
-    assert min([deep, score(0.30, False, order=1)], key=Score.key) is deep
+    assert min([deep, score(0.315, False, order=1)], key=Score.key) is deep
     # among solves: the shallower intrusion, then the turned paths, then the cost
     assert min([score(0.08 + 2 * SCORE_TOL, True), solve], key=Score.key) is solve
     assert min([score(0.08, True, cost=1.0, turned=0.2, order=1), solve], key=Score.key) is solve
@@ -268,3 +270,26 @@ def test_summary_counts_every_robot_step_by_its_source():
     assert set(sources) == {"solve", "fallback", "manoeuvre"}
     assert sum(sources.values()) == s.robots.count * summary["steps"]
     assert sources["solve"] >= 0.9 * sum(sources.values())
+
+
+def test_a_path_that_meets_a_wall_becomes_a_reachable_set_there():
+    """People do not walk through walls, and which way one turns there is not known: from the
+    first step past the wall the path holds at its last free point and the person may be up to
+    its speed times the time since (at most WALL_REACH_CAP) from it."""
+    centres = _walker_at([9.0, 5.0], [1.0, 0.0], t=25)  # into the wall at x = 10
+    free = np.array([9.0 + 0.1 * k <= 10.0 + 1e-9 for k in range(1, 26)])
+
+    def inside(points):
+        return points[:, 0] <= 10.0 + 1e-9
+
+    held, reach = paths.at_walls(centres, inside, DT)
+    first = int(np.argmin(free))  # the first step past the wall
+    np.testing.assert_allclose(held[0, :first], centres[0, :first])
+    np.testing.assert_allclose(held[0, first:], np.broadcast_to(centres[0, first - 1],
+                                                                (25 - first, 2)))
+    assert reach[0, :first].tolist() == [0.0] * first
+    want = np.minimum(0.1 * np.arange(1, 26 - first), paths.WALL_REACH_CAP)
+    np.testing.assert_allclose(reach[0, first:], want, atol=1e-9)
+    # the score counts the reach: a robot 0.3 m from the wall point is inside clearance + reach
+    robot = np.broadcast_to([[9.7, 5.0]], (1, 25, 2))
+    assert intrusion(robot, held, 0.6, reach)[0] == pytest.approx(0.6 + reach.max() - 0.3)

@@ -28,7 +28,7 @@ from agents.mpc.context import SolveContext, build_context
 from agents.mpc.fallback import fallback, hard_constraints_ok_batch, stop_allowance
 from agents.mpc.humans import ChanceForm, slack_used, true_slack
 from agents.mpc.layout import build_layout, p_diagonal, qp_values
-from agents.mpc.obstacles import EdgeCache
+from agents.mpc.obstacles import EdgeCache, support
 from agents.mpc.osqp_adapter import OSQP_DEFAULTS, OsqpAdapter, QpResult
 from agents.mpc.plan import Plan, PreviousPlan
 from agents.mpc.problem import Problem, coverage_scale, parse_problem, robot_model
@@ -188,6 +188,7 @@ class HmpccMpc:
                 keep=None if last is None else self.model.shifted(last.u, last.states),
                 empty_prev=lambda u, states: PreviousPlan(u, states, np.zeros(self.T),
                                                           np.zeros(self.layout.m)),
+                free=lambda points: self._free(prob, points),
             )
             plan, prev = self.stage.select(plan, prev, prob.x0, prob.means, hooks)
             plan = replace(plan, slack=self._true_slack(plan, prob))
@@ -196,6 +197,19 @@ class HmpccMpc:
         self._prev = prev
         plan.timings["total"] = 1e3 * (self._clock() - t_start)
         return plan
+
+    def _free(self, prob: Problem, points: np.ndarray) -> np.ndarray:
+        """(N,) bool: which points (N, 2) [m] are outside every wall: inside the boundary (not
+        shrunk by the robot's radius), outside the sensed pieces and round obstacles."""
+        m = self.model
+        ok = np.all(points @ m.boundary_normals.T <= m.boundary_offsets + m.radius, axis=1)
+        if prob.pieces:
+            ok &= support(points[:, 0], points[:, 1], self._edges(prob.pieces))[3].min(axis=1) > 0
+        if len(prob.circles):
+            c = prob.circles
+            gap = np.hypot(points[:, None, 0] - c[:, 0], points[:, None, 1] - c[:, 1]) - c[:, 2]
+            ok &= (gap > 0.0).all(axis=1)
+        return ok
 
     def _true_slack(self, plan: Plan, prob: Problem) -> np.ndarray:
         cfg = self.config

@@ -3,8 +3,10 @@
 The robot knows a person only through its predictor: each predicted mean path (j = 1..T) is
 carried on L more steps at its last predicted velocity, and at a risk level stricter than the
 paper's it is also turned both ways about where it starts (people turn). Nothing here knows how
-the world moves its walkers (no walls, no radius): a path that runs into a wall is checked as it
-is, which can only call more plans unsafe.
+the world moves its walkers: where a path meets a wall (the map's boundary or a sensed
+obstacle: people do not walk through them) the person turns, but which way is not known, so
+from there on the path is the reachable set: every point within the path's own speed times the
+time since it met the wall, around the point where it did.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ CLEARANCE_MARGIN = 0.1  # [m] beyond D_s: people do not walk exactly the predict
 MARGIN_PER_DECADE = 0.1  # [m] more clearance per decade of alpha below PAPER_ALPHA
 FAN_PER_DECADE = 0.3  # [rad] predicted headings turned this much both ways, per decade
 THREAT_RANGE = 1.0  # [m] paths that keep this far beyond the clearance from x^0 are dropped
+WALL_REACH_CAP = 0.8  # [m] the most a reachable set at a wall grows (people do not flee walls)
 
 
 def strictness(alpha: float) -> float:
@@ -46,10 +49,13 @@ def fan(alpha: float) -> float:
 
 @dataclass(frozen=True, slots=True)
 class Paths:
-    """People's centres (K, T + L, 2) [m] at j = 1..T+L; ``turned`` (K,) bool marks the paths
-    turned by `fan` (checked after the others: they may leave no plan clear)."""
+    """People's centres (K, T + L, 2) [m] at j = 1..T+L, and ``reach`` (K, T + L) [m], how far
+    from its centre the person may be at each step (0 until the path meets a wall, then its
+    speed times the time since); ``turned`` (K,) bool marks the paths turned by `fan` (checked
+    after the others: they may leave no plan clear)."""
 
     centres: np.ndarray
+    reach: np.ndarray
     turned: np.ndarray
 
     def __len__(self) -> int:
@@ -77,10 +83,35 @@ def _turned(centres: np.ndarray, angle: float) -> np.ndarray:
     return start + np.stack([c * d[..., 0] - s * d[..., 1], s * d[..., 0] + c * d[..., 1]], -1)
 
 
-def predicted_paths(means, look_ahead: int, fan_angle: float, x0, reach: float) -> Paths:
-    """The `Paths` of the predicted means (H, T, 2) [m]: extrapolated, and turned both ways by
-    ``fan_angle`` [rad] when it is > 0; only those coming within ``reach`` [m] of x^0's
-    position (the others cannot touch any plan)."""
+def at_walls(centres: np.ndarray, free, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Paths (K, S, 2) [m] held, from the first step that ``free`` ((N, 2) points -> (N,) bool)
+    says is not free, at their last free point, with the reach (K, S) [m] that grows there at
+    the path's speed (its steps' length over dt [s]); 0 reach where a path stays free."""
+    k, steps = centres.shape[:2]
+    reach = np.zeros((k, steps))
+    if k == 0 or free is None:
+        return centres, reach
+    ok = free(centres.reshape(-1, 2)).reshape(k, steps)
+    hit = np.flatnonzero(~ok.all(axis=1))
+    if not len(hit):
+        return centres, reach
+    centres = centres.copy()
+    for i in hit.tolist():
+        first = int(np.argmin(ok[i]))
+        prev = centres[i, first - 1] if first else centres[i, 0]
+        step = np.hypot(*(centres[i, min(first, steps - 1)] - prev)) if first else 0.0
+        speed = step if first else float(np.hypot(*(centres[i, 1] - centres[i, 0])))
+        centres[i, first:] = prev
+        reach[i, first:] = np.minimum(speed * np.arange(1, steps - first + 1), WALL_REACH_CAP)
+    return centres, reach
+
+
+def predicted_paths(means, look_ahead: int, fan_angle: float, x0, reach: float,
+                    free=None, dt: float = 0.1) -> Paths:
+    """The `Paths` of the predicted means (H, T, 2) [m]: extrapolated, turned both ways by
+    ``fan_angle`` [rad] when it is > 0, turned into reachable sets where they meet a wall
+    (``free``: points -> bool, `at_walls`; None: no walls); only those coming within ``reach``
+    [m] of x^0's position (the others cannot touch any plan)."""
     means = np.asarray(means, dtype=float).reshape(-1, *np.shape(means)[-2:])
     base = extrapolate(means, look_ahead)
     base = base[np.isfinite(base).all(axis=(1, 2))]
@@ -89,7 +120,8 @@ def predicted_paths(means, look_ahead: int, fan_angle: float, x0, reach: float) 
         sets += [_turned(base, fan_angle), _turned(base, -fan_angle)]
     centres = np.concatenate(sets) if len(base) else base.reshape(0, base.shape[1], 2)
     turned = np.arange(len(centres)) >= len(base)
+    centres, spread = at_walls(centres, free, dt)
     p = np.asarray(x0, dtype=float)[:2]
-    near = np.hypot(centres[..., 0] - p[0], centres[..., 1] - p[1]).min(axis=1, initial=np.inf)
-    keep = near < reach
-    return Paths(centres[keep], turned[keep])
+    gap = np.hypot(centres[..., 0] - p[0], centres[..., 1] - p[1]) - spread
+    keep = gap.min(axis=1, initial=np.inf) < reach
+    return Paths(centres[keep], spread[keep], turned[keep])

@@ -8,6 +8,7 @@ import numpy as np
 
 SCORE_EPS = 1e-3  # [m] an intrusion below this is clear
 SCORE_TOL = 0.02  # [m] intrusions closer than this rank as equal (then cost decides)
+INSIDE_HANDICAP = 0.05  # [m] inside D_s, a plan no QP produced must be this much shallower
 EMERGENCY_MARGIN = 0.1  # [m] a plan no OSQP solve produced flies only when the solves are
 #                         predicted inside D_s and it is shallower, or when it is shallower
 #                         than every solve by more than this (an emergency)
@@ -45,17 +46,21 @@ class Score:
         the turned paths' intrusion likewise (they only break ties: a person turning into a
         corner may reach all of it); the cost; the order."""
         handicap = 0.0 if self.solved else EMERGENCY_MARGIN
-        return (int(np.floor(self.inside / SCORE_TOL)),
+        return (int(np.floor((self.inside + INSIDE_HANDICAP * (not self.solved)) / SCORE_TOL)),
                 int(np.floor((self.intrusion + handicap) / SCORE_TOL)), not self.solved,
                 int(np.floor(self.turned / SCORE_TOL)), float(self.cost), self.order)
 
 
-def intrusion(positions: np.ndarray, centres: np.ndarray, clearance: float) -> np.ndarray:
-    """[m] max over people and steps of (clearance - distance)+ for N plans' positions
-    (N, S, 2) against centres (K, S, 2) at the same steps; (N,), zeros when K = 0."""
+def intrusion(positions: np.ndarray, centres: np.ndarray, clearance: float,
+              reach: np.ndarray | None = None) -> np.ndarray:
+    """[m] max over people and steps of (clearance + reach - distance)+ for N plans' positions
+    (N, S, 2) against centres (K, S, 2) at the same steps, each person possibly ``reach``
+    (K, S) [m] off its centre (None: 0); (N,), zeros when K = 0."""
     pos = np.asarray(positions, dtype=float)
     if len(centres) == 0:
         return np.zeros(len(pos))
     d = np.hypot(pos[:, None, :, 0] - centres[None, :, :, 0],
                  pos[:, None, :, 1] - centres[None, :, :, 1])  # (N, K, S)
+    if reach is not None:
+        d = d - reach[None]
     return np.maximum(clearance - d, 0.0).max(axis=(1, 2))

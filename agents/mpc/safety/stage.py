@@ -41,6 +41,8 @@ class StageHooks:
     cost:       Plan -> its cost (coverage + input + slack on the paper's rows)
     keep:       the last plan's inputs (T, nu) shifted by one step, or None
     empty_prev: (u, states) -> the `PreviousPlan` of a plan no QP produced
+    free:       points (N, 2) [m] -> (N,) bool, outside every wall (the map's boundary, the
+                sensed obstacles), or None
     """
 
     solve_seed: Callable
@@ -48,6 +50,7 @@ class StageHooks:
     cost: Callable[[Plan], float]
     keep: np.ndarray | None
     empty_prev: Callable[[np.ndarray, np.ndarray], PreviousPlan]
+    free: Callable[[np.ndarray], np.ndarray] | None = None
 
 
 class SafetyStage:
@@ -69,7 +72,8 @@ class SafetyStage:
         first = replace(first, source=FALLBACK if first.fallback else SOLVE)
         if self.mode == "none":
             return first, first_prev
-        people = paths.predicted_paths(means, self.look_ahead, self.fan, x0, self.reach)
+        people = paths.predicted_paths(means, self.look_ahead, self.fan, x0, self.reach,
+                                       hooks.free, self.model.dt)
         calm = not first.fallback and float(np.sum(first.slack)) < ESCAPE_SLACK
         if calm and not len(people):
             return first, first_prev  # nobody near: every plan is clear
@@ -82,8 +86,9 @@ class SafetyStage:
         """(N, 2) [m]: each rollout's intrusion (`score.intrusion`, the plan then its braking
         backup) against the predicted and against the turned paths."""
         held = backup.held_positions(self.model, np.stack(rollouts), self.look_ahead, feasible)
-        return np.column_stack([intrusion(held, people.centres[~people.turned], self.clearance),
-                                intrusion(held, people.centres[people.turned], self.clearance)])
+        c, r, t = people.centres, people.reach, people.turned
+        return np.column_stack([intrusion(held, c[~t], self.clearance, r[~t]),
+                                intrusion(held, c[t], self.clearance, r[t])])
 
     def _while_held(self, means, end) -> np.ndarray | None:
         """(H, 2) [m]: per person, the point of its predicted path from step T on (carried on
