@@ -107,9 +107,9 @@ def test_paths_carry_the_predicted_means_on_and_turn_them_at_a_stricter_risk_lev
     assert len(at_paper) == 1 and at_paper.centres.shape[1] == t + 15
 
 
-def test_a_path_into_a_wall_goes_straight_on_and_far_people_are_dropped():
-    """The robot does not know how the world turns its walkers at walls: a predicted path
-    through the boundary is checked as it is (which can only call more plans unsafe)."""
+def test_without_walls_a_path_goes_straight_on_and_far_people_are_dropped():
+    """With no walls given (``free`` None) a predicted path is carried on as it is, through
+    where the boundary would be: the stage mirrors nothing (walls: the reachable-set test)."""
     means = np.array([[9.5, 5.0]]) + np.array([[1.0, 0.0]]) * DT * np.arange(1, 11)[:, None]
     out = paths.predicted_paths(means[None], 15, 0.0, [9.0, 5.0], 3.0)
     assert out.centres[0, -1, 0] == pytest.approx(9.5 + 2.5)  # past the wall at x = 10
