@@ -258,10 +258,12 @@ class RunRecorder:
                                                    "error": st.error})
             self.step_ms.append(st.solve_ms)
             r = self.per_robot.setdefault(rid, {"steps": 0, "fallbacks": 0, "escapes": 0,
-                                                "solve_ms": [], "iterations": 0, "slack": 0.0})
+                                                "solve_ms": [], "iterations": 0, "slack": 0.0,
+                                                "sources": {}})
             r["steps"] += 1
             r["fallbacks"] += int(st.fallback)
             r["escapes"] += int("escape" in st.status)  # a safer plan than the first one
+            r["sources"][st.source] = r["sources"].get(st.source, 0) + 1
             r["solve_ms"].append(st.solve_ms)
             r["iterations"] += st.iterations
             r["slack"] += st.slack
@@ -329,6 +331,7 @@ class RunRecorder:
                 "step_ms_max": float(max(self.step_ms)) if self.step_ms else 0.0,
                 "fallbacks": sum(r["fallbacks"] for r in self.per_robot.values()),
                 "escapes": sum(r["escapes"] for r in self.per_robot.values()),
+                "command_sources": _command_sources(self.per_robot.values()),
                 "missed_commands": self.missed,
                 "controller_errors": self.controller_errors,
                 "per_robot": per_robot,
@@ -405,3 +408,13 @@ def _replace_json(path: Path, text: str) -> None:
     except OSError:
         tmp.unlink(missing_ok=True)
         raise
+
+
+def _command_sources(robots) -> dict[str, int]:
+    """Robot-steps by where the applied input came from: solve, fallback and manoeuvre always
+    (DESIGN: summary.json solver.command_sources), and whatever else a user's controller says."""
+    total = {"solve": 0, "fallback": 0, "manoeuvre": 0}
+    for r in robots:
+        for source, n in sorted(r["sources"].items()):
+            total[source] = total.get(source, 0) + n
+    return total

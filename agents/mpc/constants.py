@@ -1,6 +1,6 @@
 """The MPC's tolerances and tuning constants (why each value: docs/mpc-notes.md).
 
-The turning seeds' constants are in `agents.mpc.escape` (a benchmark switches them off there).
+The safety stage's own constants (clearance, look-ahead, manoeuvres) are in `agents.mpc.safety`.
 """
 
 from __future__ import annotations
