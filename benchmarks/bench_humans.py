@@ -40,6 +40,7 @@ import argparse
 import csv
 import json
 import math
+import re
 import shlex
 import statistics
 import sys
@@ -300,18 +301,38 @@ def write_outputs(out: Path, table: list[dict], runs: list[dict], argv: list[str
                 w.writerows(rows)
 
 
-def print_tables(folders: list[str]) -> None:
-    """The markdown table of earlier runs of this benchmark, each with its command and time."""
+def print_tables(folders: list[str], results: str | None = None, title: str = "",
+                 measured: str | None = None) -> None:
+    """The markdown table of earlier runs of this benchmark, each with its command and time;
+    with `results`, also the results document's table of that name (docs/results/)."""
     print(HEADER)
     print("|" + "---|" * (HEADER.count("|") - 1))
-    notes = []
+    rows, notes = [], []
     for folder in folders:
         table = json.loads((Path(folder) / "cells.json").read_text())
         for row in table["cells"]:
             print(markdown(row))
+            rows.append([c.strip() for c in markdown(row).strip("|").split("|")])
         runs = sum(row["episodes"] for row in table["cells"])
-        notes.append(f"- `{table['command']}`: {runs} runs in {table['wall_s'] / 60:.0f} min")
+        notes.append(f"- `{_portable(table['command'])}`: {runs} runs in "
+                     f"{table['wall_s'] / 60:.0f} min")
     print("\n" + "\n".join(notes))
+    if results:
+        from hmpcc_launch import results_io
+
+        columns = [c.strip() for c in HEADER.strip("|").split("|")]
+        results_io.write_table(
+            results, "python benchmarks/bench_humans.py --table DIR... --results " + results,
+            results_io.MACHINE, columns, rows, ["The runs, one command each:\n\n"
+                                                + "\n".join(notes)],
+            title=title or "People the robots were not built for", section="safety",
+            order=1, **({"measured": measured} if measured else {}))
+
+
+def _portable(command: str) -> str:
+    """A command as a reader runs it: output folders under runs/, the ETH/UCY folder as DIR."""
+    command = re.sub(r"--out \S*/([^/\s]+)", r"--out runs/\1", command)
+    return re.sub(r"--tracks-dir \S+", "--tracks-dir DIR", command)
 
 
 # -- the sensing tick -----------------------------------------------------------------------
@@ -376,12 +397,17 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--steps", type=int, default=100, help="the --tick ticks")
     ap.add_argument("--table", nargs="+", metavar="DIR",
                     help="print the table of earlier --out folders (their cells.json) instead")
+    ap.add_argument("--results", metavar="NAME", default=None,
+                    help="with --table: also write docs/results/NAME.json (make results)")
+    ap.add_argument("--results-title", default="", help="its title")
+    ap.add_argument("--results-measured", default=None,
+                    help="the state of the code the runs measured, in words")
     a = ap.parse_args(argv)
     if a.tick:
         tick(a.scenario, a.steps)
         return 0
     if a.table:
-        print_tables(a.table)
+        print_tables(a.table, a.results, a.results_title, a.results_measured)
         return 0
     if a.populations is None:
         a.populations = list(TUNING) + (list(HELD_OUT) if a.tracks_dir else [])

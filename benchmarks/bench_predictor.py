@@ -133,16 +133,73 @@ def targets(robot: dict) -> list[str]:
     return lines
 
 
+def write_results(result: dict) -> int:
+    """The results document's predictor tables (``make results``), from a --json file."""
+    from hmpcc_launch import results_io
+
+    cond = result["robot_protocol"]["results"]
+    columns = ["scene", "split", "sensing", "predictor", "ADE [m]", "FDE at T [m]",
+               "inside 90 % at 1 / T/2 / T [%]", "inside 50 / 99 % at T [%]"]
+    rows = []
+    for condition, scenes in cond.items():
+        for scene, by in scenes.items():
+            for name in ("kalman", "constant_velocity", "static"):
+                r = by[name]
+                i90, i50, i99 = r["inside"]["90"], r["inside"]["50"], r["inside"]["99"]
+                half = len(i90) // 2 - 1
+                rows.append([scene, by["split"], condition, name, round(r["ade"], 3),
+                             round(r["fde"], 3),
+                             f"{100 * i90[0]:.1f} / {100 * i90[half]:.1f} / {100 * i90[-1]:.1f}",
+                             f"{100 * i50[-1]:.1f} / {100 * i99[-1]:.1f}"])
+    kal = result["kalman"]
+    notes = [f"dt 0.1 s, T = 10 steps (1 s), tracks resampled to dt by linear interpolation; "
+             f"ETH read at 0.667 s per sample (its video clock), `biwi_eth@0.4s` at the "
+             f"benchmarks' 0.4 s. kalman with the fitted defaults {kal} "
+             f"(`benchmarks/fit_kalman.py --tracks-dir DIR --noise 0.05`, tuning scenes only); "
+             "constant_velocity is the paper's predictor, Σ^j = 0.1 (j + 1) I.",
+             "Targets on every held-out scene: " + "; ".join(result["targets"])]
+    results_io.write_table(
+        "prediction_robot_protocol",
+        "python benchmarks/bench_predictor.py --tracks-dir DIR --json F", results_io.MACHINE,
+        columns, rows, notes, title="Prediction on recorded pedestrians (the robot's protocol)",
+        section="safety", order=3)
+    field = result["field_convention"]
+    rows = []
+    for condition, scenes in field["results"].items():
+        for scene, by in scenes.items():
+            for name in ("kalman", "constant_velocity", "static"):
+                r = by[name]
+                rows.append([scene, by["split"], condition, name, round(r["ade"], 3),
+                             round(r["fde"], 3)])
+    results_io.write_table(
+        "prediction_field_convention",
+        "python benchmarks/bench_predictor.py --tracks-dir DIR --json F", results_io.MACHINE,
+        ["scene", "split", "sensing", "predictor", "ADE [m]", "FDE [m]"], rows,
+        [f"The field's convention: {field['observed']} observed, {field['predicted']} predicted "
+         f"at {field['dt']} s per step, every file (ETH included) read at 0.4 s, as "
+         "Social-GAN and its successors do."],
+        title="Prediction, the field's convention (8 observed / 12 predicted at 0.4 s)",
+        section="safety", order=4)
+    return 0
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--tracks-dir", type=Path, required=True,
-                    help="folder of the ETH/UCY 'frame ped x y' files")
+    ap.add_argument("--tracks-dir", type=Path,
+                    help="folder of the ETH/UCY 'frame ped x y' files (required to measure)")
     ap.add_argument("--json", type=Path, default=Path("bench_predictor.json"),
                     help="where to write every number (default bench_predictor.json)")
     ap.add_argument("--seed", type=int, default=0, help="noise and misses seed (default 0)")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="a kalman_* [controller] field instead of its default (repeatable)")
+    ap.add_argument("--results-from", type=Path, metavar="JSON",
+                    help="write the results document's tables (docs/results/) from an earlier "
+                         "--json file instead of measuring")
     args = ap.parse_args()
+    if args.results_from is not None:
+        return write_results(json.loads(args.results_from.read_text()))
+    if args.tracks_dir is None:
+        ap.error("--tracks-dir is required (or --results-from)")
     t0 = time.perf_counter()
     kal = kalman_params(args.set)
     print("kalman parameters:", kal, "(defaults)" if not args.set else f"(--set {args.set})")

@@ -11,7 +11,7 @@ import pytest
 
 from agents.mpc.humans import ChanceForm, chance_rows, select_humans, true_slack
 from hmpcc.contract.scenario import ControllerConfig
-from tests.test_mpc import make, qp_only  # noqa: F401  (qp_only: a fixture)
+from tests.test_mpc import make
 
 DS = 0.5  # [m] D_s
 SIGMAS = (0.05, 0.1, 0.2, 0.35, 0.5, 0.75, 1.0, 1.5)  # [m]
@@ -102,7 +102,6 @@ def test_true_slack_is_zero_exactly_outside_the_rows():
     np.testing.assert_allclose(slack, [0.0, 0.0, 0.1 / 0.2], atol=1e-9)
 
 
-@pytest.mark.usefixtures("qp_only")  # the QP's own rows, not an escape manoeuvre
 @pytest.mark.parametrize("alpha", [0.1, 0.01])
 @pytest.mark.parametrize("sigma,shape", [(0.05, "isotropic"), (0.2, "isotropic"),
                                          (0.6, "isotropic"), (1.5, "isotropic"),
@@ -111,7 +110,7 @@ def test_mpc_plans_without_slack_keep_the_promise(sigma, shape, alpha):
     """Real OSQP solves: a robot drives past a standing human (between it and its centroid);
     every plan step that needs no slack has P <= alpha + 0.01, and some step came within 5 cm
     of what the rows allow (the constraint was active)."""
-    mpc = make(alpha=alpha, chance="conservative")
+    mpc = make(alpha=alpha, chance="conservative", safety="none")  # the QP's own rows
     cov = covariance(sigma, shape)
     mu = np.array([3.2, 5.05])
     means, covs = np.tile(mu, (1, 10, 1)), np.tile(cov, (1, 10, 1, 1))
