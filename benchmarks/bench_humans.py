@@ -54,7 +54,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-TOLERANCE = 1e-3  # [m] the solver's on D_s: an intrusion is closer than D_s - TOLERANCE
+from hmpcc.model.tolerances import SAFETY_TOLERANCE as TOLERANCE  # noqa: E402  [m] on D_s
+from hmpcc_launch.batch.tables import wilson  # noqa: E402
 
 
 @dataclass(frozen=True, slots=True)
@@ -87,16 +88,6 @@ POPULATIONS = {p.name: p for p in (
 )}
 TUNING = ("walkers", "social_force", "hotel", "zara1", "zara2", "univ")
 HELD_OUT = ("biwi_eth", "crowds_zara03", "uni_examples", "students001")
-
-
-def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
-    """Wilson score 95 % interval of a rate k / n."""
-    if n == 0:
-        return (0.0, 1.0)
-    p = k / n
-    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
-    return (max(0.0, centre - half), min(1.0, centre + half))
 
 
 # -- the episodes ---------------------------------------------------------------------------

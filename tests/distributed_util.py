@@ -15,6 +15,14 @@ ROOT = Path(__file__).resolve().parents[1]
 LAUNCH = str(ROOT / "launch.py")
 
 
+def crowd(duration, robots=2, humans=1, seed=3):
+    """A small resolved set-C scenario for runs that start processes."""
+    from hmpcc.contract.scenario import load_scenario, resolve, with_overrides
+
+    return resolve(with_overrides(load_scenario("crowd"), seed=seed, duration=duration,
+                                  robots=robots, humans=humans))
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))

@@ -22,12 +22,13 @@ import numpy as np
 import pytest
 
 from hmpcc.contract import protocol as proto
-from hmpcc.contract.scenario import dump_scenario, load_scenario, resolve, with_overrides
+from hmpcc.contract.scenario import dump_scenario
 from hmpcc.transport.zenoh_io import get_one, open_session, session_config
 from hmpcc_launch.inprocess import run_inprocess
 from hmpcc_launch.salvage import salvage_run
 
 from .distributed_util import (
+    crowd,
     endpoint,
     free_port,
     kill_all,
@@ -40,11 +41,6 @@ from .distributed_util import (
     wait_until,
     world_pids,
 )
-
-
-def crowd(duration, robots=2, humans=1, seed=3):
-    return resolve(with_overrides(load_scenario("crowd"), seed=seed, duration=duration,
-                                  robots=robots, humans=humans))
 
 
 def run_args(run_id, port, out, scenario_file, *extra):

@@ -25,11 +25,12 @@ import pytest
 import zenoh
 
 from hmpcc.contract import protocol as proto
-from hmpcc.contract.scenario import dump_scenario, load_scenario, resolve, with_overrides
+from hmpcc.contract.scenario import dump_scenario, with_overrides
 from hmpcc_launch.inprocess import run_inprocess
 
 from .distributed_util import (
     LAUNCH,
+    crowd,
     endpoint,
     free_port,
     kill_all,
@@ -39,11 +40,6 @@ from .distributed_util import (
     pids_of,
     wait_until,
 )
-
-
-def crowd(duration, robots=2, humans=1, seed=3):
-    return resolve(with_overrides(load_scenario("crowd"), seed=seed, duration=duration,
-                                  robots=robots, humans=humans))
 
 
 def run_pids(run_id: str) -> list[int]:
