@@ -1,0 +1,1 @@
+"""The robot side: one process per robot (`node`), its controller and the MPC (`mpc`)."""

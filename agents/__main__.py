@@ -22,6 +22,8 @@ RECONNECT = {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_fact
 
 def main(run_id: str, at, realtime: bool, join_timeout: float, announce: bool, zargs,
          robot_id: int | None = None) -> int:
+    """Join run `run_id` over Zenoh and serve it until told to leave; the exit status
+    (0, 1 for no link or bad input, `EXIT_NO_CONTROLLER`)."""
     from agents.node import ControllerUnbuilt, run_robot
     from hmpcc.contract.protocol import EXIT_NO_CONTROLLER
     from hmpcc.profiling import profiled

@@ -70,11 +70,13 @@ class LatestView:
         self._view = None
 
     def put(self, view) -> None:
+        """Replace the waiting view by `view` (None wakes the taker)."""
         with self._cv:
             self._view = view
             self._cv.notify()
 
     def take(self, timeout: float):
+        """The newest view, waiting up to `timeout` [s] for one; None if none came."""
         with self._cv:
             if self._view is None:
                 self._cv.wait(timeout)
@@ -125,6 +127,7 @@ class StepGate:
             return why
 
     def answered(self, step: int) -> None:
+        """Record `step` as the last answered one."""
         with self._lock:
             self.last = step
             self._run = []
@@ -186,6 +189,7 @@ class RobotNode:
         self.served = 0
 
     def on_sense(self, key: str, payload) -> None:
+        """Decode and check a sense payload, then hand the view to the loop (else drop it)."""
         view = self.drops.decoded(proto.decode_sense, payload, key)
         if view is None:
             return
@@ -211,6 +215,7 @@ class RobotNode:
         return _pieces_problem(view, self._good_pieces)
 
     def on_control(self, key: str, payload) -> None:
+        """Act on a control payload for this robot (leave, ...); drop one for another robot."""
         c = self.drops.decoded(proto.decode_control, payload, key)
         if c is None:
             return
@@ -228,6 +233,7 @@ class RobotNode:
             self.drops.drop("control: not an op for a robot", key)
 
     def on_world(self, alive: bool) -> None:
+        """The world's liveliness token changed: when it went, wake the loop to end."""
         if not alive:
             self.world_lost.set()
             self.views.put(None)

@@ -1,0 +1,1 @@
+"""The world side: ground truth, sensing, the humans, the metrics and the run outputs."""

@@ -20,6 +20,8 @@ import sys  # noqa: E402
 def main(source: str, out: str | None, run_id: str, realtime: bool, record_plans: bool,
          unbounded: bool, start_timeout: float, step_timeout: float, quiet: bool, zargs,
          keep_going: bool = False) -> int:
+    """Run scenario `source` as the world of run `run_id` over Zenoh; the exit status
+    (0, 1 for no link or a full disk, 2 for a bad scenario, 3 for a run that never began)."""
     from hmpcc.contract.scenario import ScenarioError, load_scenario, resolve
     from hmpcc.profiling import profiled
     from hmpcc.progress import Progress

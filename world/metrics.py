@@ -23,6 +23,7 @@ from world.contacts import ContactLog
 
 @dataclass(frozen=True, slots=True)
 class Coverage:
+    """One step's coverage: H and H^r [m^2] (higher is better) and E in [0, 1]."""
     H: float
     E: float
     Hr: float
@@ -119,10 +120,13 @@ class SafetyMonitor:
 
     @property
     def success(self) -> bool:
+        """No failure (contact) was recorded."""
         return not self.failures
 
     @property
     def safe(self) -> bool:
+        """A success that kept the safety distance [m] (less the tolerance) from humans and
+        obstacles."""
         limit = self.safety_distance - SAFETY_TOLERANCE
         return self.success and self.min_robot_human >= limit and self.min_robot_obstacle >= limit
 

@@ -102,6 +102,7 @@ class WorldNode:
     # -- handlers of raw payloads (Zenoh threads): decode, check, hand over -------------------
 
     def on_cmd(self, key: str, payload) -> None:
+        """Decode and check a robot's command, then queue it for the loop (else drop it)."""
         cmd = self.drops.decoded(self._decode_command, payload, key)
         if cmd is None:
             return
@@ -129,6 +130,7 @@ class WorldNode:
         return None
 
     def on_control(self, key: str, payload) -> None:
+        """Act on a control payload for the world (stop, kill); drop any other op."""
         c = self.drops.decoded(proto.decode_control, payload, key)
         if c is None:
             return
@@ -167,6 +169,7 @@ class WorldNode:
                                             ticket=ticket))
 
     def on_alive(self, key: str, alive: bool) -> None:
+        """Queue a robot's liveliness change (its token appeared or went)."""
         rid = proto.parse_robot_id(key)
         if rid is None:
             self.drops.drop("alive: not a robot id", key)

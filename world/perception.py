@@ -42,6 +42,7 @@ class Perception:
 
     @property
     def active(self) -> bool:
+        """Whether any imperfection (occlusion, noise, misses) applies."""
         return self.occlusion or self.noise > 0.0 or self.miss_rate > 0.0
 
     @property

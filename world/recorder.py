@@ -82,9 +82,11 @@ class StepWriter:
         self._end += len(data)
 
     def writerow(self, row) -> None:
+        """Append one row (as `writerows`)."""
         self.writerows([row])
 
     def close(self) -> None:
+        """Close the file."""
         self._f.close()
 
 
@@ -293,6 +295,7 @@ class RunRecorder:
             raise
 
     def summary(self, extra: dict | None = None) -> dict:
+        """The run's summary.json content, with `extra` keys merged in."""
         s = self.sim.scenario
         fails = [{"step": f.step, "robot": f.robot, "kind": f.kind, "other": f.other}
                  for f in self.safety.failures]

@@ -44,6 +44,7 @@ class Simulation:
 
     @property
     def t(self) -> float:
+        """Simulated time of the current step [s]."""
         return round(self.step * self.dt, 9)
 
     # -- robots -----------------------------------------------------------------------------
@@ -53,6 +54,7 @@ class Simulation:
         return self.dynamics.initial_state(self.scenario.robots.initial[slot])
 
     def add_robot(self, robot: int, state: np.ndarray) -> None:
+        """Put robot `robot` in the world at `state`; ValueError if it is already there."""
         if robot in self.robots:
             raise ValueError(f"robot {robot} is already in the world")
         self.robots[int(robot)] = np.asarray(state, float).copy()
@@ -131,6 +133,7 @@ class Simulation:
         )
 
     def sense(self, robot: int) -> SensedView:
+        """What robot `robot` senses at this step."""
         ids, states = self.robot_arrays()
         return sense(robot, self.step, self.t, ids, states, self.crowd.ids, self.crowd.xy,
                      self.env, self.scenario.robots.sensing_range, self.perception)

@@ -66,18 +66,22 @@ class QpLayout:
 
     @property
     def n_obs(self) -> int:
+        """Number of obstacle half-plane rows per horizon step."""
         return self.obs.shape[1]
 
     @property
     def n_hum(self) -> int:
+        """Number of human chance-constraint rows per horizon step."""
         return self.hum.shape[1]
 
     @property
     def n_nbr(self) -> int:
+        """Number of neighbour (robot-robot) rows per horizon step."""
         return self.nbr.shape[1]
 
     @property
     def nnz(self) -> int:
+        """Number of stored nonzeros of the constraint matrix A."""
         return len(self.a_ind)
 
     def a_matrix(self, data: np.ndarray) -> sp.csc_matrix:

@@ -24,6 +24,7 @@ class EdgeCache:
         self._val: EdgeTable | None = None
 
     def __call__(self, pieces: tuple[np.ndarray, ...]) -> EdgeTable:
+        """The edge table of `pieces`, rebuilt only when their values changed."""
         key = tuple(v.tobytes() for v in pieces)
         if key != self._key:
             self._key, self._val = key, edge_table(pieces)

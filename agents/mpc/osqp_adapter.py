@@ -47,6 +47,7 @@ class QpResult:
 
     @property
     def solved(self) -> bool:
+        """OSQP reported the problem solved."""
         return self.status_val == SOLVED
 
     @property

@@ -49,10 +49,12 @@ class Track:
 
     @property
     def start(self) -> float:
+        """Time of the first sample [s]."""
         return float(self.t[0])
 
     @property
     def end(self) -> float:
+        """Time of the last sample [s]."""
         return float(self.t[-1])
 
 

@@ -18,12 +18,15 @@ from hmpcc.model.geometry import Environment
 
 
 class HumanModel(Protocol):
+    """A crowd the world steps: ids (H,), positions xy (H, 2) [m], headings (H,) [rad]."""
     ids: np.ndarray
     xy: np.ndarray
     heading: np.ndarray
     radius: float
 
-    def step(self, dt: float, robot_xy: np.ndarray | None = None) -> None: ...
+    def step(self, dt: float, robot_xy: np.ndarray | None = None) -> None:
+        """Advance every human by `dt` [s]; `robot_xy` (N, 2) [m] for models that react."""
+        ...
 
 
 def walkable_space(env: Environment, radius: float) -> shapely.Geometry:
