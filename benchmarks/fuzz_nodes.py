@@ -84,7 +84,7 @@ def main(examples: int) -> int:
         _run("world handlers", examples, lambda p, k, a: tf.world_handlers_property(
             world, p, k, a), payloads(tf.VALID), tf.ANY_KEY, st.booleans())
         _report("world", world.node.drops.counts)
-        world.node.rec.finish(world.node._extra(0.0, 1))
+        world.node.rec.finish(world.node.runtime_summary(0.0, 1))
 
     robots: Counter = Counter()
     for name in ("crowd", "maze", "convex", "turtlebot"):

@@ -222,7 +222,7 @@ class WorldHarness:
         for _ in range(scenario.robots.count):
             reply = proto.decode_join_reply(node.on_join(proto.encode(proto.JoinRequest())))
             node.on_alive(self.keys.alive_robot(reply.robot), True)
-        node._drain()
+        node.handle_events()
         assert node.members.start_if_complete()
         node.rec.record_state()
         self.robots = sorted(node.sim.robots)
@@ -232,10 +232,10 @@ class WorldHarness:
         record, advance, record the new state; the commands it applied."""
         node = self.node
         taken: dict[int, Command] = {}
-        node._drain(taken)
+        node.handle_events(taken)
         node.rec.record_commands(node.sim.step, taken)
         node.sim.advance({r: c.u for r, c in taken.items()})
-        node._drop_silent()
+        node.drop_silent_robots()
         node.rec.record_state()
         return taken
 

@@ -153,7 +153,7 @@ def test_every_world_handler_takes_any_payload(world, payload, key, alive):
 
 
 def test_the_fuzzed_world_still_writes_whole_steps_and_its_summary(world):
-    summary = world.node.rec.finish(world.node._extra(1.0, 1))
+    summary = world.node.rec.finish(world.node.runtime_summary(1.0, 1))
     assert summary["complete"] is True and summary["steps"] == world.node.sim.step
     assert all(v.strip() for v in summary["dropped_messages"]["world"])
     lines = (world.node.rec.out / "states.csv").read_text().splitlines()

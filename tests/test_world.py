@@ -7,7 +7,7 @@ import shapely
 from hmpcc.contract.scenario import Circle, EnvironmentConfig, HumansConfig, load_scenario, resolve
 from hmpcc.contract.scenario.model import environment_from
 from hmpcc.model.density import Density
-from world.humans import HumanCrowd
+from world.humans import HumanCrowd, walkable_space
 from world.metrics import CoverageMetrics, SafetyMonitor
 from world.sensing import sense
 from world.sim import Simulation
@@ -27,7 +27,8 @@ def test_humans_stay_in_free_space_and_keep_speed():
                            np.linspace(-4, 4, 9), np.linspace(-3.5, 3.5, 9), np.linspace(0, 6, 9),
                            strict=True)))
     crowd = HumanCrowd(cfg, env, np.random.default_rng(1))
-    start_ok = shapely.contains_xy(crowd._walkable, crowd.xy[:, 0], crowd.xy[:, 1])
+    walkable = walkable_space(env, cfg.radius)  # where a centre of that radius may be
+    start_ok = shapely.contains_xy(walkable, crowd.xy[:, 0], crowd.xy[:, 1])
     assert start_ok.all()
     for _ in range(1500):
         prev = crowd.xy.copy()

@@ -268,8 +268,10 @@ class WorldNode:
         self.session.put(self.keys.robot_control(rid),
                          proto.encode(proto.Control(op="dropped", robot=rid)))
 
-    def _drain(self, commands=None, timeout: float | None = None) -> None:
-        """Handle every queued event; wait up to `timeout` [s] for the first one."""
+    def handle_events(self, commands=None, timeout: float | None = None) -> None:
+        """Handle every queued event (commands into `commands`, joins, deaths, kills);
+        wait up to `timeout` [s] for the first one.  Public for the fuzz harness, which
+        drives the loop's steps itself."""
         self.members.expire()
         try:
             event = self.events.get(timeout=timeout) if timeout else self.events.get_nowait()
@@ -293,7 +295,7 @@ class WorldNode:
         report = now + START_REPORT_EVERY
         gone_since = None
         while now < deadline and not self.stop_requested.is_set():
-            self._drain(timeout=0.05)
+            self.handle_events(timeout=0.05)
             if self.members.start_if_complete():
                 return True
             now = time.monotonic()
@@ -350,12 +352,12 @@ class WorldNode:
                 for r in waiting:
                     self.misses[r] = self.misses.get(r, 0) + 1
                 break
-            self._drain(commands, timeout=0.05)
+            self.handle_events(commands, timeout=0.05)
         for r in commands:
             self.misses.pop(r, None)
         return commands
 
-    def _drop_silent(self) -> None:
+    def drop_silent_robots(self) -> None:
         """Lockstep: drop every robot that missed `runtime.missed_steps` steps in a row, and
         tell it so (it joins again as a new member if it still lives)."""
         limit = self.scenario.runtime.missed_steps
@@ -384,7 +386,7 @@ class WorldNode:
             if not self._wait_for_team():
                 if self.stop_requested.is_set():
                     log.warning("stopped before step 0")
-                    return self.rec.finish(self._extra(0.0, 0))
+                    return self.rec.finish(self.runtime_summary(0.0, 0))
                 log.error("%s: %s", self.start_failure, self.members.missing_slots())
                 return None
             try:
@@ -402,12 +404,13 @@ class WorldNode:
     def _finish_failed(self, error: str) -> None:
         """Write what is known with ``complete: false`` (as much as the disk still takes)."""
         try:
-            self.rec.finish({**self._extra(0.0, 0), "error": error}, complete=False)
+            self.rec.finish({**self.runtime_summary(0.0, 0), "error": error}, complete=False)
         except OSError as e:
             log.error("%s", e)
 
-    def _extra(self, wall: float, robot_steps: int) -> dict:
-        """The summary keys of the distributed runtime (docs/design.md §8)."""
+    def runtime_summary(self, wall: float, robot_steps: int) -> dict:
+        """The summary keys of the distributed runtime (docs/design.md §8), for a run of
+        `wall` [s] and `robot_steps` robot-steps (the `extra` of `RunRecorder.finish`)."""
         return {
             "mode": "realtime" if self.realtime else "lockstep",
             "wall_s": wall,
@@ -444,8 +447,8 @@ class WorldNode:
             self.rec.record_commands(self.sim.step, fresh)
             robot_steps += len(self.sim.robots)
             self.sim.advance({r: c.u for r, c in commands.items() if r in self.sim.robots})
-            self._drop_silent()
-            self._drain()  # joins and deaths take effect between steps
+            self.drop_silent_robots()
+            self.handle_events()  # joins and deaths take effect between steps
             if self.realtime:
                 self._publish_views()  # first: every ms here is a ms less for the robots
             self._publish_state()
@@ -453,7 +456,7 @@ class WorldNode:
             self.tick_ms.append(1e3 * (time.perf_counter() - began))
             if self.progress is not None:
                 self.progress(self.sim.step, steps, row)
-        return self.rec.finish(self._extra(time.perf_counter() - wall0, robot_steps))
+        return self.rec.finish(self.runtime_summary(time.perf_counter() - wall0, robot_steps))
 
     def _failed(self) -> bool:
         """A robot's controller raised (its command said so) and the run is not to go on: it
@@ -477,7 +480,7 @@ class WorldNode:
             left = target - time.monotonic()
             if left <= 0:
                 break
-            self._drain(None, timeout=min(left, 0.02))
+            self.handle_events(None, timeout=min(left, 0.02))
         step = self.sim.step
         late_ticks = self.scenario.controller.late_ticks
         chosen = {}
