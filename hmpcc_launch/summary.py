@@ -100,6 +100,11 @@ def print_summary(summary: dict, out, file=sys.stdout) -> None:
         f"max {sv['step_ms_max']:.2f}  fallbacks {sv['fallbacks']}  "
         f"escapes {sv.get('escapes', 0)}",
     ]
+    sources = sv.get("command_sources") or {}
+    if sum(sources.values()):
+        total = sum(sources.values())
+        shares = "  ".join(f"{k} {n} ({100 * n / total:.1f} %)" for k, n in sources.items())
+        lines.append(f"commands from: {shares}  (solve: an OSQP solution of the robot's MPC)")
     lines += _errors(summary)
     lines += _ending(summary)
     if "wall_s" in summary:
