@@ -70,6 +70,8 @@ class HmpccController(_Controller):
         self.predictor = make_predictor(cfg, spec.dt) or self.tracker
 
     def step(self, view: SensedView) -> Command:
+        """One control step: the cell, the tracked people's prediction, the MPC with its
+        safety stage; the command carries the input, the plan and the prediction."""
         t0 = time.perf_counter()
         cfg = self.cfg
         p = view.state[:2]
@@ -110,6 +112,8 @@ class BaselineController(_Controller):
         self.law = BaselineLaw(self.cfg, spec.dynamics, spec.u_min, spec.u_max, spec.v_max)
 
     def step(self, view: SensedView) -> Command:
+        """One control step of the baseline: Lloyd's move to the cell's centroid plus the
+        repulsion from obstacles and people, saturated (closed form, no plan)."""
         t0 = time.perf_counter()
         p = view.state[:2]
         cell = self.cells.compute(view)

@@ -37,6 +37,7 @@ class Score:
 
     @property
     def clear(self) -> bool:
+        """Whether the plan and its backup keep the stage's clearance from every path."""
         return self.intrusion < SCORE_EPS
 
     def key(self) -> tuple:
