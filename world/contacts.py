@@ -37,8 +37,9 @@ class ContactLog:
         self._touching: set[tuple[int, int]] = set()
 
     def update(self, step: int, robot_ids, robot_xy, human_ids, human_xy,
-               distances: np.ndarray | None = None) -> None:
-        """robot_xy (N, 2), human_xy (H, 2) [m]; `distances` (N, H) [m] if already computed."""
+               distances: np.ndarray | None = None) -> set[tuple[int, int]]:
+        """robot_xy (N, 2), human_xy (H, 2) [m]; `distances` (N, H) [m] if already computed.
+        Returns the (robot, human) pairs in contact at this step."""
         robot_xy = np.asarray(robot_xy, float).reshape(-1, 2)
         human_xy = np.asarray(human_xy, float).reshape(-1, 2)
         if distances is None:
@@ -56,6 +57,7 @@ class ContactLog:
         for rid, hid in sorted(touching - self._touching):
             self.contacts.append(self._classify(step, rid, hid))
         self._touching = touching
+        return touching
 
     def _classify(self, step: int, rid: int, hid: int) -> dict:
         robot_now, human_now = self._history[-1][0][rid], self._history[-1][1][hid]

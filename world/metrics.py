@@ -95,14 +95,14 @@ class SafetyMonitor:
         d_rh = np.hypot(*(robot_xy[:, None] - human_xy[None]).transpose(2, 0, 1))
         d_rr = np.hypot(*(robot_xy[:, None] - robot_xy[None]).transpose(2, 0, 1))
         d_rr[np.diag_indices(len(robot_xy))] = np.inf
-        self.contact_log.update(step, robot_ids, robot_xy, human_ids, human_xy, d_rh)
+        # the human contacts are the contact log's (one test of robot + human radius)
+        touching = self.contact_log.update(step, robot_ids, robot_xy, human_ids, human_xy, d_rh)
+        contacts.update((rid, "human", hid) for rid, hid in touching)
         for i, rid in enumerate(robot_ids):
             if d_obs[i] < self.robot_radius:
                 contacts.add((int(rid), "obstacle", -1))
             if not inside[i]:
                 contacts.add((int(rid), "boundary", -1))
-            for j in np.flatnonzero(d_rh[i] < self.robot_radius + self.human_radius):
-                contacts.add((int(rid), "human", int(human_ids[j])))
             for j in np.flatnonzero(d_rr[i] < 2.0 * self.robot_radius):
                 contacts.add((int(rid), "robot", int(robot_ids[j])))
         for c in sorted(contacts - self._contacts):

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hmpcc.model.tolerances import SAFETY_TOLERANCE as TOLERANCE  # [m] below D_s, no intrusion
 from hmpcc_launch.batch.grid import SweepRun
 
 RUN_COLUMNS = ("controller", "seed", "success", "safe", "contacts", "robot_contacts",
@@ -23,7 +24,6 @@ TRAILING = ("status", "dir")  # after the contract's columns: which runs failed,
 CELL_COLUMNS = ("controller", "runs", "failed", "contact_free", "contact_free_lo",
                 "contact_free_hi", "intrusion_free", "intrusion_free_lo", "intrusion_free_hi",
                 "E_mean", "closest_human_mean")
-TOLERANCE = 1e-3  # [m] below D_s that still counts as no intrusion (the solver's)
 
 
 def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
