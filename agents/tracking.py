@@ -48,7 +48,7 @@ class KalmanTracker:
     velocity_prior:     sigma_v [m/s], std of a new track's velocity per axis (mean 0)
     coast_time:         [s] how long a track is predicted without being sensed
 
-    Same interface as `agents.prediction.HumanPredictor`: observe, predict, motion, velocity,
+    Same interface as `agents.prediction.HumanPredictor`: observe, predict, velocity,
     tracked_ids, current.
     """
 
@@ -72,9 +72,6 @@ class KalmanTracker:
         self._x = np.zeros((0, 4))  # [m, m, m/s, m/s]
         self._p = np.zeros((0, 4, 4))
         self._seen = np.zeros(0, dtype=int)  # step each track was last sensed
-        self._z = np.zeros((0, 2))  # [m] its last sensed position
-        self._prev_seen = np.zeros(0, dtype=int)  # the step it was sensed before that
-        self._prev_z = np.zeros((0, 2))  # [m] and where
         self._before: tuple | None = None  # the tracks before the last observe (a re-observe)
 
     @classmethod
@@ -140,8 +137,7 @@ class KalmanTracker:
             self._step = None
         if self._step is None:
             empty = np.zeros(0, dtype=int)
-            self._set_tracks((None, empty, np.zeros((0, 4)), np.zeros((0, 4, 4)), empty,
-                              np.zeros((0, 2)), empty, np.zeros((0, 2))))
+            self._set_tracks((None, empty, np.zeros((0, 4)), np.zeros((0, 4, 4)), empty))
         self._before = self._tracks()
         if self._step is not None and step > self._step:
             self._propagate((step - self._step) * self.dt)
@@ -158,24 +154,20 @@ class KalmanTracker:
         p0 = np.zeros((len(fresh), 4, 4))
         p0[:, [0, 1], [0, 1]] = self.r2
         p0[:, [2, 3], [2, 3]] = self.v2
-        never = np.full(n_new, np.iinfo(np.int64).min // 2)  # (no earlier sighting)
-        new = (fresh, x0, p0, np.full(n_new, step), z[~have], never, z[~have])
+        new = (fresh, x0, p0, np.full(n_new, step))
         order = np.argsort(np.concatenate([old[0], fresh]), kind="stable")
         self._set_tracks((step, *(np.concatenate([a, b])[order]
                                   for a, b in zip(old, new, strict=True))))
         rows = np.searchsorted(self._ids, ids[have])  # the sensed old tracks
         if len(rows):
             self._update(rows, z[have])
-            self._prev_seen[rows], self._prev_z[rows] = self._seen[rows], self._z[rows]
-            self._seen[rows], self._z[rows] = step, z[have]
+            self._seen[rows] = step
 
     def _tracks(self) -> tuple:
-        return (self._step, self._ids, self._x, self._p, self._seen, self._z, self._prev_seen,
-                self._prev_z)
+        return (self._step, self._ids, self._x, self._p, self._seen)
 
     def _set_tracks(self, tracks: tuple) -> None:
-        (self._step, self._ids, self._x, self._p, self._seen, self._z, self._prev_seen,
-         self._prev_z) = tracks
+        (self._step, self._ids, self._x, self._p, self._seen) = tracks
 
     def _update(self, rows: np.ndarray, z: np.ndarray) -> None:
         """The Kalman update of tracks ``rows`` with their sensed positions z (n, 2) [m]."""
@@ -204,17 +196,6 @@ class KalmanTracker:
     def velocity(self, human_id: int) -> np.ndarray:
         """(2,) [m/s] the filtered velocity of one tracked human."""
         return self._x[self._rows([human_id])[0], 2:].copy()
-
-    def motion(self, ids) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Of tracked humans ids (H,): the filtered positions (H, 2) [m] and velocities (H, 2)
-        [m/s], and the latest sensed displacements over dt (H, 2) [m/s], which see a turn or a
-        bounce at once where the filter takes a few steps (the filter's velocity for a track
-        not sensed at both of the last two steps)."""
-        rows = self._rows(ids)
-        vel = self._x[rows, 2:].copy()
-        both = (self._seen[rows] == self._step) & (self._prev_seen[rows] == self._step - 1)
-        recent = np.where(both[:, None], (self._z[rows] - self._prev_z[rows]) / self.dt, vel)
-        return self._x[rows, :2].copy(), vel, recent
 
     def predict(self, ids) -> tuple[np.ndarray, np.ndarray]:
         """Predicted means (H, T, 2) [m] and covariances (H, T, 2, 2) [m^2] for j = 1..T.

@@ -315,22 +315,3 @@ def test_controller_predicts_an_occluded_human_while_it_coasts():
                                    atol=0.1)  # where it walks, not where it was last seen
         k += 1
     assert len(ctrl.step(copy_with(hidden, step=k)).prediction_ids) == 0
-
-
-def test_kalman_motion_gives_the_latest_sensed_displacement():
-    """For the safety score: filtered position and velocity, and the latest sensed displacement
-    over dt (a bounce seen at once), the filter's velocity when the last two steps were not
-    both sensed."""
-    kf = kalman()
-    for k in range(10):
-        kf.observe(k, [1], [[0.1 * k, 0.0]])
-    kf.observe(10, [1], [[0.8, 0.0]])  # bounced: back by 0.1 m
-    last, vel, recent = kf.motion([1])
-    np.testing.assert_allclose(recent[0], [-1.0, 0.0], atol=1e-12)
-    assert vel[0, 0] > 0.0 and 0.8 < last[0, 0] < 1.0  # the filter has not turned yet
-    kf.observe(11, [], np.zeros((0, 2)))  # coasting
-    _, vel, recent = kf.motion([1])
-    np.testing.assert_array_equal(recent, vel)
-    kf.observe(12, [1], [[0.6, 0.0]])  # sensed again after a gap: no displacement over dt
-    _, vel, recent = kf.motion([1])
-    np.testing.assert_array_equal(recent, vel)
