@@ -114,7 +114,7 @@ def test_mpc_plans_without_slack_keep_the_promise(sigma, shape, alpha):
     cov = covariance(sigma, shape)
     mu = np.array([3.2, 5.05])
     means, covs = np.tile(mu, (1, 10, 1)), np.tile(cov, (1, 10, 1, 1))
-    form = ChanceForm.of(ControllerConfig(alpha=alpha))
+    form = ChanceForm.of(ControllerConfig(alpha=alpha, safety="none"))
     x = np.array([2.0, 5.0]) if sigma < 1.0 else np.array([0.6, 5.0])
     tightest = np.inf
     for _ in range(12):

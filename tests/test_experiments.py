@@ -150,7 +150,7 @@ def test_controllers_share_map_and_starts(small):
         assert s[c].robots.initial == s["hmpcc"].robots.initial
         assert s[c].humans.initial == s["hmpcc"].humans.initial
     assert s["baseline"].controller.kind == "baseline"
-    assert s["hmpcc"].controller.predictor == "constant_velocity"
+    assert s["hmpcc"].controller.predictor == "kalman"  # the crowd scenario's tracker
     assert s["hmpcc-static"].controller == replace(s["hmpcc"].controller, predictor="static")
     assert s["hmpcc"].controller.alpha == 0.1 and s["hmpcc"].humans.count == 6
     other_seed = load_scenario(base / "hmpcc" / "seed00" / "scenario.toml")

@@ -88,7 +88,7 @@ def test_the_key_puts_safety_first_then_an_osqp_solve_unless_a_manoeuvre_is_an_e
 
 # -- the people's paths: the predictor's means, nothing of the world's model -------------------
 
-def test_paths_carry_the_predicted_means_on_and_turn_them_at_a_stricter_risk_level():
+def test_paths_carry_the_predicted_means_on_and_turn_them_more_at_a_stricter_risk_level():
     t, look = 10, paths.look_ahead(0.01)
     means = np.array([[0.5, 0.0]]) + np.array([[1.0, 0.0]]) * DT * np.arange(1, t + 1)[:, None]
     out = paths.predicted_paths(means[None], look, paths.fan(0.01), [0.0, 0.0], 100.0)
@@ -97,14 +97,18 @@ def test_paths_carry_the_predicted_means_on_and_turn_them_at_a_stricter_risk_lev
     straight = 0.5 + DT * np.arange(1, t + look + 1)
     np.testing.assert_allclose(out.centres[0, :, 0], straight, atol=1e-12)
     np.testing.assert_allclose(out.centres[0, :, 1], 0.0, atol=1e-12)
-    # turned about where the person stands (0.5, 0): the same speed, 0.3 rad off both ways
+    # turned about where the person stands (0.5, 0): the same speed, 0.6 rad off both ways
     for k, sign in ((1, 1.0), (2, -1.0)):
         d = out.centres[k, -1] - [0.5, 0.0]
         assert np.hypot(*d) == pytest.approx((t + look) * DT, abs=1e-9)
-        assert np.arctan2(d[1], d[0]) == pytest.approx(sign * 0.3, abs=1e-9)
+        assert np.arctan2(d[1], d[0]) == pytest.approx(sign * 0.6, abs=1e-9)
     at_paper = paths.predicted_paths(means[None], paths.look_ahead(0.1), paths.fan(0.1),
                                      [0.0, 0.0], 100.0)
-    assert len(at_paper) == 1 and at_paper.centres.shape[1] == t + 15
+    assert at_paper.centres.shape == (3, t + 15, 2)
+    d = at_paper.centres[1, -1] - [0.5, 0.0]
+    assert np.arctan2(d[1], d[0]) == pytest.approx(0.3, abs=1e-9)
+    straight_only = paths.predicted_paths(means[None], 15, 0.0, [0.0, 0.0], 100.0)
+    assert len(straight_only) == 1 and not straight_only.turned.any()
 
 
 def test_without_walls_a_path_goes_straight_on_and_far_people_are_dropped():
@@ -121,8 +125,8 @@ def test_a_stricter_risk_level_never_loosens_the_stage():
         assert paths.clearance(0.5, strict) >= paths.clearance(0.5, loose)
         assert paths.look_ahead(strict) >= paths.look_ahead(loose)
         assert paths.fan(strict) >= paths.fan(loose)
-    assert paths.clearance(0.5, 0.1) == pytest.approx(0.6)
-    assert paths.clearance(0.5, 0.01) == pytest.approx(0.7)
+    assert paths.clearance(0.5, 0.1) == pytest.approx(0.8)
+    assert paths.clearance(0.5, 0.01) == pytest.approx(0.9)
 
 
 # -- the braking backup ------------------------------------------------------------------------
@@ -220,7 +224,7 @@ def test_a_unicycle_pressed_against_a_wall_facing_into_it_has_a_manoeuvre_that_g
     walker = np.array([[5.6, 8.3]]) + np.array([[-0.45, 0.9]]) * DT * np.arange(1, 26)[:, None]
     walker = np.minimum(walker, 9.75)[None]  # (it stops at the wall, as far as this test goes)
     moves = backup.manoeuvres(mpc.model, x0, walker, _no_rows(mpc.model, cfg, neighbour))
-    clear = paths.clearance(cfg.safety_distance)
+    clear = cfg.safety_distance + 0.1  # (0.1 m of margin: this checks the manoeuvres' shapes)
     held = backup.held_positions(mpc.model, np.stack([x for _, x in moves]), 15, None)
     scores = intrusion(held, walker, clear)
     assert scores[0] > 0.3  # staying put is run over

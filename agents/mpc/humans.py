@@ -8,7 +8,8 @@ Step j's constraint is P(|xi^j - p^j| < D_s) <= alpha with xi^j ~ N(mu^j, Sigma^
   iterate p if it is outside the ellipse d_M^2 = kappa, else at its radial projection onto it.
   Optimistic at small Sigma (sigma 0.1 m: P = 0.96 on its boundary at alpha 0.1).
 - ``"conservative"`` (default): with a the unit vector from mu^j to the linearization point,
-  the less demanding of two half-planes each of which implies P <= alpha:
+  the less demanding of two half-planes each of which implies P <= alpha (and neither nearer
+  the mean than `ChanceForm.floor`, the safety stage's clearance when the stage is on):
   the slab a'(p - mu) >= D_s + z_alpha sqrt(a' Sigma a), z_alpha = Phi^-1(1 - alpha) (the disk
   lies in {a'(xi - p) > -D_s}), and the tangent at the ray's crossing of the inflated ellipse
   d_M(p) >= sqrt(kappa) + D_s / sqrt(lambda_min(Sigma)) (the density's largest value on the
@@ -29,6 +30,7 @@ from statistics import NormalDist
 import numpy as np
 
 from agents.mpc.constants import DIRECTION_EPS, GRADIENT_FLOOR, KAPPA_MIN, PRUNE_PAD
+from agents.mpc.safety.paths import clearance
 
 
 def chance_kappa(covs, alpha: float, safety_distance: float) -> np.ndarray:
@@ -44,16 +46,23 @@ def chance_kappa(covs, alpha: float, safety_distance: float) -> np.ndarray:
 
 @dataclass(frozen=True, slots=True)
 class ChanceForm:
-    """How the chance rows are written: form ("paper" | "conservative"), alpha, D_s [m]."""
+    """How the chance rows are written: form ("paper" | "conservative"), alpha, D_s [m], and
+    floor [m]: the least distance a conservative row keeps from the mean (0: none)."""
 
     form: str
     alpha: float
     safety_distance: float
+    floor: float = 0.0
 
     @classmethod
     def of(cls, controller) -> ChanceForm:
-        """From a ``ControllerConfig``: its `chance`, `alpha` and `safety_distance`."""
-        return cls(controller.chance, controller.alpha, controller.safety_distance)
+        """From a ``ControllerConfig``: its `chance`, `alpha` and `safety_distance`; with the
+        safety stage on, the floor is the stage's clearance (`paths.clearance`), so that the
+        MPC plans what the stage accepts (``controller.safety = "none"``: no floor)."""
+        floor = 0.0
+        if controller.safety != "none":
+            floor = clearance(controller.safety_distance, controller.alpha)
+        return cls(controller.chance, controller.alpha, controller.safety_distance, floor)
 
     @property
     def log_term(self) -> float:
@@ -157,7 +166,7 @@ def select_humans(p0, means, covs, reach: float, t: int, n_max: int, form: Chanc
     if form.form == "conservative":  # the farther a row's boundary can be from the mean
         far = np.minimum(form.safety_distance + max(form.z, 0.0) * np.sqrt(lam),
                          (root + form.safety_distance / np.sqrt(lam_min)) * np.sqrt(lam))
-        far = np.where(kappa > KAPPA_MIN, far, 0.0)
+        far = np.where(kappa > KAPPA_MIN, np.maximum(far, form.floor), 0.0)
     else:
         far = np.sqrt(np.maximum(kappa, 0.0) * lam)  # [m] the ellipse's far extent
     reach_j = reach * np.arange(1, t + 1) / t
@@ -226,7 +235,8 @@ def _conservative_rows(dx, dy, h: HumanRows, p0) -> ChanceRows:
     ax, ay = dx / n, dy / n
     s00, s01, s11 = h.s00, h.s01, h.s11
     sig_a = np.sqrt(s00 * ax * ax + 2.0 * s01 * ax * ay + s11 * ay * ay)  # std of a' xi
-    t_slab = h.form.safety_distance + h.form.z * sig_a  # [m] where the slab crosses the ray
+    floor = h.form.floor
+    t_slab = np.maximum(h.form.safety_distance + h.form.z * sig_a, floor)  # [m] slab's crossing
     wx, wy = h.inv00 * ax + h.inv01 * ay, h.inv01 * ax + h.inv11 * ay  # Sigma^-1 a
     m2 = ax * wx + ay * wy  # a' Sigma^-1 a
     wn = np.hypot(wx, wy)
@@ -234,7 +244,7 @@ def _conservative_rows(dx, dy, h: HumanRows, p0) -> ChanceRows:
     t_ell = h.rho / np.sqrt(m2)  # [m] where the inflated ellipse crosses the ray
     r_ell = t_ell * m2 / wn  # its tangent's offset along (ex, ey)
     sig_e = np.sqrt(s00 * ex * ex + 2.0 * s01 * ex * ey + s11 * ey * ey)
-    slab = t_slab <= t_ell
+    slab = (t_slab <= t_ell) | (t_ell < floor)  # the ellipse only where it keeps the floor
     gx, gy = np.where(slab, ax, ex), np.where(slab, ay, ey)
     r = np.where(slab, t_slab, r_ell)
     rhs = r + gx * (h.mu_x - p0[0]) + gy * (h.mu_y - p0[1])

@@ -1,9 +1,9 @@
 """The people's paths the safety stage checks plans against, from the predictor's means alone.
 
 The robot knows a person only through its predictor: each predicted mean path (j = 1..T) is
-carried on L more steps at its last predicted velocity, and at a risk level stricter than the
-paper's it is also turned both ways about where it starts (people turn). Nothing here knows how
-the world moves its walkers: where a path meets a wall (the map's boundary or a sensed
+carried on L more steps at its last predicted velocity, and is also turned both ways about
+where it starts (people turn), more the stricter the risk level. Nothing here knows how the
+world moves its walkers: where a path meets a wall (the map's boundary or a sensed
 obstacle: people do not walk through them) the person turns, but which way is not known, so
 from there on the path is the reachable set: every point within the path's own speed times the
 time since it met the wall, around the point where it did.
@@ -18,9 +18,10 @@ import numpy as np
 PAPER_ALPHA = 0.1  # the paper's risk level: the stage's margins are for it, and grow stricter
 LOOK_AHEAD = 15  # steps of braking backup checked beyond the horizon (alpha 0.1)
 LOOK_AHEAD_PER_DECADE = 5  # steps more per decade of alpha below PAPER_ALPHA
-CLEARANCE_MARGIN = 0.1  # [m] beyond D_s: people do not walk exactly the predicted line
+CLEARANCE_MARGIN = 0.3  # [m] beyond D_s: people do not walk exactly the predicted line
 MARGIN_PER_DECADE = 0.1  # [m] more clearance per decade of alpha below PAPER_ALPHA
-FAN_PER_DECADE = 0.3  # [rad] predicted headings turned this much both ways, per decade
+FAN = 0.3  # [rad] predicted headings also turned this much both ways (people turn) ...
+FAN_PER_DECADE = 0.3  # [rad] ... and this much more per decade of alpha below PAPER_ALPHA
 THREAT_RANGE = 1.0  # [m] paths that keep this far beyond the clearance from x^0 are dropped
 WALL_REACH_CAP = 0.8  # [m] the most a reachable set at a wall grows (people do not flee walls)
 
@@ -32,7 +33,8 @@ def strictness(alpha: float) -> float:
 
 def clearance(safety_distance: float, alpha: float = PAPER_ALPHA) -> float:
     """[m] the distance a plan keeps from people's predicted centres to be clear: D_s + a margin
-    that grows as alpha gets stricter (0.6 m at alpha 0.1 and D_s 0.5 m, 0.7 m at 0.01)."""
+    that grows as alpha gets stricter (0.8 m at alpha 0.1 and D_s 0.5 m, 0.9 m at 0.01). The
+    chance rows keep it too (`agents.mpc.humans.ChanceForm.floor`)."""
     return float(safety_distance) + CLEARANCE_MARGIN + MARGIN_PER_DECADE * strictness(alpha)
 
 
@@ -42,9 +44,10 @@ def look_ahead(alpha: float) -> int:
 
 
 def fan(alpha: float) -> float:
-    """[rad] how far both ways the predicted headings are also turned: 0 at alpha 0.1, 0.3 at
-    0.01. With `clearance` and `look_ahead`, a smaller alpha can only call more plans unsafe."""
-    return FAN_PER_DECADE * strictness(alpha)
+    """[rad] how far both ways the predicted headings are also turned: 0.3 at alpha 0.1, 0.6
+    at 0.01. With `clearance` and `look_ahead`, a smaller alpha can only call more plans
+    unsafe."""
+    return FAN + FAN_PER_DECADE * strictness(alpha)
 
 
 @dataclass(frozen=True, slots=True)

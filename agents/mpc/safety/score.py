@@ -9,6 +9,11 @@ import numpy as np
 SCORE_EPS = 1e-3  # [m] an intrusion below this is clear
 SCORE_TOL = 0.02  # [m] intrusions closer than this rank as equal (then cost decides)
 INSIDE_HANDICAP = 0.05  # [m] inside D_s, a plan no QP produced must be this much shallower
+FAR_WEIGHT = 0.2  # an intrusion predicted at the backup's last step counts this much of one
+#                   at j <= T, for a robot that stops at once (it plans again every step, and
+#                   the far guesses are the least sure); the weight falls linearly over the
+#                   backup's steps. A robot with momentum weighs every step fully: it must act
+#                   early
 EMERGENCY_MARGIN = 0.1  # [m] a plan no OSQP solve produced flies only when the solves are
 #                         predicted inside D_s and it is shallower, or when it is shallower
 #                         than every solve by more than this (an emergency)
@@ -19,7 +24,7 @@ class Score:
     """How safe and how good a candidate plan is.
 
     intrusion: [m] the deepest a person's predicted path comes inside the clearance of the plan
-               followed by its braking backup (0: clear), over j = 1..T+L
+               followed by its braking backup (0: clear), over j = 1..T+L (`far_weights`)
     inside:    [m] how much of that is inside D_s itself (intrusion - (clearance - D_s))+
     turned:    [m] the same against the turned paths (0 when there are none)
     cost:      coverage + input + the price of the slack on the paper's chance rows, on the
@@ -52,11 +57,22 @@ class Score:
                 int(np.floor(self.turned / SCORE_TOL)), float(self.cost), self.order)
 
 
+def far_weights(horizon: int, look_ahead: int) -> np.ndarray:
+    """(T + L,) the weight of an intrusion at j = 1..T+L: 1 over the horizon, then falling
+    linearly to FAR_WEIGHT at the backup's last step.
+
+    >>> far_weights(2, 2).tolist()
+    [1.0, 1.0, 0.6, 0.2]
+    """
+    return np.concatenate([np.ones(horizon), np.linspace(1.0, FAR_WEIGHT, look_ahead + 1)[1:]])
+
+
 def intrusion(positions: np.ndarray, centres: np.ndarray, clearance: float,
-              reach: np.ndarray | None = None) -> np.ndarray:
+              reach: np.ndarray | None = None, weights: np.ndarray | None = None) -> np.ndarray:
     """[m] max over people and steps of (clearance + reach - distance)+ for N plans' positions
     (N, S, 2) against centres (K, S, 2) at the same steps, each person possibly ``reach``
-    (K, S) [m] off its centre (None: 0); (N,), zeros when K = 0."""
+    (K, S) [m] off its centre (None: 0), each step's times its weight (S,) (None: 1);
+    (N,), zeros when K = 0."""
     pos = np.asarray(positions, dtype=float)
     if len(centres) == 0:
         return np.zeros(len(pos))
@@ -64,4 +80,7 @@ def intrusion(positions: np.ndarray, centres: np.ndarray, clearance: float,
                  pos[:, None, :, 1] - centres[None, :, :, 1])  # (N, K, S)
     if reach is not None:
         d = d - reach[None]
-    return np.maximum(clearance - d, 0.0).max(axis=(1, 2))
+    deficit = np.maximum(clearance - d, 0.0)
+    if weights is not None:
+        deficit = deficit * weights
+    return deficit.max(axis=(1, 2))

@@ -20,7 +20,7 @@ import numpy as np
 
 from agents.mpc.plan import Plan, PreviousPlan
 from agents.mpc.safety import backup, paths
-from agents.mpc.safety.score import SCORE_EPS, SCORE_TOL, Score, intrusion
+from agents.mpc.safety.score import SCORE_EPS, SCORE_TOL, Score, far_weights, intrusion
 
 ESCAPE_SLACK = 1e-3  # [d_M^2] a first plan needing more slack than this looks for an escape
 ESCAPE_SEEDS = 2  # MPC solves started again from the safest manoeuvres
@@ -64,6 +64,8 @@ class SafetyStage:
         self.look_ahead = paths.look_ahead(config.alpha)
         self.fan = paths.fan(config.alpha)
         self.reach = self.clearance + paths.THREAT_RANGE
+        self.weights = (None if model.dynamics.has_velocity
+                        else far_weights(model.horizon, self.look_ahead))
         self.budget = min(int(budget), ESCAPE_BUDGET)
 
     def select(self, first: Plan, first_prev, x0, means, hooks: StageHooks):
@@ -87,8 +89,9 @@ class SafetyStage:
         backup) against the predicted and against the turned paths."""
         held = backup.held_positions(self.model, np.stack(rollouts), self.look_ahead, feasible)
         c, r, t = people.centres, people.reach, people.turned
-        return np.column_stack([intrusion(held, c[~t], self.clearance, r[~t]),
-                                intrusion(held, c[t], self.clearance, r[t])])
+        w = self.weights
+        return np.column_stack([intrusion(held, c[~t], self.clearance, r[~t], w),
+                                intrusion(held, c[t], self.clearance, r[t], w)])
 
     def _while_held(self, means, end) -> np.ndarray | None:
         """(H, 2) [m]: per person, the point of its predicted path from step T on (carried on
