@@ -9,7 +9,8 @@ Populations (the humans of a cell):
   each on the built-in scene of its camera (eth, zara1, univ, univ).
 An episode is a seed (robot starts, density, human motion); on a replay scene it is also a
 window of the recording: episode i of n starts at i / n of the span from the scene's own
-`humans.start` that leaves a whole run, so the episodes see different people.
+`humans.start` that leaves a whole run, so the episodes see different people (a window
+nobody walks through moves to the nearest one somebody does).
 
 Perception: `sensing.noise` in ``--noise`` [m] x `sensing.occlusion` in ``--occlusion`` (a scene
 without obstacles runs occlusion off only: on would be the same runs, byte for byte).  Per
@@ -88,6 +89,7 @@ POPULATIONS = {p.name: p for p in (
 )}
 TUNING = ("walkers", "social_force", "hotel", "zara1", "zara2", "univ")
 HELD_OUT = ("biwi_eth", "crowds_zara03", "uni_examples", "students001")
+WINDOW_GRID = 2001  # candidate episode starts tried when one's window is empty
 
 
 # -- the episodes ---------------------------------------------------------------------------
@@ -106,12 +108,18 @@ def _settings(pop: Population, tracks_dir: Path | None, extra: tuple) -> tuple:
     return settings + extra
 
 
-def _recording_span(scenario) -> float:
-    """[s] recording time a replay scenario's tracks cover (first to last sample)."""
+def _recording(scenario) -> np.ndarray:
+    """(K, 2) [s] each recorded track's first and last sample time of a replay scenario."""
     from hmpcc.contract.scenario.replay import replay_tracks
 
     tracks = replay_tracks(scenario.humans)  # a shipped (builtin:) file or a path
-    return max(t.end for t in tracks) - min(t.start for t in tracks)
+    return np.array([(t.start, t.end) for t in tracks], dtype=float)
+
+
+def _peopled(starts: np.ndarray, window: float, spans: np.ndarray) -> np.ndarray:
+    """(N,) bool: which windows [start, start + window] [s] have somebody recorded in them."""
+    return ((spans[None, :, 0] < starts[:, None] + window)
+            & (spans[None, :, 1] > starts[:, None])).any(axis=1)
 
 
 def episodes(pop: Population, settings: tuple, n: int, first_seed: int,
@@ -125,9 +133,19 @@ def episodes(pop: Population, settings: tuple, n: int, first_seed: int,
 
     s = with_overrides(load_scenario(pop.scenario), duration=duration, settings=settings)
     first = s.humans.start  # the scene's own start (zara2's recording fills from 20 s on)
-    usable = max(0.0, _recording_span(s) - first - s.duration * s.humans.time_scale)
-    return [(seed, settings + (("humans.start", round(first + usable * i / n, 3)),))
-            for i, seed in enumerate(seeds)]
+    spans = _recording(s)
+    window = s.duration * s.humans.time_scale
+    usable = max(0.0, spans[:, 1].max() - spans[:, 0].min() - first - window)
+    starts = first + usable * np.arange(n) / n
+    # a window nobody walks through is moved to the nearest one somebody does (recordings
+    # have gaps: biwi_eth is empty for a while after 200 s)
+    grid = np.linspace(first, first + usable, WINDOW_GRID)
+    grid = grid[_peopled(grid, window, spans)]
+    empty = ~_peopled(starts, window, spans)
+    if empty.any() and len(grid):
+        starts[empty] = grid[np.abs(grid[None, :] - starts[empty, None]).argmin(axis=1)]
+    return [(seed, settings + (("humans.start", round(float(a), 3)),))
+            for a, seed in zip(starts, seeds, strict=True)]
 
 
 def _has_obstacles(scenario: str) -> bool:
