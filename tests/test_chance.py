@@ -132,3 +132,34 @@ def test_mpc_plans_without_slack_keep_the_promise(sigma, shape, alpha):
         x = plan.states[1]
     if sigma < 1.5 or alpha < 0.1:  # at sigma 1.5, alpha 0.1 the rows are vacuous (kappa < 0)
         assert tightest < 0.05
+
+
+@pytest.mark.parametrize("shape", ["isotropic", "anisotropic"])
+@pytest.mark.parametrize("alpha", [0.1, 0.01])
+def test_with_the_safety_stage_on_the_rows_keep_its_clearance_and_the_promise(alpha, shape):
+    """With the stage on, every row's nearest admitted point is at least the stage's clearance
+    from the mean (the MPC plans what the stage accepts) and still has P <= alpha + 0.01; with
+    it off (the paper's controller) the rows have no floor."""
+    from agents.mpc.safety.paths import clearance
+
+    form = ChanceForm.of(ControllerConfig(alpha=alpha))
+    assert form.floor == pytest.approx(clearance(DS, alpha)) and form.floor > DS
+    assert ChanceForm.of(ControllerConfig(alpha=alpha, safety="none")).floor == 0.0
+    rng = np.random.default_rng([23, int(1000 * alpha), len(shape)])
+    mu = np.array([1.0, -2.0])
+    for sigma in SIGMAS:
+        cov = covariance(sigma, shape)
+        ang = rng.uniform(-np.pi, np.pi, 6)
+        points = mu + rng.uniform(0.0, 3.0, 6)[:, None] * np.column_stack([np.cos(ang),
+                                                                          np.sin(ang)])
+        k = len(points)
+        h = select_humans(np.zeros(2), np.tile(mu, (1, k, 1)), np.tile(cov, (1, k, 1, 1)),
+                          reach=1e3, t=k, n_max=1, form=form)
+        if h is None:  # kappa <= 0: the chance constraint holds everywhere, no row
+            continue
+        rows = chance_rows(points[:, 0], points[:, 1], h, np.zeros(2))
+        for j in np.flatnonzero(rows.active[:, 0]):
+            g = np.array([rows.g_x[j, 0], rows.g_y[j, 0]])
+            offset = rows.rhs[j, 0] - g @ mu  # the boundary's distance from the mean along g
+            assert offset >= form.floor - 1e-9, (sigma, j, offset)
+            assert intrusion(mu + offset * g, mu, cov) <= alpha + MC_TOL

@@ -11,7 +11,14 @@ import pytest
 from agents.mpc import HmpccMpc
 from agents.mpc.fallback import hard_constraints_ok_batch
 from agents.mpc.safety import MANOEUVRE, SOLVE, Score, backup, paths
-from agents.mpc.safety.score import EMERGENCY_MARGIN, INSIDE_HANDICAP, SCORE_TOL, intrusion
+from agents.mpc.safety.score import (
+    EMERGENCY_MARGIN,
+    FAR_WEIGHT,
+    INSIDE_HANDICAP,
+    SCORE_TOL,
+    far_weights,
+    intrusion,
+)
 from hmpcc.contract.scenario import (
     ControllerConfig,
     load_scenario,
@@ -127,6 +134,24 @@ def test_a_stricter_risk_level_never_loosens_the_stage():
         assert paths.fan(strict) >= paths.fan(loose)
     assert paths.clearance(0.5, 0.1) == pytest.approx(0.8)
     assert paths.clearance(0.5, 0.01) == pytest.approx(0.9)
+
+
+@pytest.mark.parametrize("name", DYNAMICS_NAMES)
+def test_far_intrusions_weigh_less_only_for_a_robot_that_stops_at_once(name):
+    w = far_weights(10, 15)
+    assert len(w) == 25 and np.all(w[:10] == 1.0) and w[-1] == pytest.approx(FAR_WEIGHT)
+    assert np.all(np.diff(w) <= 0.0)
+    stage = _mpc(name).stage
+    if make_dynamics(name).has_velocity:
+        assert stage.weights is None
+    else:
+        np.testing.assert_array_equal(stage.weights, far_weights(10, stage.look_ahead))
+    # a weighted intrusion: 0.3 m deep at the last step counts FAR_WEIGHT of it
+    centres = np.zeros((1, 25, 2))
+    positions = np.zeros((1, 25, 2)) + [5.0, 0.0]
+    positions[0, -1] = [0.5, 0.0]
+    assert intrusion(positions, centres, 0.8, None, w)[0] == pytest.approx(0.3 * FAR_WEIGHT)
+    assert intrusion(positions, centres, 0.8)[0] == pytest.approx(0.3)
 
 
 # -- the braking backup ------------------------------------------------------------------------
