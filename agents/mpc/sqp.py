@@ -169,7 +169,7 @@ class HmpccMpc:
         Non-finite data gives a fallback plan (never an exception, never NaN); wrong shapes
         raise ValueError. The safety stage (`agents.mpc.safety`, ``controller.safety``) decides
         which plan flies; ``Plan.source`` says where it came from. ``Plan.slack`` is the
-        shortfall on the paper's own chance rows, whatever the plan's origin.
+        shortfall on the unrelaxed chance rows (their floor included), whatever the plan's origin.
         """
         t_start = self._clock()
         prob = parse_problem(
