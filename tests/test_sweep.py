@@ -231,7 +231,9 @@ def test_resume_after_an_interrupted_sweep_runs_only_what_is_missing(local, tmp_
                 if folders.read_run(p.parent).get("status") == "ok"]
 
     try:
-        assert wait_until(lambda: len(finished()) >= 2, timeout=120, every=0.01)
+        # interrupt at the first finished run: on a quiet machine the short runs finish fast,
+        # and waiting for two once left none to interrupt
+        assert wait_until(lambda: len(finished()) >= 1, timeout=120, every=0.01)
         sweep.send_signal(signal.SIGINT)
         _, err = sweep.communicate(timeout=120)
     finally:
@@ -240,7 +242,7 @@ def test_resume_after_an_interrupted_sweep_runs_only_what_is_missing(local, tmp_
             sweep.wait()
     assert sweep.returncode == 130, err
     kept = {p: (p / "summary.json").stat().st_mtime_ns for p in finished()}
-    assert 2 <= len(kept) < RUNS
+    assert 1 <= len(kept) < RUNS
     r = launch("sweep", *SWEEP, "--jobs", 2, "--out", target, "--resume")
     assert r.returncode == 0, r.stderr
     assert f"{len(kept)} runs already done (--resume), {RUNS - len(kept)} to run" in r.stderr
