@@ -222,18 +222,19 @@ def test_a_local_worker_killed_mid_sweep_costs_only_its_runs(local, tmp_path):
 def test_resume_after_an_interrupted_sweep_runs_only_what_is_missing(local, tmp_path):
     out, _ = local
     target = tmp_path / "r"
+    # SIGINT at its default: a suite started in the background (`cmd &`, no job control)
+    # inherits it ignored, and the sweep would never see the interrupt
     sweep = subprocess.Popen([sys.executable, LAUNCH, "sweep", *SWEEP, "--jobs", "1", "--out",
                               str(target)], cwd=ROOT, stdout=subprocess.DEVNULL,
-                             stderr=subprocess.PIPE, text=True)
+                             stderr=subprocess.PIPE, text=True,
+                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
 
     def finished() -> list[Path]:
         return [p.parent for p in target.rglob("sweep.json")
                 if folders.read_run(p.parent).get("status") == "ok"]
 
     try:
-        # interrupt at the first finished run: on a quiet machine the short runs finish fast,
-        # and waiting for two once left none to interrupt
-        assert wait_until(lambda: len(finished()) >= 1, timeout=120, every=0.01)
+        assert wait_until(lambda: len(finished()) >= 2, timeout=120, every=0.01)
         sweep.send_signal(signal.SIGINT)
         _, err = sweep.communicate(timeout=120)
     finally:
@@ -242,7 +243,7 @@ def test_resume_after_an_interrupted_sweep_runs_only_what_is_missing(local, tmp_
             sweep.wait()
     assert sweep.returncode == 130, err
     kept = {p: (p / "summary.json").stat().st_mtime_ns for p in finished()}
-    assert 1 <= len(kept) < RUNS
+    assert 2 <= len(kept) < RUNS
     r = launch("sweep", *SWEEP, "--jobs", 2, "--out", target, "--resume")
     assert r.returncode == 0, r.stderr
     assert f"{len(kept)} runs already done (--resume), {RUNS - len(kept)} to run" in r.stderr
