@@ -70,8 +70,9 @@ def select_neighbors(p0, neighbors, radius: float, far: float, n_max: int):
     return NeighborRows(nn, off)
 
 
-def build_context(model, cfg, layout, values, prob, edges) -> SolveContext:
-    """The `SolveContext` of a `Problem` (edges: the pieces' `EdgeTable`, or None)."""
+def build_context(model, cfg, layout, values, prob, edges, chance: ChanceForm) -> SolveContext:
+    """The `SolveContext` of a `Problem` (edges: the pieces' `EdgeTable`, or None; chance: how
+    the chance rows are written, `ChanceForm.of(cfg)` worked out once per robot)."""
     t, x0 = model.horizon, prob.x0
     p0 = x0[:2]
     reach = t * model.dt * model.speed_bound(x0)  # [m]
@@ -83,8 +84,7 @@ def build_context(model, cfg, layout, values, prob, edges) -> SolveContext:
         neighbors = select_neighbors(p0, prob.neighbors, model.radius, far, layout.n_nbr)
     humans = None
     if layout.n_hum and len(prob.means):
-        humans = select_humans(p0, prob.means, prob.covs, reach, t, layout.n_hum,
-                               ChanceForm.of(cfg))
+        humans = select_humans(p0, prob.means, prob.covs, reach, t, layout.n_hum, chance)
 
     n_obs = obstacles.count
     relinearize = not model.linear or n_obs > 0 or humans is not None

@@ -110,6 +110,7 @@ class HmpccMpc:
             int(config.max_humans), n_nbr, m.has_velocity,
         )  # fmt: skip
         self.values = v = qp_values(L, m, config)
+        self.chance = ChanceForm.of(config)  # the chance rows' form (and floor), fixed per robot
         self._p_unit = p_diagonal(L, 1.0, config.input_weight, v.zeta)
         settings = {**OSQP_DEFAULTS, **(osqp_settings or {})}
         if solver is None:
@@ -212,8 +213,7 @@ class HmpccMpc:
         return ok
 
     def _true_slack(self, plan: Plan, prob: Problem) -> np.ndarray:
-        cfg = self.config
-        return true_slack(plan.positions, prob.means, prob.covs, ChanceForm.of(cfg))
+        return true_slack(plan.positions, prob.means, prob.covs, self.chance)
 
     def _cost(self, plan: Plan, prob: Problem) -> float:
         """Coverage + input cost + the slack's price of a plan, on its nonlinear rollout."""
@@ -282,7 +282,8 @@ class HmpccMpc:
         key = prob.key()
         if key != self._ctx_key:
             edges = self._edges(prob.pieces) if prob.pieces else None
-            ctx = build_context(self.model, self.config, self.layout, self.values, prob, edges)
+            ctx = build_context(self.model, self.config, self.layout, self.values, prob, edges,
+                                self.chance)
             self._ctx_key, self._ctx = key, ctx
         return self._ctx
 
