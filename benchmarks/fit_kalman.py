@@ -11,10 +11,12 @@ How: the filter's gains, and so its means and errors, depend only on the shape
 (a = q / sigma_m^2, b = sigma_v / sigma_m); scaling q, sigma_m^2 and sigma_v^2 by one factor c
 scales every covariance by c and changes nothing else. So for each shape on a grid (refined
 twice around the best), the tuning scenes are predicted once, and c is the factor that brings
-the share inside the 90 % ellipse closest to 90 % over the steps ahead (least squares over
-j = 1..T, the mean over the scenes). The shape minimizes
+the share inside the 90 % ellipse closest to 90 % on every scene at every step ahead (the
+worst |inside_90 - 0.90| over the scenes and j = 1..T is least: the promise is per scene, and
+a mean over scenes let a fast crowd sit at 84 % behind slower ones at 92 %). The shape
+minimizes
 
-    rms_j(inside_90(j) - 0.90)  +  0.1 * ADE / ADE(constant velocity)
+    max_{scene, j} |inside_90(scene, j) - 0.90|  +  0.1 * ADE / ADE(constant velocity)
 
 (calibration first; a 10 % lower error is worth one point of calibration). The coast time is
 then the longest, up to 2 s (the gap that ends a recorded track), at which tracks coasted
@@ -56,11 +58,11 @@ def evaluate(scenes, a: float, b: float, noise: float, cv_ade: float):
     kal = dict(accel_noise=a, measurement_noise=1.0, velocity_prior=b, coast_time=0.0)
     scores = [pe.score_scene(tr, "kalman", kal, noise=noise, seed=i)
               for i, tr in enumerate(scenes)]
-    inside = np.mean([_inside90(s.d2) for s in scores], axis=0)  # (C, T), scenes equal
-    rms = np.sqrt(np.mean((inside - 0.9) ** 2, axis=1))
-    best = int(np.argmin(rms))
+    inside = np.stack([_inside90(s.d2) for s in scores])  # (scenes, C, T)
+    worst = np.abs(inside - 0.9).max(axis=(0, 2))  # (C,)
+    best = int(np.argmin(worst))
     ade = float(np.mean([s.err.mean() for s in scores]))
-    return rms[best] + ERROR_WEIGHT * ade / cv_ade, SCALES[best], ade, inside[best]
+    return worst[best] + ERROR_WEIGHT * ade / cv_ade, SCALES[best], ade, inside[:, best]
 
 
 def fit_shape(scenes, noise: float):
@@ -138,7 +140,9 @@ def main() -> int:
     print(f"# tuning scenes {', '.join(pe.TUNING)}; noise {args.noise:g} m; "
           f"{time.perf_counter() - t0:.0f} s")
     print(f"# ADE {ade:.4f} m (constant velocity {cv:.4f} m); inside the 90 % ellipse at "
-          f"j = 1, T/2, T: " + ", ".join(f"{100 * inside[j]:.1f} %" for j in (0, 4, 9)))
+          f"j = 1, T/2, T:")
+    for name, share in zip(pe.TUNING, inside, strict=True):
+        print(f"#   {name:14s} " + ", ".join(f"{100 * share[j]:.1f} %" for j in (0, 4, 9)))
     print("[controller]")
     print(f"kalman_accel_noise = {kal['accel_noise']:.3g}        # [m^2/s^3]")
     print(f"kalman_measurement_noise = {kal['measurement_noise']:.3g}  # [m]")

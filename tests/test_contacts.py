@@ -4,12 +4,13 @@ walks into a standing robot; and the same numbers from a dead world's salvaged f
 
 import json
 
+import numpy as np
 import pytest
 
 from hmpcc.contract.scenario import resolve, scenario_from_dict
 from hmpcc_launch.inprocess import run_inprocess
 from hmpcc_launch.salvage import salvage_run
-from world.contacts import APPROACH_TOL
+from world.contacts import APPROACH_TOL, ContactLog
 from world.recorder import RunRecorder
 from world.sim import Simulation
 
@@ -109,3 +110,21 @@ def test_a_salvaged_folder_has_the_worlds_contacts_and_proxemics(tmp_path):
     assert salvaged["contacts"] == summary["contacts"]
     assert salvaged["proxemics"] == summary["proxemics"]
     assert json.loads((tmp_path / "summary.json").read_text())["contacts"] == summary["contacts"]
+
+
+def test_a_person_who_appears_beside_a_moving_robot_is_measured_from_where_they_appeared():
+    """A recorded track can begin next to a robot: the robot's motion before the person was
+    there is not a move into them; from their first step on, it is."""
+    log = ContactLog(robot_radius=0.1, human_radius=0.25, dt=0.1)
+    for k in range(10):  # the robot drives +x at 1 m/s; nobody there
+        log.update(k, [0], [[0.1 * k, 0.0]], [], np.zeros((0, 2)))
+    log.update(10, [0], [[1.0, 0.0]], [7], [[1.2, 0.0]])  # appears 0.2 m ahead: in contact
+    # another appears standing at (1.6, 0.1) at step 11 (0.51 m away) and is reached at step 13
+    for k in range(11, 14):
+        log.update(k, [0], [[0.1 * k, 0.0]], [7, 8], [[0.1 * k + 0.2, 0.0], [1.6, 0.1]])
+    first, second = log.contacts
+    assert (first["step"], first["human"], first["by"]) == (10, 7, "human")
+    assert first["robot_approach"] == 0.0
+    assert (second["step"], second["human"], second["by"]) == (13, 8, "robot")
+    # the 0.2 m driven since step 11 (not the 0.5 m of the window), along the unit gap
+    assert second["robot_approach"] == pytest.approx(0.2 * 0.3 / np.hypot(0.3, 0.1), abs=1e-9)

@@ -2,11 +2,12 @@
 
 From ground truth, step by step: every robot-human contact episode (robot centre closer than
 robot + human radius; one entry when it begins, as a failure is) with `by`: ``"robot"`` when
-the robot's displacement over the `WINDOW` before had a component toward the person of more
-than `APPROACH_TOL`, else ``"human"`` (the person walked into it: a robot standing, backing off
-or moving aside).  And the proxemic shares: the share of robot-steps with a person's centre
-within `INTIMATE` and within `PERSONAL` of the robot's centre (Hall's intimate and personal
-zones, as HuNavSim reports them).
+the robot's displacement over the `WINDOW` before (or since the person appeared, if later) had
+a component toward the person of more than `APPROACH_TOL`, else ``"human"`` (the person walked
+into it, or appeared there: a robot standing, backing off or moving aside).  And the proxemic
+shares: the share of robot-steps with a person's centre within `INTIMATE` and within
+`PERSONAL` of the robot's centre (Hall's intimate and personal zones, as HuNavSim reports
+them).
 """
 
 from __future__ import annotations
@@ -61,9 +62,11 @@ class ContactLog:
 
     def _classify(self, step: int, rid: int, hid: int) -> dict:
         robot_now, human_now = self._history[-1][0][rid], self._history[-1][1][hid]
-        # the oldest position in the window (a robot or person that arrived later: its first)
-        robot_then = next(r[rid] for r, _ in self._history if rid in r)
-        human_then = next(h[hid] for _, h in self._history if hid in h)
+        # the oldest step of the window at which both were there: a person who arrived later
+        # (a recorded track that begins beside the robot) is measured from where it appeared,
+        # and a robot cannot have moved into someone before they were there
+        robot_then, human_then = next((r[rid], h[hid]) for r, h in self._history
+                                      if rid in r and hid in h)
         gap = human_now - robot_now
         toward = gap / max(float(np.hypot(*gap)), 1e-12)  # unit vector robot -> person
         robot_approach = float((robot_now - robot_then) @ toward)

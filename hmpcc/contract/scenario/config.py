@@ -182,9 +182,9 @@ class ControllerConfig:
     # kalman: a constant-velocity Kalman filter per human; the defaults are fitted on recorded
     # pedestrians sensed with 5 cm of noise (benchmarks/fit_kalman.py --noise 0.05; §5 of
     # docs/design.md gives the values for exact sensing)
-    kalman_accel_noise: float = setting(0.0267, number(gt=0))  # [m^2/s^3] white-accel. PSD
-    kalman_measurement_noise: float = setting(0.0517, number(gt=0))  # [m] sensing sigma per axis
-    kalman_velocity_prior: float = setting(0.94, number(gt=0))  # [m/s] a new track's sigma_v
+    kalman_accel_noise: float = setting(0.0339, number(gt=0))  # [m^2/s^3] white-accel. PSD
+    kalman_measurement_noise: float = setting(0.0527, number(gt=0))  # [m] sensing sigma per axis
+    kalman_velocity_prior: float = setting(0.431, number(gt=0))  # [m/s] a new track's sigma_v
     kalman_coast_time: float = setting(2.0, number(ge=0))  # [s] an unseen track is kept this long
     # the chance rows: "conservative" keeps P <= alpha at every Sigma, "paper" the small disk
     chance: str = setting("conservative", choice(CHANCE_FORMS))
