@@ -13,7 +13,7 @@ scales every covariance by c and changes nothing else. So for each shape on a gr
 twice around the best), the tuning scenes are predicted once, and c is the factor that brings
 the share inside the 90 % ellipse closest to 90 % on every scene at every step ahead (the
 worst |inside_90 - 0.90| over the scenes and j = 1..T is least: the promise is per scene, and
-a mean over scenes let a fast crowd sit at 84 % behind slower ones at 92 %). The shape
+a mean over scenes let a dense crowd sit at 84 % behind calmer ones at 92 %). The shape
 minimizes
 
     max_{scene, j} |inside_90(scene, j) - 0.90|  +  0.1 * ADE / ADE(constant velocity)
