@@ -139,11 +139,12 @@ def episodes(pop: Population, settings: tuple, n: int, first_seed: int,
     starts = first + usable * np.arange(n) / n
     # a window nobody walks through is moved to the nearest one somebody does (recordings
     # have gaps: biwi_eth is empty for a while after 200 s)
-    grid = np.linspace(first, first + usable, WINDOW_GRID)
-    grid = grid[_peopled(grid, window, spans)]
     empty = ~_peopled(starts, window, spans)
-    if empty.any() and len(grid):
-        starts[empty] = grid[np.abs(grid[None, :] - starts[empty, None]).argmin(axis=1)]
+    if empty.any():
+        grid = np.linspace(first, first + usable, WINDOW_GRID)
+        grid = grid[_peopled(grid, window, spans)]
+        if len(grid):
+            starts[empty] = grid[np.abs(grid[None, :] - starts[empty, None]).argmin(axis=1)]
     return [(seed, settings + (("humans.start", round(float(a), 3)),))
             for a, seed in zip(starts, seeds, strict=True)]
 

@@ -147,6 +147,7 @@ def test_with_the_safety_stage_on_the_rows_keep_its_clearance_and_the_promise(al
     assert ChanceForm.of(ControllerConfig(alpha=alpha, safety="none")).floor == 0.0
     rng = np.random.default_rng([23, int(1000 * alpha), len(shape)])
     mu = np.array([1.0, -2.0])
+    checked = 0
     for sigma in SIGMAS:
         cov = covariance(sigma, shape)
         ang = rng.uniform(-np.pi, np.pi, 6)
@@ -163,3 +164,5 @@ def test_with_the_safety_stage_on_the_rows_keep_its_clearance_and_the_promise(al
             offset = rows.rhs[j, 0] - g @ mu  # the boundary's distance from the mean along g
             assert offset >= form.floor - 1e-9, (sigma, j, offset)
             assert intrusion(mu + offset * g, mu, cov) <= alpha + MC_TOL
+            checked += 1
+    assert checked >= 4 * len(SIGMAS)  # rows at most points (42-48 of 48): the checks ran
