@@ -17,7 +17,9 @@ without obstacles runs occlusion off only: on would be the same runs, byte for b
 cell (population x noise x occlusion x controller) the table gives contact-free and
 intrusion-free (no robot centre closer than D_s - 1 mm to a person) counts with Wilson 95 %
 intervals, contacts split by who moved into whom (summary.json `contacts`: the robot moved toward
-the person over the 0.5 s before, or the person walked into it), the mean shares of robot-time
+the person over the 0.5 s before, or the person walked into it), how many of them were
+arrivals (a person in the run for less than `ARRIVAL`: a recorded track that begins beside a
+robot) and the episodes contact-free but for arrivals, the mean shares of robot-time
 within 0.45 m and 1.2 m of a person, the closest approach (min / median over episodes), E (mean
 final), and the controller step p50 / p99 [ms] (medians over episodes).  Every run is in-process
 (the same closed loop as a lockstep run), in ``--jobs`` worker processes.
@@ -90,6 +92,9 @@ POPULATIONS = {p.name: p for p in (
 TUNING = ("walkers", "social_force", "hotel", "zara1", "zara2", "univ")
 HELD_OUT = ("biwi_eth", "crowds_zara03", "uni_examples", "students001")
 WINDOW_GRID = 2001  # candidate episode starts tried when one's window is empty
+ARRIVAL = 1.0  # [s] a contact with a person in the run for less than this is an arrival: a
+#                recorded track that begins beside a robot, too late for any robot to react
+#                (turning a unicycle aside takes about this long)
 
 
 # -- the episodes ---------------------------------------------------------------------------
@@ -183,6 +188,7 @@ def run_record(run_dir: Path, cell: dict, seed: int) -> dict:
             "closest": closest, "contacts": len(contacts),
             "by_robot": sum(c["by"] == "robot" for c in contacts),
             "by_human": sum(c["by"] == "human" for c in contacts),
+            "arrivals": sum(c.get("present_for", math.inf) < ARRIVAL for c in contacts),
             "intrusion": closest < s.controller.safety_distance - TOLERANCE,
             "intimate": summary["proxemics"]["intimate"],
             "personal": summary["proxemics"]["personal"],
@@ -195,6 +201,7 @@ def cell_row(runs: list[dict]) -> dict:
     """One table row from the runs of a cell."""
     n = len(runs)
     free = sum(r["contacts"] == 0 for r in runs)
+    free_but_arrivals = sum(r["contacts"] == r["arrivals"] for r in runs)
     clear = sum(r["contacts"] == 0 and not r["intrusion"] for r in runs)
     closest = [r["closest"] for r in runs]
     head = {k: runs[0][k] for k in ("population", "held_out", "noise", "occlusion",
@@ -205,6 +212,8 @@ def cell_row(runs: list[dict]) -> dict:
             "contacts": sum(r["contacts"] for r in runs),
             "contacts_by_robot": sum(r["by_robot"] for r in runs),
             "contacts_by_human": sum(r["by_human"] for r in runs),
+            "contacts_arrivals": sum(r["arrivals"] for r in runs),
+            "contact_free_but_arrivals": free_but_arrivals,
             "share_within_0.45": statistics.mean(r["intimate"] for r in runs),
             "share_within_1.2": statistics.mean(r["personal"] for r in runs),
             "closest_min": min(closest), "closest_median": statistics.median(closest),
@@ -214,7 +223,8 @@ def cell_row(runs: list[dict]) -> dict:
 
 
 HEADER = ("| population | noise [m] | occlusion | controller | contact-free [95 % CI] | "
-          "intrusion-free [95 % CI] | contacts by robot / human | time within 0.45 / 1.2 m | "
+          "intrusion-free [95 % CI] | contacts by robot / human | of them arrivals | "
+          "contact-free but for arrivals | time within 0.45 / 1.2 m | "
           "closest min / median [m] | E | step p50 / p99 [ms] |")
 
 
@@ -227,9 +237,19 @@ def markdown(row: dict) -> str:
             f"{row['controller']} | {row['contact_free']}/{n} [{lo1:.2f}, {hi1:.2f}] | "
             f"{row['intrusion_free']}/{n} [{lo2:.2f}, {hi2:.2f}] | "
             f"{row['contacts_by_robot']} / {row['contacts_by_human']} | "
+            f"{_arrivals(row, 'contacts_arrivals')} | "
+            f"{_arrivals(row, 'contact_free_but_arrivals', n)} | "
             f"{100 * row['share_within_0.45']:.1f} % / {100 * row['share_within_1.2']:.1f} % | "
             f"{row['closest_min']:.3f} / {row['closest_median']:.3f} | {row['E_mean']:.3f} | "
             f"{row['step_ms_p50']:.2f} / {row['step_ms_p99']:.2f} |")
+
+
+def _arrivals(row: dict, key: str, n: int | None = None) -> str:
+    """A count of the arrival columns; "-" for a cell measured before contacts had
+    `present_for`."""
+    if key not in row:
+        return "-"
+    return f"{row[key]}" if n is None else f"{row[key]}/{n}"
 
 
 # -- the grid -------------------------------------------------------------------------------

@@ -128,3 +128,14 @@ def test_a_person_who_appears_beside_a_moving_robot_is_measured_from_where_they_
     assert (second["step"], second["human"], second["by"]) == (13, 8, "robot")
     # the 0.2 m driven since step 11 (not the 0.5 m of the window), along the unit gap
     assert second["robot_approach"] == pytest.approx(0.2 * 0.3 / np.hypot(0.3, 0.1), abs=1e-9)
+    # how long each had been in the run: 0 s (appeared touching), 0.2 s (steps 11 to 13)
+    assert first["present_for"] == 0.0
+    assert second["present_for"] == pytest.approx(0.2, abs=1e-12)
+
+
+def test_a_contact_says_how_long_the_person_had_been_in_the_run(tmp_path):
+    # the walker of the walked-into case is there from step 0; the contact begins at step 18
+    summary = _drive(_scene([0.0, 0.0], [2.07, 0.0, 3.141592653589793], speed=1.0),
+                     [0.0, 0.0], tmp_path)
+    (contact,) = summary["contacts"]
+    assert contact["present_for"] == pytest.approx(1.8, abs=1e-9)

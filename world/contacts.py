@@ -4,7 +4,9 @@ From ground truth, step by step: every robot-human contact episode (robot centre
 robot + human radius; one entry when it begins, as a failure is) with `by`: ``"robot"`` when
 the robot's displacement over the `WINDOW` before (or since the person appeared, if later) had
 a component toward the person of more than `APPROACH_TOL`, else ``"human"`` (the person walked
-into it, or appeared there: a robot standing, backing off or moving aside).  And the proxemic
+into it, or appeared there: a robot standing, backing off or moving aside), and `present_for`:
+how long [s] the person had been in the run when the contact began (a recorded track can begin
+beside a robot, leaving it no time to react).  And the proxemic
 shares: the share of robot-steps with a person's centre within `INTIMATE` and within
 `PERSONAL` of the robot's centre (Hall's intimate and personal zones, as HuNavSim reports
 them).
@@ -29,13 +31,15 @@ class ContactLog:
 
     def __init__(self, robot_radius: float, human_radius: float, dt: float):
         self.reach = float(robot_radius) + float(human_radius)
-        self.window = max(1, int(round(WINDOW / float(dt))))
+        self.dt = float(dt)
+        self.window = max(1, int(round(WINDOW / self.dt)))
         self.contacts: list[dict] = []
         self.robot_steps = 0
         self.intimate_steps = 0
         self.personal_steps = 0
         self._history: deque = deque(maxlen=self.window + 1)  # (robots {id: xy}, humans)
         self._touching: set[tuple[int, int]] = set()
+        self._arrived: dict[int, int] = {}  # human id -> the first step it was in the run
 
     def update(self, step: int, robot_ids, robot_xy, human_ids, human_xy,
                distances: np.ndarray | None = None) -> set[tuple[int, int]]:
@@ -47,6 +51,8 @@ class ContactLog:
             distances = np.hypot(*(robot_xy[:, None] - human_xy[None]).transpose(2, 0, 1))
         robots = {int(r): xy for r, xy in zip(robot_ids, robot_xy, strict=True)}
         humans = {int(h): xy for h, xy in zip(human_ids, human_xy, strict=True)}
+        for hid in humans:
+            self._arrived.setdefault(hid, int(step))
         self._history.append((robots, humans))
         self.robot_steps += len(robot_xy)
         if distances.size:
@@ -73,7 +79,8 @@ class ContactLog:
         human_approach = float((human_then - human_now) @ toward)
         return {"step": int(step), "robot": rid, "human": hid,
                 "by": "robot" if robot_approach > APPROACH_TOL else "human",
-                "robot_approach": robot_approach, "human_approach": human_approach}
+                "robot_approach": robot_approach, "human_approach": human_approach,
+                "present_for": (int(step) - self._arrived[hid]) * self.dt}
 
     def proxemics(self) -> dict:
         """Shares of robot-time with a person within INTIMATE and within PERSONAL [m]."""
