@@ -115,8 +115,10 @@ def variant(case, index: int, spread: float = 1.0):
     return replace(case, robots=robots, walkers=walkers)
 
 
-def scenario_table(case: Case, dynamics: str, alpha: float, controller: str = "hmpcc") -> dict:
-    """The scenario-file table of one case (load it with `scenario_from_dict`)."""
+def scenario_table(case: Case, dynamics: str, alpha: float, controller: str = "hmpcc",
+                   safety: str | None = None) -> dict:
+    """The scenario-file table of one case (load it with `scenario_from_dict`); ``safety``:
+    its `controller.safety` (None: the default)."""
     robots = [list(r) for r in case.robots]
     return {
         "name": f"conflict-{case.name}",
@@ -130,7 +132,8 @@ def scenario_table(case: Case, dynamics: str, alpha: float, controller: str = "h
                    "sensing_range": 5.0, "radius": 0.1},
         "humans": {"count": len(case.walkers), "radius": 0.25, "speed": 1.0,
                    "turn_sigma": 0.0, "initial": [list(w) for w in case.walkers]},
-        "controller": {"kind": controller, "alpha": alpha, "safety_distance": 0.5},
+        "controller": {"kind": controller, "alpha": alpha, "safety_distance": 0.5,
+                       **({"safety": safety} if safety else {})},
     }
 
 

@@ -27,13 +27,15 @@ ALPHAS = (0.1, 0.01)
 _results: dict[tuple, float] = {}
 
 
-def closest(case, dynamics: str, alpha: float) -> float:
-    """The run's closest robot-walker distance [m] (memoized: the monotonicity test reuses it)."""
-    key = (case.name, case.robots, case.walkers, dynamics, alpha)
+def closest(case, dynamics: str, alpha: float, safety: str | None = None) -> float:
+    """The run's closest robot-walker distance [m] (memoized: the monotonicity test reuses it);
+    ``safety``: the `controller.safety` mode (None: the default)."""
+    key = (case.name, case.robots, case.walkers, dynamics, alpha, safety)
     if key not in _results:
         logging.disable(logging.WARNING)
         try:
-            s = resolve(scenario_from_dict(scenario_table(case, dynamics, alpha), case.name))
+            table = scenario_table(case, dynamics, alpha, safety=safety)
+            s = resolve(scenario_from_dict(table, case.name))
             summary = run_inprocess(s, None, progress=False)
         finally:
             logging.disable(logging.NOTSET)
@@ -76,3 +78,13 @@ def test_perturbed_conflicts_are_kept_safe(case, shaken, dynamics, alpha):
     d = closest(moved, dynamics, alpha)
     assert d > CONTACT, f"{case.why} (perturbed {shaken}): contact at {d:.3f} m"
     assert d >= SAFETY_DISTANCE - TOLERANCE, f"{case.why} (perturbed {shaken}): {d:.3f} m"
+
+
+@pytest.mark.parametrize("dynamics", DYNAMICS)
+@pytest.mark.parametrize("case", CASES, ids=[c.name for c in CASES])
+def test_the_contingency_stage_steps_aside_too(case, dynamics):
+    """`controller.safety = "contingency"` (evasive backups, the last plan and backup kept as a
+    candidate) keeps every case of the battery outside D_s as well (alpha 0.1)."""
+    d = closest(case, dynamics, 0.1, "contingency")
+    assert d > CONTACT, f"{case.why}: contact at {d:.3f} m"
+    assert d >= SAFETY_DISTANCE - TOLERANCE, f"{case.why}: inside D_s, {d:.3f} m"

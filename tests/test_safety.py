@@ -291,6 +291,49 @@ def test_a_walker_head_on_gets_a_solve_whose_backup_is_clear(name):
         assert staged.ok
 
 
+@pytest.mark.parametrize("name", DYNAMICS_NAMES)
+def test_the_contingency_stage_flies_a_solve_whose_best_backup_is_clear(name):
+    """The head-on walker with `controller.safety = "contingency"`: the flown plan is an OSQP
+    solve, and it followed by its braking or one of its evasive backups keeps the clearance
+    from the walker's predicted path, weighed as the stage weighs it."""
+    x0 = make_dynamics(name).initial_state([5.0, 5.0, 0.0])
+    means = _walker_at([6.5, 5.0], [-1.0, 0.0])
+    covs = np.broadcast_to(0.1 * np.eye(2), (1, 10, 2, 2)) * np.arange(2, 12)[None, :, None, None]
+    mpc = _mpc(name, safety="contingency")
+    plan = mpc.solve(x0, [5.0, 5.0], 1.0, human_means=means, human_covs=covs)
+    assert plan.source == SOLVE and plan.ok
+    path, clear, model = paths.extrapolate(means, 15), paths.clearance(0.5), mpc.model
+    weights = None if model.has_velocity else far_weights(model.horizon, 15)
+    braking = intrusion(backup.held_positions(model, plan.states[None], 15, None), path, clear,
+                        None, weights)[0]
+    tails, inputs = backup.evasive_tails(model, plan.states[-1], path, 15, x0,
+                                         lambda rollouts: np.ones(len(rollouts), bool))
+    assert inputs.shape == (len(tails), 15, model.nu) and len(tails) >= 3
+    ahead = np.broadcast_to(plan.states[1:, :2], (len(tails), model.horizon, 2))
+    evading = intrusion(np.concatenate([ahead, tails], axis=1), path, clear, None, weights)
+    assert min(braking, evading.min()) < 1e-3
+
+
+def test_evasive_backups_leave_the_path_and_stop_at_walls():
+    """A single integrator standing on a walker's path evades both ways across it at full
+    speed (away from a path through it is no direction); the one that would cross the wall at
+    y = 5.3 holds there (a robot that stops at once), and for a double integrator it is
+    dropped (it could not stop there)."""
+    path = _walker_at([7.0, 5.0], [-1.0, 0.0], t=25)
+    wall = lambda rollouts: np.asarray(rollouts)[:, :, 1].max(axis=1) <= 5.3  # noqa: E731
+    single = _mpc("single_integrator").model
+    here = np.array([5.0, 5.0])
+    tails, _ = backup.evasive_tails(single, here, path, 15, here, wall)
+    assert len(tails) == 2
+    down, up = tails[np.argsort(tails[:, -1, 1])]
+    np.testing.assert_allclose(down[:, 1], 5.0 - 0.15 * np.arange(1, 16), atol=1e-9)
+    assert up[:, 1].max() == pytest.approx(5.3) and np.all(up[-1] == up[-2])
+    double = _mpc("double_integrator").model
+    still = np.array([5.0, 5.0, 0.0, 0.0])
+    kept, _ = backup.evasive_tails(double, still, path, 15, still, wall)
+    assert len(kept) == 1 and kept[0, -1, 1] < 5.0 - 1.0
+
+
 def test_summary_counts_every_robot_step_by_its_source():
     s = resolve(with_overrides(load_scenario("crowd"), seed=3, humans=9,
                                settings=(parse_setting("duration=3"),)))

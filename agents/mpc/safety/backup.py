@@ -53,9 +53,50 @@ def held_positions(model, states: np.ndarray, steps: int, feasible: Feasible | N
     return np.concatenate([states[:, 1:, :2], tail], axis=1)
 
 
-def directions(p0: np.ndarray, centres: np.ndarray) -> np.ndarray:
+def evasive_tails(model, state: np.ndarray, centres: np.ndarray, steps: int, x0,
+                  feasible: Feasible) -> np.ndarray:
+    """Positions (E, steps, 2) [m] and inputs (E, steps, nu) of evasive backups from a plan's
+    last state (nx,): at full speed away from the NEAREST_PEOPLE paths (K, S, 2) nearest to its
+    position and both ways across them (`direction_inputs` of the dynamics), each held (its
+    inputs stopped) from its first point off the hard rows (``feasible``, as reached from
+    x0), or dropped there for a robot with momentum; none without paths."""
+    none = np.zeros((0, steps, 2)), np.zeros((0, steps, model.nu))
+    if not len(centres) or steps <= 0:
+        return none
+    p = state[:2]
+    near = np.argsort(np.hypot(centres[..., 0] - p[0], centres[..., 1] - p[1]).min(axis=1),
+                      kind="stable")[:NEAREST_PEOPLE]
+    dirs = directions(p, centres[near], spread=0)
+    if not len(dirs):
+        return none
+    dyn = model.dynamics
+    inputs = dyn.direction_inputs(state, dirs, np.ones(len(dirs)), steps, model.dt,
+                                  model.u_min, model.u_max, model.v_max)
+    pos = dyn.rollout(state, inputs, model.dt)[:, 1:, :2].copy()
+    ok = points_ok(x0, pos.reshape(-1, 2), feasible).reshape(len(pos), steps)
+    if dyn.has_velocity:  # it cannot stop where the rows end: only backups that keep to them
+        keep = ok.all(axis=1)
+        return pos[keep], inputs[keep]
+    for i in np.flatnonzero(~ok.all(axis=1)).tolist():
+        first = int(np.argmin(ok[i]))
+        pos[i, first:] = pos[i, first - 1] if first else p
+        inputs[i, first:] = dyn.stopped_input(state, model.u_min, model.u_max, model.dt)
+    return pos, inputs
+
+
+def braking_inputs(model, state: np.ndarray, steps: int) -> np.ndarray:
+    """Inputs (steps, nu) of braking from state (nx,) (`stopped_input` at each state reached)."""
+    dyn, x = model.dynamics, np.asarray(state, dtype=float)
+    u = np.empty((steps, model.nu))
+    for j in range(steps):
+        u[j] = dyn.stopped_input(x, model.u_min, model.u_max, model.dt)
+        x = dyn.step(x, u[j], model.dt)
+    return u
+
+
+def directions(p0: np.ndarray, centres: np.ndarray, spread: int = DIRECTIONS) -> np.ndarray:
     """Unit directions (D, 2): away from each path's nearest approach to p0 and both ways
-    across it, then DIRECTIONS evenly spaced ones (the hard rows decide which are open)."""
+    across it, then ``spread`` evenly spaced ones (the hard rows decide which are open)."""
     dirs = []
     for c in centres:
         d = np.hypot(c[:, 0] - p0[0], c[:, 1] - p0[1])
@@ -66,9 +107,9 @@ def directions(p0: np.ndarray, centres: np.ndarray) -> np.ndarray:
             norm = float(np.hypot(*v))
             if norm > DIRECTION_EPS:
                 dirs.append(v / norm)
-    ang = 2.0 * np.pi * np.arange(DIRECTIONS) / DIRECTIONS
+    ang = 2.0 * np.pi * np.arange(spread) / max(spread, 1)
     dirs.extend(np.column_stack([np.cos(ang), np.sin(ang)]))
-    return np.asarray(dirs, dtype=float)
+    return np.asarray(dirs, dtype=float).reshape(-1, 2)
 
 
 def manoeuvres(model, x0, centres: np.ndarray, feasible: Feasible) -> list:

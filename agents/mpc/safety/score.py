@@ -24,13 +24,15 @@ class Score:
     """How safe and how good a candidate plan is.
 
     intrusion: [m] the deepest a person's predicted path comes inside the clearance of the plan
-               followed by its braking backup (0: clear), over j = 1..T+L (`far_weights`)
+               followed by its best backup, braking or evasive (0: clear), over j = 1..T+L
+               (`far_weights`)
     inside:    [m] how much of that is inside D_s itself (intrusion - (clearance - D_s))+
     turned:    [m] the same against the turned paths (0 when there are none)
     cost:      coverage + input + the price of the slack on the paper's chance rows, on the
                nonlinear rollout
     solved:    the plan is an OSQP solution of the MPC (with the stage's linearization)
     order:     the candidate's place (the first solve 0): ties go to the earlier
+    trusted:   an OSQP solve, or the contingency (`SafetyStage`): clear, it ranks first
     """
 
     intrusion: float
@@ -39,6 +41,7 @@ class Score:
     cost: float
     solved: bool
     order: int
+    trusted: bool = False
 
     @property
     def clear(self) -> bool:
@@ -46,13 +49,16 @@ class Score:
         return self.intrusion < SCORE_EPS
 
     def key(self) -> tuple:
-        """Lower is better: the depth inside D_s in SCORE_TOL steps, whatever the plan's source
+        """Lower is better: a clear plan that is trusted (an OSQP solve, or the last step's
+        plan and backup: the contingency, which was clear when it flew) first; then the depth
+        inside D_s in SCORE_TOL steps, whatever the plan's source
         (a predicted intrusion is never traded for a solve); then the intrusion in SCORE_TOL
         steps, EMERGENCY_MARGIN deeper for a plan no QP produced; a solve before such a plan;
         the turned paths' intrusion likewise (they only break ties: a person turning into a
         corner may reach all of it); the cost; the order."""
         handicap = 0.0 if self.solved else EMERGENCY_MARGIN
-        return (int(np.floor((self.inside + INSIDE_HANDICAP * (not self.solved)) / SCORE_TOL)),
+        return (not (self.clear and self.trusted),
+                int(np.floor((self.inside + INSIDE_HANDICAP * (not self.solved)) / SCORE_TOL)),
                 int(np.floor((self.intrusion + handicap) / SCORE_TOL)), not self.solved,
                 int(np.floor(self.turned / SCORE_TOL)), float(self.cost), self.order)
 

@@ -6,9 +6,13 @@ j = 1..T+L (`paths.predicted_paths`), it needs no slack and is no fallback. Othe
 rolls out escape manoeuvres (`backup.manoeuvres`), solves the MPC again from the
 ESCAPE_SEEDS safest of them (the chance rows then linearize on the side the robot escapes to),
 and flies the candidate with the lowest `Score.key`: safety first, an OSQP solution before
-anything no QP produced unless that is a whole EMERGENCY_STEP safer (then it is an emergency
-manoeuvre), then cost. ``controller.safety = "none"`` is the paper's controller: the first
-solve flies as it is. Deterministic; extra solves happen only in conflicts.
+anything no QP produced unless that is a whole EMERGENCY_MARGIN safer (then it is an emergency
+manoeuvre), then cost. ``controller.safety = "contingency"`` also scores plans with evasive
+backups (`backup.evasive_tails`: away from and across the nearest people's paths) and keeps
+the flown plan's remaining inputs and best backup as the next step's *contingency*, a candidate
+that, still clear, outranks every plan that is not. ``controller.safety = "none"`` is the
+paper's controller: the first solve flies as it is. Deterministic; extra solves happen only in
+conflicts.
 """
 
 from __future__ import annotations
@@ -67,6 +71,9 @@ class SafetyStage:
         self.weights = (None if model.dynamics.has_velocity
                         else far_weights(model.horizon, self.look_ahead))
         self.budget = min(int(budget), ESCAPE_BUDGET)
+        # "contingency": evasive backups, and the flown plan's rest and backup kept (`_commit`)
+        self.contingent = self.mode == "contingency"
+        self._committed = None
 
     def select(self, first: Plan, first_prev, x0, means, hooks: StageHooks):
         """The plan to fly and what the next solve keeps of it, from the first solve (``first``,
@@ -78,20 +85,78 @@ class SafetyStage:
                                        hooks.free, self.model.dt)
         calm = not first.fallback and float(np.sum(first.slack)) < ESCAPE_SLACK
         if calm and not len(people):
+            self._committed = None
             return first, first_prev  # nobody near: every plan is clear
         feasible = hooks.feasible()
-        if calm and self._intrusions([first.states], people, feasible).max() < SCORE_EPS:
-            return first, first_prev
+        if calm:
+            into, tails = self._intrusions([first.states], people, feasible,
+                                           evasive=self.contingent)
+            if into.max() < SCORE_EPS:
+                self._commit(first, tails[0], self.model.horizon - 1)
+                return first, first_prev
         return self._escape(first, first_prev, x0, means, people, feasible, hooks)
 
-    def _intrusions(self, rollouts, people: paths.Paths, feasible) -> np.ndarray:
+    def _intrusions(self, rollouts, people: paths.Paths, feasible,
+                    evasive: bool = False) -> tuple[np.ndarray, list]:
         """(N, 2) [m]: each rollout's intrusion (`score.intrusion`, the plan then its braking
-        backup) against the predicted and against the turned paths."""
-        held = backup.held_positions(self.model, np.stack(rollouts), self.look_ahead, feasible)
+        backup) against the predicted and against the turned paths; with ``evasive``, the
+        plan then the best of its braking and its evasive backups (`backup.evasive_tails`).
+        And per rollout the inputs (L, nu) of the evasive backup that scored so, or None
+        (braking)."""
+        rollouts = np.stack(rollouts)
+        held = backup.held_positions(self.model, rollouts, self.look_ahead, feasible)
         c, r, t = people.centres, people.reach, people.turned
         w = self.weights
-        return np.column_stack([intrusion(held, c[~t], self.clearance, r[~t], w),
-                                intrusion(held, c[t], self.clearance, r[t], w)])
+        out = np.column_stack([intrusion(held, c[~t], self.clearance, r[~t], w),
+                               intrusion(held, c[t], self.clearance, r[t], w)])
+        chosen: list = [None] * len(rollouts)  # the evasive backup's inputs, None: braking
+        if not evasive:
+            return out, chosen
+        for n, states in enumerate(rollouts):
+            if out[n, 0] < SCORE_EPS:
+                continue
+            tails, inputs = backup.evasive_tails(self.model, states[-1], c[~t],
+                                                 self.look_ahead, states[0], feasible)
+            if not len(tails):
+                continue
+            plan = np.broadcast_to(states[1:, :2], (len(tails), len(states) - 1, 2))
+            pos = np.concatenate([plan, tails], axis=1)
+            ahead = intrusion(pos, c[~t], self.clearance, r[~t], w)
+            best = int(np.argmin(ahead))
+            if ahead[best] < out[n, 0]:
+                out[n] = ahead[best], intrusion(pos[best:best + 1], c[t], self.clearance,
+                                                r[t], w)[0]
+                chosen[n] = inputs[best]
+        return out, chosen
+
+    def _commit(self, plan: Plan, tail, left: int) -> None:
+        """Keep what follows the flown plan's first input, then its best backup (``tail``:
+        inputs, None: braking, worked out when needed), as the next step's contingency;
+        ``left``: how many of those inputs came from an OSQP solve."""
+        if not self.contingent:
+            return
+        self._committed = (plan.u[1:], tail, plan.states[-1], max(int(left), 0))
+
+    def _contingency(self, x0, feasible, first: Plan):
+        """The plan of the last step's contingency from x0 (its next T inputs), or None when
+        there is none or it breaks a hard row."""
+        if self._committed is None:
+            return None
+        head, tail, end, left = self._committed
+        model = self.model
+        if tail is None:
+            tail = backup.braking_inputs(model, end, self.look_ahead)
+        u = np.vstack([head, tail])[:model.horizon]
+        if len(u) < model.horizon:
+            end = model.dynamics.rollout(x0, u, model.dt)[-1]
+            u = np.vstack([u, backup.braking_inputs(model, end, model.horizon - len(u))])
+        states = model.dynamics.rollout(x0, u, model.dt)
+        if not feasible(states[None])[0]:
+            return None
+        source = FALLBACK if left > 0 else MANOEUVRE
+        return Plan(ok=False, u=u, states=states, iterations=0, qp_iterations=0,
+                    status="contingency", fallback=source == FALLBACK, slack=first.slack,
+                    timings=dict(first.timings), source=source)
 
     def _while_held(self, means, end) -> np.ndarray | None:
         """(H, 2) [m]: per person, the point of its predicted path from step T on (carried on
@@ -111,7 +176,7 @@ class SafetyStage:
         moves = backup.manoeuvres(self.model, x0, ahead, feasible)
         if not moves:
             return []
-        into = self._intrusions([x for _, x in moves], people, feasible)
+        into, _ = self._intrusions([x for _, x in moves], people, feasible)
         end = np.stack([x[-1, :2] for _, x in moves])
         room = np.min(np.hypot(end[:, None, 0] - ahead[None, :, -1, 0],
                                end[:, None, 1] - ahead[None, :, -1, 1]), axis=1)
@@ -143,11 +208,20 @@ class SafetyStage:
                        status="escape manoeuvre", fallback=False, slack=first.slack,
                        timings=dict(first.timings), source=MANOEUVRE)
             options.append((raw, hooks.empty_prev(u, states)))
-        into = self._intrusions([p.states for p, _ in options], people, feasible)
+        kept = self._contingency(x0, feasible, first)
+        if kept is not None:
+            options.append((kept, hooks.empty_prev(kept.u, kept.states)))
+        into, tails = self._intrusions([p.states for p, _ in options], people, feasible,
+                                       evasive=self.contingent)
         margin = self.clearance - self.safety_distance
         scores = [Score(float(a), max(float(a) - margin, 0.0), float(b), hooks.cost(p),
-                        p.source == SOLVE, i)
+                        p.source == SOLVE, i,
+                        trusted=self.contingent and (p.source == SOLVE or p is kept))
                   for i, ((p, _), (a, b)) in enumerate(zip(options, into, strict=True))]
-        plan, prev = options[min(range(len(options)), key=lambda i: scores[i].key())]
+        best = min(range(len(options)), key=lambda i: scores[i].key())
+        plan, prev = options[best]
+        left = (self.model.horizon - 1 if plan.source == SOLVE
+                else self._committed[-1] - 1 if plan is kept else 0)
+        self._commit(plan, tails[best], left)
         return replace(plan, qp_iterations=first.qp_iterations + extra_iter,
                        timings=dict(plan.timings)), prev

@@ -46,7 +46,7 @@ PREDICTORS = ("constant_velocity", "static", "kalman")
 CHANCE_FORMS = ("conservative", "paper")
 # backup: a plan flies only when its braking backup stays clear of the predicted paths (or as
 # the safest candidate); none: the paper's controller, the first solve as it is
-SAFETY_MODES = ("backup", "none")
+SAFETY_MODES = ("backup", "contingency", "none")
 
 
 def rng_for(seed: int, stream: int) -> np.random.Generator:
