@@ -54,7 +54,7 @@ def held_positions(model, states: np.ndarray, steps: int, feasible: Feasible | N
 
 
 def evasive_tails(model, state: np.ndarray, centres: np.ndarray, steps: int, x0,
-                  feasible: Feasible) -> np.ndarray:
+                  feasible: Feasible) -> tuple[np.ndarray, np.ndarray]:
     """Positions (E, steps, 2) [m] and inputs (E, steps, nu) of evasive backups from a plan's
     last state (nx,): at full speed away from the NEAREST_PEOPLE paths (K, S, 2) nearest to its
     position and both ways across them (`direction_inputs` of the dynamics), each held (its
