@@ -58,6 +58,7 @@ def test_a_person_who_walks_into_a_standing_robot_moved_into_it(tmp_path):
     (contact,) = summary["contacts"]  # one episode, not one entry per step of it
     assert (contact["step"], contact["by"]) == (18, "human")
     assert contact["robot_approach"] == 0.0
+    assert contact["present_for"] == pytest.approx(1.8, abs=1e-9)  # there from step 0
     assert contact["human_approach"] == pytest.approx(0.5, abs=1e-9)
     # proxemics over the 21 recorded steps: within 1.2 m at k = 9..20, within 0.45 m at 17..20
     p = summary["proxemics"]
@@ -131,11 +132,3 @@ def test_a_person_who_appears_beside_a_moving_robot_is_measured_from_where_they_
     # how long each had been in the run: 0 s (appeared touching), 0.2 s (steps 11 to 13)
     assert first["present_for"] == 0.0
     assert second["present_for"] == pytest.approx(0.2, abs=1e-12)
-
-
-def test_a_contact_says_how_long_the_person_had_been_in_the_run(tmp_path):
-    # the walker of the walked-into case is there from step 0; the contact begins at step 18
-    summary = _drive(_scene([0.0, 0.0], [2.07, 0.0, 3.141592653589793], speed=1.0),
-                     [0.0, 0.0], tmp_path)
-    (contact,) = summary["contacts"]
-    assert contact["present_for"] == pytest.approx(1.8, abs=1e-9)

@@ -45,7 +45,8 @@ ROBOT_AVOIDANCE = ("bvc", "none")
 PREDICTORS = ("constant_velocity", "static", "kalman")
 CHANCE_FORMS = ("conservative", "paper")
 # backup: a plan flies only when its braking backup stays clear of the predicted paths (or as
-# the safest candidate); none: the paper's controller, the first solve as it is
+# the safest candidate); contingency: braking or an evasive backup, and the flown plan and its
+# backup kept as the next step's candidate; none: the paper's controller, the first solve as it is
 SAFETY_MODES = ("backup", "contingency", "none")
 
 
