@@ -16,6 +16,7 @@ a perturbed walker can start too close for any escape, which the battery's cases
     python benchmarks/bench_conflicts.py --variants 10 --jobs 2          # ~5 min here
     python benchmarks/bench_conflicts.py --variants 10 --spread 2.5 --controllers hmpcc
     python benchmarks/bench_conflicts.py --variants 5 --dynamics unicycle --detail
+    python benchmarks/bench_conflicts.py --variants 10 --controllers hmpcc --safety contingency
     python benchmarks/bench_conflicts.py --variants 10 --cluster tcp://HOST:8786  # on Dask
 
 The runs go through the batch engine (`hmpcc_launch.batch.engine`): ``--jobs`` local
@@ -36,18 +37,21 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from benchmarks.bench_safety import TOLERANCE, wilson  # noqa: E402
+from hmpcc.contract.scenario.config import SAFETY_MODES  # noqa: E402
 from hmpcc_launch.batch.engine import open_executor  # noqa: E402
 from tests.conflict_cases import CASES, SAFETY_DISTANCE, scenario_table, variant  # noqa: E402
 
 
 def one_run(job: tuple) -> dict:
-    case_index, index, spread, dynamics, alpha, controller = job
+    case_index, index, spread, dynamics, alpha, controller, safety = job
     logging.disable(logging.WARNING)
     from hmpcc.contract.scenario import resolve, scenario_from_dict
     from hmpcc_launch.inprocess import run_inprocess
 
     case = variant(CASES[case_index], index, spread)
-    s = resolve(scenario_from_dict(scenario_table(case, dynamics, alpha, controller), case.name))
+    table = scenario_table(case, dynamics, alpha, controller,
+                           safety if controller == "hmpcc" else None)
+    s = resolve(scenario_from_dict(table, case.name))
     summary = run_inprocess(s, None, progress=False)
     d = summary["min_distances"]["robot_human"]
     return {"case": case.name, "variant": index, "dynamics": dynamics, "alpha": alpha,
@@ -80,6 +84,8 @@ def main() -> int:
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--cluster", metavar="ADDRESS", help="tcp://HOST:PORT of a Dask scheduler")
     ap.add_argument("--detail", action="store_true", help="list the variants inside D_s")
+    ap.add_argument("--safety", choices=SAFETY_MODES, default=None,
+                    help="HMPCC's controller.safety (default: the scenario default)")
     a = ap.parse_args()
     names = [c.name for c in CASES]
     unknown = sorted(set(a.cases) - set(names))
@@ -96,7 +102,8 @@ def main() -> int:
         for dyn in a.dynamics:
             for c in a.controllers:  # the baseline has no risk level: once, alpha "-"
                 for al in a.alpha if c == "hmpcc" else a.alpha[:1]:
-                    jobs = [(i, v, a.spread, dyn, al, c) for i in cases for v in variants]
+                    jobs = [(i, v, a.spread, dyn, al, c, a.safety) for i in cases
+                            for v in variants]
                     cell = list(pool.map(one_run, jobs))
                     print_row(cell)
                     rows += cell
