@@ -188,13 +188,19 @@ def run_record(run_dir: Path, cell: dict, seed: int) -> dict:
             "closest": closest, "contacts": len(contacts),
             "by_robot": sum(c["by"] == "robot" for c in contacts),
             "by_human": sum(c["by"] == "human" for c in contacts),
-            "arrivals": sum(c.get("present_for", math.inf) < ARRIVAL for c in contacts),
+            "arrivals": arrivals(contacts),
             "intrusion": closest < s.controller.safety_distance - TOLERANCE,
             "intimate": summary["proxemics"]["intimate"],
             "personal": summary["proxemics"]["personal"],
             "E": summary["final"]["E"], "p50": summary["solver"]["step_ms_p50"],
             "p99": summary["solver"]["step_ms_p99"], "wall_s": summary.get("wall_s"),
             "humans_seen": summary.get("humans"), "run_dir": str(run_dir)}
+
+
+def arrivals(contacts: list[dict]) -> int:
+    """How many of a run's contacts (summary.json `contacts`) came within ARRIVAL of the
+    person's first step (none from a run recorded before contacts had `present_for`)."""
+    return sum(c.get("present_for", math.inf) < ARRIVAL for c in contacts)
 
 
 def cell_row(runs: list[dict]) -> dict:

@@ -1,4 +1,5 @@
-"""The human-models benchmark's episode windows: spread over a recording, never an empty one."""
+"""The human-models benchmark: episode windows spread over a recording (never an empty one), and
+its cells' counts of arrivals."""
 
 from __future__ import annotations
 
@@ -45,3 +46,23 @@ def test_episodes_skip_a_gap_in_the_recording(tmp_path):
     assert bench_humans._peopled(np.array(starts), window, spans).all()
     assert len(set(starts)) >= 10  # still spread over both busy spans
     assert min(starts) < 60.0 and max(starts) > 200.0
+
+
+def test_a_cell_counts_arrivals_and_the_episodes_contact_free_but_for_them():
+    """Contacts within ARRIVAL of the person's first step are arrivals; an episode whose every
+    contact is one is contact-free but for arrivals, one with any other contact is not."""
+    def run(seed, present_for):
+        contacts = [{"by": "human", "present_for": t} for t in present_for]
+        return {"population": "zara1", "held_out": False, "noise": 0.05, "occlusion": False,
+                "controller": "hmpcc", "seed": seed, "closest": 0.2 if contacts else 0.8,
+                "contacts": len(contacts), "by_robot": 0, "by_human": len(contacts),
+                "arrivals": bench_humans.arrivals(contacts),
+                "intrusion": bool(contacts), "intimate": 0.0, "personal": 0.0, "E": 0.8,
+                "p50": 1.0, "p99": 2.0}
+
+    assert bench_humans.arrivals([{"by": "robot"}]) == 0  # measured before present_for
+    row = bench_humans.cell_row([run(0, []), run(1, [0.0, 0.5]), run(2, [0.3, 4.0]),
+                                 run(3, [bench_humans.ARRIVAL])])
+    assert (row["contact_free"], row["contacts_arrivals"]) == (1, 3)
+    assert row["contact_free_but_arrivals"] == 2  # seeds 0 and 1
+    assert "| 3 | 2/4 |" in bench_humans.markdown(row)

@@ -6,10 +6,9 @@ the robot's displacement over the `WINDOW` before (or since the person appeared,
 a component toward the person of more than `APPROACH_TOL`, else ``"human"`` (the person walked
 into it, or appeared there: a robot standing, backing off or moving aside), and `present_for`:
 how long [s] the person had been in the run when the contact began (a recorded track can begin
-beside a robot, leaving it no time to react).  And the proxemic
-shares: the share of robot-steps with a person's centre within `INTIMATE` and within
-`PERSONAL` of the robot's centre (Hall's intimate and personal zones, as HuNavSim reports
-them).
+beside a robot, leaving it no time to react).  And the proxemic shares: the share of robot-steps
+with a person's centre within `INTIMATE` and within `PERSONAL` of the robot's centre (Hall's
+intimate and personal zones, as HuNavSim reports them).
 """
 
 from __future__ import annotations

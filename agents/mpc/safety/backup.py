@@ -34,6 +34,17 @@ def points_ok(x0, points: np.ndarray, feasible: Feasible) -> np.ndarray:
     return feasible(probe)
 
 
+def hold_off_rows(tails: np.ndarray, ok: np.ndarray, starts: np.ndarray) -> list[tuple]:
+    """Hold each tail (M, S, 2) [m], in place, from its first step that is not ``ok`` (M, S)
+    at the point before it (``starts`` (M, 2) for a first step); (tail, step) of those held."""
+    held = []
+    for i in np.flatnonzero(~ok.all(axis=1)).tolist():
+        first = int(np.argmin(ok[i]))
+        tails[i, first:] = tails[i, first - 1] if first else starts[i]
+        held.append((i, first))
+    return held
+
+
 def held_positions(model, states: np.ndarray, steps: int, feasible: Feasible | None):
     """Positions (N, T + steps, 2) [m] of plans' rollouts (N, T+1, nx) from one x^0, followed
     by their braking backups; a backup that moves (momentum) is held before its first point off
@@ -46,9 +57,7 @@ def held_positions(model, states: np.ndarray, steps: int, feasible: Feasible | N
         rows = np.flatnonzero(moving)
         sub = tail[rows]
         ok = points_ok(states[0, 0], sub.reshape(-1, 2), feasible).reshape(len(rows), steps)
-        for i in np.flatnonzero(~ok.all(axis=1)).tolist():
-            first = int(np.argmin(ok[i]))
-            sub[i, first:] = sub[i, first - 1] if first else states[rows[i], -1, :2]
+        hold_off_rows(sub, ok, states[rows, -1, :2])
         tail[rows] = sub
     return np.concatenate([states[:, 1:, :2], tail], axis=1)
 
@@ -77,10 +86,9 @@ def evasive_tails(model, state: np.ndarray, centres: np.ndarray, steps: int, x0,
     if dyn.has_velocity:  # it cannot stop where the rows end: only backups that keep to them
         keep = ok.all(axis=1)
         return pos[keep], inputs[keep]
-    for i in np.flatnonzero(~ok.all(axis=1)).tolist():
-        first = int(np.argmin(ok[i]))
-        pos[i, first:] = pos[i, first - 1] if first else p
-        inputs[i, first:] = dyn.stopped_input(state, model.u_min, model.u_max, model.dt)
+    stop = dyn.stopped_input(state, model.u_min, model.u_max, model.dt)
+    for i, first in hold_off_rows(pos, ok, np.broadcast_to(p, (len(pos), 2))):
+        inputs[i, first:] = stop
     return pos, inputs
 
 

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, replace
+from typing import NamedTuple
 
 import numpy as np
 
@@ -57,6 +58,17 @@ class StageHooks:
     free: Callable[[np.ndarray], np.ndarray] | None = None
 
 
+class Contingency(NamedTuple):
+    """What the robot counts on after the plan it flew: the plan's inputs after the first
+    (T-1, nu), then its backup's (L, nu; None: braking from ``end``, the plan's last state),
+    and how many of those inputs came from an OSQP solve (``left``)."""
+
+    head: np.ndarray
+    tail: np.ndarray | None
+    end: np.ndarray
+    left: int
+
+
 class SafetyStage:
     """The safety stage of one robot's MPC (``mode``: ``controller.safety``)."""
 
@@ -73,7 +85,7 @@ class SafetyStage:
         self.budget = min(int(budget), ESCAPE_BUDGET)
         # "contingency": evasive backups, and the flown plan's rest and backup kept (`_commit`)
         self.contingent = self.mode == "contingency"
-        self._committed = None
+        self._committed: Contingency | None = None
 
     def select(self, first: Plan, first_prev, x0, means, hooks: StageHooks):
         """The plan to fly and what the next solve keeps of it, from the first solve (``first``,
@@ -135,7 +147,7 @@ class SafetyStage:
         ``left``: how many of those inputs came from an OSQP solve."""
         if not self.contingent:
             return
-        self._committed = (plan.u[1:], tail, plan.states[-1], max(int(left), 0))
+        self._committed = Contingency(plan.u[1:], tail, plan.states[-1], max(int(left), 0))
 
     def _contingency(self, x0, feasible, first: Plan):
         """The plan of the last step's contingency from x0 (its next T inputs), or None when
@@ -221,7 +233,7 @@ class SafetyStage:
         best = min(range(len(options)), key=lambda i: scores[i].key())
         plan, prev = options[best]
         left = (self.model.horizon - 1 if plan.source == SOLVE
-                else self._committed[-1] - 1 if plan is kept else 0)
+                else self._committed.left - 1 if plan is kept else 0)
         self._commit(plan, tails[best], left)
         return replace(plan, qp_iterations=first.qp_iterations + extra_iter,
                        timings=dict(plan.timings)), prev
