@@ -5,8 +5,10 @@ controllers and run recorder, so the contacts are those of the run's summary.jso
 every robot-human contact (with ``--intrusions``: every first entry inside D_s as well),
 prints one line of what the robot knew: how long it had sensed the person without a break,
 where its commands came from over the last second, who moved into whom; then, step by step
-over the last ``--steps`` steps, the robot's state and command and the person's true position
-and velocity, whether the robot sensed it, and the velocity its predictor gave it.
+over the last ``--steps`` steps, the robot's state and command (its source: ``solve`` the MPC's
+first solve, ``escape`` a solve from one of the safety stage's escape seeds, ``manoeuvre`` or
+``fallback``) and the person's true position and velocity, whether the robot sensed it, and the
+velocity its predictor gave it.
 
     python benchmarks/trace_contacts.py crowd --seed 49 --humans 9 \
         --set sensing.noise=0.05 --set sensing.occlusion=true          # set C, one episode
@@ -175,7 +177,9 @@ def format_event(e: Event, dt: float) -> str:
     for r in e.rows:
         p = r["people"].get(e.human)
         state = " ".join(f"{x:+6.2f}" for x in r["state"])
-        head = (f"  {r['step']:5d} | {state:27s} | {r['source']:9s} | "
+        source = ("escape" if r["source"] == "solve" and "(escape)" in r["status"]
+                  else r["source"])  # a solve from one of the safety stage's escape seeds
+        head = (f"  {r['step']:5d} | {state:27s} | {source:9s} | "
                 f"{np.array2string(np.array(r['u']), precision=2):14s}")
         if p is None:
             lines.append(head + " | (not in the run)")
