@@ -116,9 +116,9 @@ def variant(case, index: int, spread: float = 1.0):
 
 
 def scenario_table(case: Case, dynamics: str, alpha: float, controller: str = "hmpcc",
-                   safety: str | None = None) -> dict:
-    """The scenario-file table of one case (load it with `scenario_from_dict`); ``safety``:
-    its `controller.safety` (None: the default)."""
+                   safety: str | None = None, escape: str | None = None) -> dict:
+    """The scenario-file table of one case (load it with `scenario_from_dict`); ``safety``,
+    ``escape``: its `controller.safety` and `controller.escape` (None: the default)."""
     robots = [list(r) for r in case.robots]
     return {
         "name": f"conflict-{case.name}",
@@ -133,7 +133,8 @@ def scenario_table(case: Case, dynamics: str, alpha: float, controller: str = "h
         "humans": {"count": len(case.walkers), "radius": 0.25, "speed": 1.0,
                    "turn_sigma": 0.0, "initial": [list(w) for w in case.walkers]},
         "controller": {"kind": controller, "alpha": alpha, "safety_distance": 0.5,
-                       **({"safety": safety} if safety else {})},
+                       **({"safety": safety} if safety else {}),
+                       **({"escape": escape} if escape else {})},
     }
 
 

@@ -27,14 +27,16 @@ ALPHAS = (0.1, 0.01)
 _results: dict[tuple, float] = {}
 
 
-def closest(case, dynamics: str, alpha: float, safety: str | None = None) -> float:
+def closest(case, dynamics: str, alpha: float, safety: str | None = None,
+            escape: str | None = None) -> float:
     """The run's closest robot-walker distance [m] (memoized: the monotonicity test reuses it);
-    ``safety``: the `controller.safety` mode (None: the default)."""
-    key = (case.name, case.robots, case.walkers, dynamics, alpha, safety)
+    ``safety``, ``escape``: the `controller.safety` and `controller.escape` modes (None: the
+    defaults)."""
+    key = (case.name, case.robots, case.walkers, dynamics, alpha, safety, escape)
     if key not in _results:
         logging.disable(logging.WARNING)
         try:
-            table = scenario_table(case, dynamics, alpha, safety=safety)
+            table = scenario_table(case, dynamics, alpha, safety=safety, escape=escape)
             s = resolve(scenario_from_dict(table, case.name))
             summary = run_inprocess(s, None, progress=False)
         finally:
@@ -86,5 +88,16 @@ def test_the_contingency_stage_steps_aside_too(case, dynamics):
     """`controller.safety = "contingency"` (evasive backups, the last plan and backup kept as a
     candidate) keeps every case of the battery outside D_s as well (alpha 0.1)."""
     d = closest(case, dynamics, 0.1, "contingency")
+    assert d > CONTACT, f"{case.why}: contact at {d:.3f} m"
+    assert d >= SAFETY_DISTANCE - TOLERANCE, f"{case.why}: inside D_s, {d:.3f} m"
+
+
+@pytest.mark.parametrize("dynamics", DYNAMICS)
+@pytest.mark.parametrize("case", CASES, ids=[c.name for c in CASES])
+def test_escapes_that_steer_away_step_aside_too(case, dynamics):
+    """`controller.escape = "away"` (the safest manoeuvre's escape solve steers to where that
+    manoeuvre ends, not back to the cell's centroid) keeps every case outside D_s as well
+    (alpha 0.01, where it changes most)."""
+    d = closest(case, dynamics, 0.01, escape="away")
     assert d > CONTACT, f"{case.why}: contact at {d:.3f} m"
     assert d >= SAFETY_DISTANCE - TOLERANCE, f"{case.why}: inside D_s, {d:.3f} m"

@@ -180,9 +180,10 @@ class HmpccMpc:
         plan, prev = self._solve_once(prob, last)
         if prob.finite:
             hooks = StageHooks(
-                solve_seed=lambda seed, budget, gain, last_means: self._solve_once(
-                    replace(prob, means=_with_last(prob.means, last_means)), None, seed, budget,
-                    gain),
+                solve_seed=lambda seed, budget, gain, last_means, target=None: self._solve_once(
+                    replace(prob, means=_with_last(prob.means, last_means),
+                            centroid=prob.centroid if target is None else target),
+                    None, seed, budget, gain),
                 # worked out once, when the stage first needs it
                 feasible=functools.cache(lambda: self._feasible(prob)),
                 cost=lambda p: self._cost(p, prob),

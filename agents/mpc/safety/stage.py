@@ -40,8 +40,10 @@ SOLVE, FALLBACK, MANOEUVRE = "solve", "fallback", "manoeuvre"  # solver.command_
 class StageHooks:
     """What the stage asks of the MPC during one solve.
 
-    solve_seed: (inputs (T, nu), ADMM budget, slack gain, step T's means (H, 2) [m] or None)
-                -> (Plan, PreviousPlan) of the MPC solved from those inputs, or (None, None)
+    solve_seed: (inputs (T, nu), ADMM budget, slack gain, step T's means (H, 2) [m] or None,
+                the point (2,) [m] the coverage cost pulls to instead of the cell's centroid,
+                or None) -> (Plan, PreviousPlan) of the MPC solved from those inputs, or
+                (None, None)
     feasible:   () -> the hard rows' check of rollouts from x^0 (`backup.Feasible`)
     cost:       Plan -> its cost (coverage + input + slack on the paper's rows)
     keep:       the last plan's inputs (T, nu) shifted by one step, or None
@@ -85,6 +87,9 @@ class SafetyStage:
         self.budget = min(int(budget), ESCAPE_BUDGET)
         # "contingency": evasive backups, and the flown plan's rest and backup kept (`_commit`)
         self.contingent = self.mode == "contingency"
+        # "away": the solve from the safest manoeuvre steers to where that manoeuvre ends;
+        # its cost still ranks by the cell's centroid (`StageHooks.cost`)
+        self.away = config.escape == "away"
         self._committed: Contingency | None = None
 
     def select(self, first: Plan, first_prev, x0, means, hooks: StageHooks):
@@ -208,8 +213,9 @@ class SafetyStage:
         extra_iter = 0
         for u in seeds:
             end = model.dynamics.rollout(x0, u, model.dt)[-1, :2]
+            target = end if self.away and moves and u is seeds[0] else None
             cand, cand_prev = hooks.solve_seed(u, self.budget, ESCAPE_SLACK_GAIN,
-                                               self._while_held(means, end))
+                                               self._while_held(means, end), target)
             if cand is not None and not cand.fallback:
                 extra_iter += cand.qp_iterations
                 options.append((replace(cand, source=SOLVE, status=f"{cand.status} (escape)"),

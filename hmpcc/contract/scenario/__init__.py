@@ -10,6 +10,7 @@ controller or predictor (``package.module:Name``).
 from hmpcc.contract.scenario.config import (
     CONTROLLER_KINDS,
     COVERAGE_SCALES,
+    ESCAPE_TARGETS,
     PREDICTORS,
     ROBOT_AVOIDANCE,
     SAFETY_MODES,
@@ -55,6 +56,7 @@ from hmpcc.contract.scenario.validate import check_plugins, scenario_from_dict
 __all__ = [
     "CONTROLLER_KINDS",
     "COVERAGE_SCALES",
+    "ESCAPE_TARGETS",
     "HUMAN_START_MARGIN",
     "PREDICTORS",
     "SAFETY_MODES",

@@ -48,6 +48,9 @@ CHANCE_FORMS = ("conservative", "paper")
 # the safest candidate); contingency: braking or an evasive backup, and the flown plan and its
 # backup kept as the next step's candidate; none: the paper's controller, the first solve as it is
 SAFETY_MODES = ("backup", "contingency", "none")
+# where the safety stage's escape solves steer: coverage: back to the cell's centroid (the MPC's
+# own cost); away: the solve seeded from the safest manoeuvre steers to where it ends
+ESCAPE_TARGETS = ("coverage", "away")
 
 
 def rng_for(seed: int, stream: int) -> np.random.Generator:
@@ -175,6 +178,7 @@ class ControllerConfig:
     sqp_tolerance: float = setting(1e-3, number(ge=0))  # [m] stop SQP when the plan moves less
     robot_avoidance: str = setting("bvc", choice(ROBOT_AVOIDANCE))
     safety: str = setting("backup", choice(SAFETY_MODES))  # the MPC's safety stage
+    escape: str = setting("coverage", choice(ESCAPE_TARGETS))  # its escape solves' target
     # a built-in, or a user's "package.module:Name" built as Name(controller, dt) (docs/api.md)
     predictor: str = setting("constant_velocity", choice_or_reference(PREDICTORS))
     history: int = setting(5, integer(2))  # M, sensed positions used by the predictor
