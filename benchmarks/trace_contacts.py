@@ -51,7 +51,7 @@ class Event:
     sensed_for: float  # [s] the robot had sensed the person without a break for this long
     first_sensed: float | None  # [s] the run time at which the robot first sensed the person
     sources: dict  # command sources over the last RECENT seconds
-    rows: list = field(default_factory=list)  # the steps before, oldest first (`_row`)
+    rows: list = field(default_factory=list)  # the steps before, oldest first (`_Tracer`)
 
 
 class _Tracer:
@@ -108,7 +108,7 @@ class _Tracer:
 def trace(scenario, steps: int = 15, intrusions: bool = False) -> list[Event]:
     """The contacts (and with ``intrusions`` the first entries inside D_s) of one run of a
     resolved scenario, each with the robot's last ``steps`` control steps."""
-    from agents.controller import make_controller
+    from agents.controller import error_command, make_controller
     from world.recorder import RunRecorder
     from world.sim import Simulation
 
@@ -127,7 +127,12 @@ def trace(scenario, steps: int = 15, intrusions: bool = False) -> list[Event]:
     last_xy = dict(zip(sim.crowd.ids.tolist(), sim.crowd.xy.copy(), strict=True))
     for _ in range(scenario.steps):
         views = sim.sense_all()
-        commands = {rid: controllers[rid].step(views[rid]) for rid in sorted(sim.robots)}
+        commands = {}
+        for rid in sorted(sim.robots):
+            try:
+                commands[rid] = controllers[rid].step(views[rid])
+            except Exception as e:  # noqa: BLE001 - the stop input, as run_inprocess gives
+                commands[rid] = error_command(views[rid], spec, e)  # (the trace goes on)
         ids, xy = sim.crowd.ids.copy(), sim.crowd.xy.copy()
         v = np.array([(p - last_xy.get(h, p)) / scenario.dt
                       for h, p in zip(ids.tolist(), xy, strict=True)]).reshape(-1, 2)
