@@ -92,16 +92,6 @@ def evasive_tails(model, state: np.ndarray, centres: np.ndarray, steps: int, x0,
     return pos, inputs
 
 
-def braking_inputs(model, state: np.ndarray, steps: int) -> np.ndarray:
-    """Inputs (steps, nu) of braking from state (nx,) (`stopped_input` at each state reached)."""
-    dyn, x = model.dynamics, np.asarray(state, dtype=float)
-    u = np.empty((steps, model.nu))
-    for j in range(steps):
-        u[j] = dyn.stopped_input(x, model.u_min, model.u_max, model.dt)
-        x = dyn.step(x, u[j], model.dt)
-    return u
-
-
 def directions(p0: np.ndarray, centres: np.ndarray, spread: int = DIRECTIONS) -> np.ndarray:
     """Unit directions (D, 2): away from each path's nearest approach to p0 and both ways
     across it, then ``spread`` evenly spaced ones (the hard rows decide which are open)."""

@@ -161,12 +161,10 @@ class SafetyStage:
             return None
         head, tail, end, left = self._committed
         model = self.model
-        if tail is None:
-            tail = backup.braking_inputs(model, end, self.look_ahead)
-        u = np.vstack([head, tail])[:model.horizon]
-        if len(u) < model.horizon:
-            end = model.dynamics.rollout(x0, u, model.dt)[-1]
-            u = np.vstack([u, backup.braking_inputs(model, end, model.horizon - len(u))])
+        if tail is None:  # braking from the plan's end, as the dynamics stop
+            tail = model.dynamics.stopped_rollout(end, self.look_ahead, model.dt, model.u_min,
+                                                  model.u_max)[1]
+        u = np.vstack([head, tail])[:model.horizon]  # T - 1 + L >= T inputs (L >= LOOK_AHEAD)
         states = model.dynamics.rollout(x0, u, model.dt)
         if not feasible(states[None])[0]:
             return None
