@@ -1,7 +1,7 @@
 """Why did a robot touch a person? Replay one episode and print the steps before each contact.
 
-Runs a scenario in-process exactly as `launch.py run --inprocess` does (the same Simulation,
-controllers and run recorder, so the contacts are those of the run's summary.json) and, for
+Runs a scenario with `launch.py run --inprocess`'s own loop (`run_inprocess`, watched by an
+observer: the contacts are those of the run's summary.json) and, for
 every robot-human contact (with ``--intrusions``: every first entry inside D_s as well),
 prints one line of what the robot knew: how long it had sensed the person without a break,
 where its commands came from over the last second, who moved into whom; then, step by step
@@ -55,19 +55,53 @@ class Event:
 
 
 class _Tracer:
-    """Per robot, the last ``steps`` control steps, and per (robot, person) the sensing history."""
+    """An observer of `run_inprocess`: per robot, the last ``steps`` control steps; per (robot,
+    person), the sensing history; and the events, each with the steps before it."""
 
-    def __init__(self, steps: int, dt: float):
+    def __init__(self, steps: int, dt: float, limit: float, intrusions: bool):
         self.dt = dt
+        self.limit = limit  # [m] closer than this is inside D_s (the recorder's tolerance)
+        self.intrusions = intrusions
         self.rows: dict[int, collections.deque] = collections.defaultdict(
             lambda: collections.deque(maxlen=steps))
         self.sources: dict[int, collections.deque] = collections.defaultdict(
             lambda: collections.deque(maxlen=max(1, int(round(RECENT / dt)))))
         self.first: dict[tuple[int, int], int] = {}
         self.run_start: dict[tuple[int, int], int] = {}  # the step an unbroken run began
+        self.events: list[Event] = []
+        self._last_xy: dict[int, np.ndarray] = {}  # the crowd at the step before
+        self._inside: set[tuple[int, int]] = set()
+        self._contacts_seen = 0
 
-    def control_step(self, step: int, views: dict, commands: dict, robots: dict,
-                     human_ids: np.ndarray, human_xy: np.ndarray, human_v: np.ndarray) -> None:
+    def __call__(self, s) -> None:
+        """One step of the run (`hmpcc_launch.inprocess.Stepped`)."""
+        v = np.array([(p - self._last_xy.get(h, p)) / self.dt
+                      for h, p in zip(s.crowd_ids.tolist(), s.crowd_xy, strict=True)])
+        self._last_xy = dict(zip(s.crowd_ids.tolist(), s.crowd_xy, strict=True))
+        self._control_step(s.step, s.views, s.commands, s.robots, s.crowd_ids, s.crowd_xy,
+                           v.reshape(-1, 2))
+        sim = s.sim
+        log = s.recorder.safety.contact_log.contacts
+        for c in log[self._contacts_seen:]:
+            d = _distance(sim, c["robot"], c["human"])
+            self.events.append(self._event("contact", c["step"], c["robot"], c["human"], d,
+                                           c["by"]))
+        self._contacts_seen = len(log)
+        if not self.intrusions:
+            return
+        now = set()
+        for rid, state in sim.robots.items():
+            for hid, q in zip(sim.crowd.ids.tolist(), sim.crowd.xy, strict=True):
+                d = float(np.hypot(*(q - state[:2])))
+                if d < self.limit:
+                    now.add((rid, hid))
+                    if (rid, hid) not in self._inside:
+                        self.events.append(self._event("intrusion", sim.step, rid, hid, d,
+                                                       None))
+        self._inside = now
+
+    def _control_step(self, step: int, views: dict, commands: dict, robots: dict,
+                      human_ids: np.ndarray, human_xy: np.ndarray, human_v: np.ndarray) -> None:
         for rid, view in views.items():
             seen = set(view.human_ids.tolist())
             for hid in seen:
@@ -93,8 +127,8 @@ class _Tracer:
                                    "source": cmd.stats.source, "status": cmd.stats.status,
                                    "u": np.round(cmd.u, 3).tolist(), "people": people})
 
-    def event(self, kind: str, step: int, rid: int, hid: int, distance: float,
-              by: str | None) -> Event:
+    def _event(self, kind: str, step: int, rid: int, hid: int, distance: float,
+               by: str | None) -> Event:
         start = self.run_start.get((rid, hid))
         first = self.first.get((rid, hid))
         # the views were of step - 1 (the contact is judged on the states after its commands)
@@ -107,58 +141,15 @@ class _Tracer:
 
 def trace(scenario, steps: int = 15, intrusions: bool = False) -> list[Event]:
     """The contacts (and with ``intrusions`` the first entries inside D_s) of one run of a
-    resolved scenario, each with the robot's last ``steps`` control steps."""
-    from agents.controller import error_command, make_controller
-    from world.recorder import RunRecorder
-    from world.sim import Simulation
+    resolved scenario, each with the robot's last ``steps`` control steps: the run is
+    `run_inprocess`'s own (a controller that raises gets the stop input and the run goes on)."""
+    from hmpcc_launch.inprocess import run_inprocess
 
-    sim = Simulation(scenario)
-    for rid in range(scenario.robots.count):
-        sim.add_robot(rid, sim.slot_state(rid))
-    spec = sim.spec()
-    controllers = {rid: make_controller(rid, spec) for rid in sorted(sim.robots)}
-    rec = RunRecorder(None, sim)
-    rec.record_state()
-    tracer = _Tracer(steps, scenario.dt)
-    limit = scenario.controller.safety_distance - SAFETY_TOLERANCE
-    inside: set[tuple[int, int]] = set()
-    events: list[Event] = []
-    contacts_seen = 0
-    last_xy = dict(zip(sim.crowd.ids.tolist(), sim.crowd.xy.copy(), strict=True))
-    for _ in range(scenario.steps):
-        views = sim.sense_all()
-        commands = {}
-        for rid in sorted(sim.robots):
-            try:
-                commands[rid] = controllers[rid].step(views[rid])
-            except Exception as e:  # noqa: BLE001 - the stop input, as run_inprocess gives
-                commands[rid] = error_command(views[rid], spec, e)  # (the trace goes on)
-        ids, xy = sim.crowd.ids.copy(), sim.crowd.xy.copy()
-        v = np.array([(p - last_xy.get(h, p)) / scenario.dt
-                      for h, p in zip(ids.tolist(), xy, strict=True)]).reshape(-1, 2)
-        tracer.control_step(sim.step, views, commands, dict(sim.robots), ids, xy, v)
-        rec.record_commands(sim.step, commands)
-        sim.advance({rid: c.u for rid, c in commands.items()})
-        rec.record_state()
-        last_xy = dict(zip(ids.tolist(), xy, strict=True))
-        log = rec.safety.contact_log.contacts
-        for c in log[contacts_seen:]:
-            d = _distance(sim, c["robot"], c["human"])
-            events.append(tracer.event("contact", c["step"], c["robot"], c["human"], d,
-                                       c["by"]))
-        contacts_seen = len(log)
-        if intrusions:
-            now = set()
-            for rid, state in sim.robots.items():
-                for hid, q in zip(sim.crowd.ids.tolist(), sim.crowd.xy, strict=True):
-                    d = float(np.hypot(*(q - state[:2])))
-                    if d < limit:
-                        now.add((rid, hid))
-                        if (rid, hid) not in inside:
-                            events.append(tracer.event("intrusion", sim.step, rid, hid, d, None))
-            inside = now
-    rec.finish({"mode": "trace"})
-    events.sort(key=lambda e: (e.step, e.kind != "intrusion", e.robot, e.human))
+    tracer = _Tracer(steps, scenario.dt,
+                     scenario.controller.safety_distance - SAFETY_TOLERANCE, intrusions)
+    run_inprocess(scenario, None, progress=False, keep_going=True, observe=tracer)
+    events = sorted(tracer.events, key=lambda e: (e.step, e.kind != "intrusion", e.robot,
+                                                  e.human))
     return events
 
 

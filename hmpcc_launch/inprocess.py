@@ -3,7 +3,11 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
+
+import numpy as np
 
 from agents.controller import error_command, make_controller
 from hmpcc.contract.messages import Command
@@ -11,6 +15,22 @@ from hmpcc.contract.scenario import Scenario
 from hmpcc.progress import Progress
 from world.recorder import RunRecorder
 from world.sim import Simulation
+
+
+@dataclass(frozen=True, slots=True)
+class Stepped:
+    """One step of the closed loop, as an observer of `run_inprocess` sees it: the views and
+    commands of control step ``step``, the robots' states and the crowd (ids, xy [m]) they were
+    computed at, and the simulation and run recorder after the step was advanced and recorded."""
+
+    step: int
+    views: dict
+    commands: dict[int, Command]
+    robots: dict[int, np.ndarray]
+    crowd_ids: np.ndarray
+    crowd_xy: np.ndarray
+    sim: Simulation
+    recorder: RunRecorder
 
 
 class ControllerFailed(RuntimeError):
@@ -24,8 +44,11 @@ class ControllerFailed(RuntimeError):
 
 
 def run_inprocess(scenario: Scenario, out: str | Path | None, *, record_plans: bool = False,
-                  progress: bool = True, keep_going: bool = False) -> dict:
+                  progress: bool = True, keep_going: bool = False,
+                  observe: Callable[[Stepped], None] | None = None) -> dict:
     """Run a resolved scenario to its end; write the run outputs to `out`; return the summary.
+    ``observe``, if given, is called after every step with that step (`Stepped`): it looks
+    and never changes the run.
 
     A robot whose controller raises gets the stop input for that step (as a robot process
     does, `agents.controller.error_command`); the run then ends after the step and raises
@@ -51,8 +74,13 @@ def run_inprocess(scenario: Scenario, out: str | Path | None, *, record_plans: b
                 first_error = first_error or e
                 commands[rid] = error_command(views[rid], spec, e)
         rec.record_commands(sim.step, commands)
+        before = None if observe is None else (
+            sim.step, {rid: x.copy() for rid, x in sim.robots.items()},
+            sim.crowd.ids.copy(), sim.crowd.xy.copy())
         sim.advance({rid: c.u for rid, c in commands.items()})
         row = rec.record_state()
+        if before is not None:
+            observe(Stepped(before[0], views, commands, *before[1:], sim, rec))
         bar.update(sim.step, f"H {row['H']:.3f}  E {row['E']:.3f}")
         if first_error is not None and not keep_going:
             break
