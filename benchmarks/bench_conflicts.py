@@ -17,6 +17,7 @@ a perturbed walker can start too close for any escape, which the battery's cases
     python benchmarks/bench_conflicts.py --variants 10 --spread 2.5 --controllers hmpcc
     python benchmarks/bench_conflicts.py --variants 5 --dynamics unicycle --detail
     python benchmarks/bench_conflicts.py --variants 10 --controllers hmpcc --safety contingency
+    python benchmarks/bench_conflicts.py --variants 10 --controllers hmpcc --escape away
     python benchmarks/bench_conflicts.py --variants 10 --cluster tcp://HOST:8786  # on Dask
 
 The runs go through the batch engine (`hmpcc_launch.batch.engine`): ``--jobs`` local
@@ -37,20 +38,21 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from benchmarks.bench_safety import TOLERANCE, wilson  # noqa: E402
-from hmpcc.contract.scenario.config import SAFETY_MODES  # noqa: E402
+from hmpcc.contract.scenario.config import ESCAPE_TARGETS, SAFETY_MODES  # noqa: E402
 from hmpcc_launch.batch.engine import open_executor  # noqa: E402
 from tests.conflict_cases import CASES, SAFETY_DISTANCE, scenario_table, variant  # noqa: E402
 
 
 def one_run(job: tuple) -> dict:
-    case_index, index, spread, dynamics, alpha, controller, safety = job
+    case_index, index, spread, dynamics, alpha, controller, safety, escape = job
     logging.disable(logging.WARNING)
     from hmpcc.contract.scenario import resolve, scenario_from_dict
     from hmpcc_launch.inprocess import run_inprocess
 
     case = variant(CASES[case_index], index, spread)
-    table = scenario_table(case, dynamics, alpha, controller,
-                           safety if controller == "hmpcc" else None)
+    hmpcc = controller == "hmpcc"
+    table = scenario_table(case, dynamics, alpha, controller, safety if hmpcc else None,
+                           escape if hmpcc else None)
     s = resolve(scenario_from_dict(table, case.name))
     summary = run_inprocess(s, None, progress=False)
     d = summary["min_distances"]["robot_human"]
@@ -86,6 +88,8 @@ def main() -> int:
     ap.add_argument("--detail", action="store_true", help="list the variants inside D_s")
     ap.add_argument("--safety", choices=SAFETY_MODES, default=None,
                     help="HMPCC's controller.safety (default: the scenario default)")
+    ap.add_argument("--escape", choices=ESCAPE_TARGETS, default=None,
+                    help="HMPCC's controller.escape (default: the scenario default)")
     a = ap.parse_args()
     names = [c.name for c in CASES]
     unknown = sorted(set(a.cases) - set(names))
@@ -102,7 +106,7 @@ def main() -> int:
         for dyn in a.dynamics:
             for c in a.controllers:  # the baseline has no risk level: once, alpha "-"
                 for al in a.alpha if c == "hmpcc" else a.alpha[:1]:
-                    jobs = [(i, v, a.spread, dyn, al, c, a.safety) for i in cases
+                    jobs = [(i, v, a.spread, dyn, al, c, a.safety, a.escape) for i in cases
                             for v in variants]
                     cell = list(pool.map(one_run, jobs))
                     print_row(cell)
