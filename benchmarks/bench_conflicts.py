@@ -12,10 +12,12 @@ Prints, per (dynamics, alpha, controller): contact-free and D_s-intrusion-free r
 Wilson 95 % intervals and the closest distance; ``--detail`` lists the variants that came
 inside D_s (case, variant, closest) so that one can be replayed. Numbers only, no assertions:
 a perturbed walker can start too close for any escape, which the battery's cases rule out.
+``--oracle`` tells the two apart: it also says of every run whether an ideal single integrator
+that knew every walker's path could have kept outside D_s (`escape_oracle.escapable`).
 
     python benchmarks/bench_conflicts.py --variants 10 --jobs 2          # ~5 min here
     python benchmarks/bench_conflicts.py --variants 10 --spread 2.5 --controllers hmpcc
-    python benchmarks/bench_conflicts.py --variants 5 --dynamics unicycle --detail
+    python benchmarks/bench_conflicts.py --variants 5 --dynamics unicycle --detail --oracle
     python benchmarks/bench_conflicts.py --variants 10 --controllers hmpcc --safety contingency
     python benchmarks/bench_conflicts.py --variants 10 --controllers hmpcc --escape away
     python benchmarks/bench_conflicts.py --variants 10 --cluster tcp://HOST:8786  # on Dask
@@ -34,6 +36,8 @@ import statistics
 import sys
 from pathlib import Path
 
+import numpy as np
+
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
@@ -44,9 +48,11 @@ from tests.conflict_cases import CASES, SAFETY_DISTANCE, scenario_table, variant
 
 
 def one_run(job: tuple) -> dict:
-    case_index, index, spread, dynamics, alpha, controller, safety, escape = job
+    case_index, index, spread, dynamics, alpha, controller, safety, escape, oracle = job
     logging.disable(logging.WARNING)
+    from benchmarks.escape_oracle import escapable
     from hmpcc.contract.scenario import resolve, scenario_from_dict
+    from hmpcc.contract.scenario.config import default_input_bounds
     from hmpcc_launch.inprocess import run_inprocess
 
     case = variant(CASES[case_index], index, spread)
@@ -54,11 +60,26 @@ def one_run(job: tuple) -> dict:
     table = scenario_table(case, dynamics, alpha, controller, safety if hmpcc else None,
                            escape if hmpcc else None)
     s = resolve(scenario_from_dict(table, case.name))
-    summary = run_inprocess(s, None, progress=False)
+    people: list = []  # the walkers' true positions at steps 0..N (they ignore the robots)
+
+    def watch(st) -> None:
+        if not people:
+            people.append(st.crowd_xy.copy())
+        people.append(st.sim.crowd.xy.copy())
+
+    summary = run_inprocess(s, None, progress=False, observe=watch if oracle else None)
     d = summary["min_distances"]["robot_human"]
-    return {"case": case.name, "variant": index, "dynamics": dynamics, "alpha": alpha,
-            "controller": controller, "contact": s.robots.radius + s.humans.radius,
-            "closest": math.inf if d is None else d}
+    row = {"case": case.name, "variant": index, "dynamics": dynamics, "alpha": alpha,
+           "controller": controller, "contact": s.robots.radius + s.humans.radius,
+           "closest": math.inf if d is None else d, "escapable": None}
+    if oracle:  # every robot alone (robots ignored): an upper bound on the run
+        speed = float(min(default_input_bounds("single_integrator")[1]))
+        row["escapable"] = all(
+            escapable(r[:2], np.array(people), s.environment.boundary,
+                      s.environment.obstacles, speed=speed, dt=s.dt,
+                      safety_distance=SAFETY_DISTANCE, radius=s.robots.radius) is None
+            for r in case.robots)
+    return row
 
 
 def print_row(cell: list[dict]) -> None:
@@ -86,6 +107,9 @@ def main() -> int:
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--cluster", metavar="ADDRESS", help="tcp://HOST:PORT of a Dask scheduler")
     ap.add_argument("--detail", action="store_true", help="list the variants inside D_s")
+    ap.add_argument("--oracle", action="store_true",
+                    help="also say of each run whether an ideal single integrator knowing "
+                         "every walker's path could have kept outside D_s (escape_oracle.py)")
     ap.add_argument("--safety", choices=SAFETY_MODES, default=None,
                     help="HMPCC's controller.safety (default: the scenario default)")
     ap.add_argument("--escape", choices=ESCAPE_TARGETS, default=None,
@@ -106,17 +130,24 @@ def main() -> int:
         for dyn in a.dynamics:
             for c in a.controllers:  # the baseline has no risk level: once, alpha "-"
                 for al in a.alpha if c == "hmpcc" else a.alpha[:1]:
-                    jobs = [(i, v, a.spread, dyn, al, c, a.safety, a.escape) for i in cases
-                            for v in variants]
+                    jobs = [(i, v, a.spread, dyn, al, c, a.safety, a.escape, a.oracle)
+                            for i in cases for v in variants]
                     cell = list(pool.map(one_run, jobs))
                     print_row(cell)
                     rows += cell
+    inside = [r for r in rows if r["closest"] < SAFETY_DISTANCE - TOLERANCE]
     if a.detail:
-        for r in rows:
-            if r["closest"] < SAFETY_DISTANCE - TOLERANCE:
-                alpha = f"{r['alpha']:g}" if r["controller"] == "hmpcc" else "-"
-                print(f"{r['dynamics']} alpha {alpha} {r['controller']} {r['case']} variant "
-                      f"{r['variant']}: closest {r['closest']:.3f} m")
+        for r in inside:
+            alpha = f"{r['alpha']:g}" if r["controller"] == "hmpcc" else "-"
+            could = ("" if r["escapable"] is None else
+                     "; escapable" if r["escapable"] else "; not escapable")
+            print(f"{r['dynamics']} alpha {alpha} {r['controller']} {r['case']} variant "
+                  f"{r['variant']}: closest {r['closest']:.3f} m{could}")
+    if a.oracle:
+        lost = sorted({(r["case"], r["variant"]) for r in rows if r["escapable"] is False})
+        print(f"{len(inside)} runs inside D_s, {sum(bool(r['escapable']) for r in inside)} of "
+              f"them escapable by an ideal single integrator with perfect foresight; variants "
+              f"no robot could keep outside D_s: {lost or 'none'}")
     return 0
 
 

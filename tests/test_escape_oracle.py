@@ -1,0 +1,52 @@
+"""The escape oracle: reachability with perfect foresight says which conflicts had an escape."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "benchmarks"))
+from escape_oracle import escapable  # noqa: E402
+
+BOX = [[-5.0, -5.0], [5.0, -5.0], [5.0, 5.0], [-5.0, 5.0]]
+DT, SPEED, DS = 0.1, 1.5, 0.5
+
+
+def ring(n: int, r0: float, speed: float, steps: int, skip=()) -> np.ndarray:
+    """(steps, n, 2): n people on a circle about the origin closing in at ``speed``; the
+    indices in ``skip`` are left out of the run (NaN)."""
+    angles = 2 * np.pi * np.arange(n) / n
+    r = np.maximum(r0 - speed * DT * np.arange(steps), 0.0)
+    xy = np.stack([r[:, None] * np.cos(angles), r[:, None] * np.sin(angles)], axis=-1)
+    xy[:, list(skip)] = np.nan
+    return xy
+
+
+def solve(people, start=(0.0, 0.0), obstacles=()):
+    return escapable(start, people, BOX, obstacles, speed=SPEED, dt=DT, safety_distance=DS,
+                     radius=0.1)
+
+
+def test_a_closing_ring_traps_the_robot_when_it_must_and_only_then():
+    # 16 people from 3 m at 1 m/s: the gaps (under 2 D_s wide) close before the robot gets
+    # there, so it is caught in the middle when the ring shrinks to D_s, at 2.5 s
+    assert solve(ring(16, 3.0, 1.0, 40)) == pytest.approx(2.5, abs=0.15)
+    # one person fewer, on the robot's axis: a gap it reaches in time
+    assert solve(ring(16, 3.0, 1.0, 40, skip=[0])) is None
+    # nobody: nothing to escape
+    assert solve(ring(16, 3.0, 1.0, 40, skip=range(16))) is None
+
+
+def test_a_person_on_the_start_is_lost_at_once_and_walls_count():
+    assert solve(np.zeros((5, 1, 2))) == 0.0
+    # a person coming along the wall at a robot in the corner, the corner walled in by
+    # obstacles within 2 D_s of it: no way out
+    corner = (-4.8, -4.8)
+    walker = np.stack([np.linspace(0.0, -4.8, 50), np.full(50, -4.8)], axis=1)[:, None]
+    walls = ([[-4.0, -5.0], [-3.9, -5.0], [-3.9, -3.9], [-4.0, -3.9]],
+             [[-5.0, -4.0], [-3.9, -4.0], [-3.9, -3.9], [-5.0, -3.9]])
+    assert solve(walker, corner) is None  # the open corner: it steps out in time
+    assert solve(walker, corner, walls) is not None
