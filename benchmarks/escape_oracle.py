@@ -39,17 +39,19 @@ def escapable(start, people: np.ndarray, boundary, obstacles=(), *, speed: float
     for o in obstacles:
         room &= ~shapely.contains_xy(shapely.Polygon(o).buffer(safety_distance), x, y)
     k = max(1, int(round(speed * dt / cell)))
-    step = np.ones((2 * k + 1, 2 * k + 1), dtype=bool)
     reach = np.zeros_like(room)
-    i = int(np.argmin(np.abs(gx - start[0])))
-    j = int(np.argmin(np.abs(gy - start[1])))
-    reach[i, j] = True
+    reach[int(np.argmin(np.abs(gx - start[0]))), int(np.argmin(np.abs(gy - start[1])))] = True
+    w = int(np.ceil(safety_distance / cell))  # a person's disk fits in a (2w+1)^2 window
     for s, xy in enumerate(np.asarray(people, dtype=float)):
-        if s:
-            reach = ndimage.binary_dilation(reach, step)
+        if s:  # one step's motion: a square, dilated per axis
+            reach = ndimage.maximum_filter(reach, size=2 * k + 1)
         reach &= room
         for px, py in xy[np.isfinite(xy).all(axis=1)]:
-            reach &= (x - px) ** 2 + (y - py) ** 2 >= safety_distance ** 2
+            i, j = int(round((px - x0) / cell)), int(round((py - y0) / cell))
+            si = slice(max(i - w - 1, 0), max(i + w + 2, 0))
+            sj = slice(max(j - w - 1, 0), max(j + w + 2, 0))
+            near = (x[si, sj] - px) ** 2 + (y[si, sj] - py) ** 2 < safety_distance ** 2
+            reach[si, sj] &= ~near
         if not reach.any():
             return s * dt
     return None

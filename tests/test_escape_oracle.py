@@ -50,3 +50,30 @@ def test_a_person_on_the_start_is_lost_at_once_and_walls_count():
              [[-5.0, -4.0], [-3.9, -4.0], [-3.9, -3.9], [-5.0, -3.9]])
     assert solve(walker, corner) is None  # the open corner: it steps out in time
     assert solve(walker, corner, walls) is not None
+
+
+def test_every_case_of_the_battery_has_an_escape():
+    """conflict_cases promises an escape within the robot's limits in every case: an ideal
+    single integrator that knew the walkers' paths keeps outside D_s in each (robots alone)."""
+    from hmpcc.contract.scenario import resolve, scenario_from_dict
+    from hmpcc_launch.inprocess import run_inprocess
+
+    from .conflict_cases import CASES, SAFETY_DISTANCE, scenario_table
+
+    for case in CASES:
+        s = resolve(scenario_from_dict(scenario_table(case, "single_integrator", 0.1,
+                                                      "baseline"), case.name))
+        people: list = []
+
+        def watch(st, people=people):
+            if not people:
+                people.append(st.crowd_xy.copy())
+            people.append(st.sim.crowd.xy.copy())
+
+        run_inprocess(s, None, progress=False, observe=watch)
+        assert len(people) == s.steps + 1
+        for robot in case.robots:
+            assert escapable(robot[:2], np.array(people), s.environment.boundary,
+                             s.environment.obstacles, speed=SPEED, dt=s.dt,
+                             safety_distance=SAFETY_DISTANCE, radius=s.robots.radius) is None, \
+                case.name
