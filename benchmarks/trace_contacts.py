@@ -14,6 +14,7 @@ velocity its predictor gave it.
         --set sensing.noise=0.05 --set sensing.occlusion=true          # set C, one episode
     python benchmarks/trace_contacts.py crowd --seed 1 --humans 9 --alpha 0.01 --intrusions
     python benchmarks/trace_contacts.py my_scenario.toml --steps 30 --json events.json
+    python benchmarks/trace_contacts.py crowd --seed 35 --near 2   # and who else was near
 """
 
 from __future__ import annotations
@@ -52,14 +53,19 @@ class Event:
     first_sensed: float | None  # [s] the run time at which the robot first sensed the person
     sources: dict  # command sources over the last RECENT seconds
     rows: list = field(default_factory=list)  # the steps before, oldest first (`_Tracer`)
+    # with `near`: per other person within that distance of the robot at some step before,
+    # [the steps it was that near, of them sensed]
+    others: dict = field(default_factory=dict)
 
 
 class _Tracer:
     """An observer of `run_inprocess`: per robot, the last ``steps`` control steps; per (robot,
     person), the sensing history; and the events, each with the steps before it."""
 
-    def __init__(self, steps: int, dt: float, limit: float, intrusions: bool):
+    def __init__(self, steps: int, dt: float, limit: float, intrusions: bool,
+                 near: float | None = None):
         self.dt = dt
+        self.near = near  # [m] also keep the other people this close to the robot
         self.limit = limit  # [m] closer than this is inside D_s (the recorder's tolerance)
         self.intrusions = intrusions
         self.rows: dict[int, collections.deque] = collections.defaultdict(
@@ -133,20 +139,32 @@ class _Tracer:
         first = self.first.get((rid, hid))
         # the views were of step - 1 (the contact is judged on the states after its commands)
         sensed_for = 0.0 if start is None else (step - start) * self.dt
-        rows = [dict(r, people={hid: r["people"].get(hid)}) for r in self.rows[rid]]
+        rows, others = [], {}
+        for r in self.rows[rid]:
+            people = {hid: r["people"].get(hid)}
+            for other, p in r["people"].items():
+                if (self.near is not None and other != hid
+                        and np.hypot(*np.subtract(p["xy"], r["state"][:2])) < self.near):
+                    people[other] = p
+                    seen = others.setdefault(other, [0, 0])
+                    seen[0] += 1
+                    seen[1] += bool(p["sensed"])
+            rows.append(dict(r, people=people))
         return Event(kind, step, rid, hid, distance, by, round(sensed_for, 3),
                      None if first is None else round(first * self.dt, 3),
-                     dict(collections.Counter(self.sources[rid])), rows)
+                     dict(collections.Counter(self.sources[rid])), rows, others)
 
 
-def trace(scenario, steps: int = 15, intrusions: bool = False) -> list[Event]:
+def trace(scenario, steps: int = 15, intrusions: bool = False,
+          near: float | None = None) -> list[Event]:
     """The contacts (and with ``intrusions`` the first entries inside D_s) of one run of a
-    resolved scenario, each with the robot's last ``steps`` control steps: the run is
+    resolved scenario, each with the robot's last ``steps`` control steps (with ``near`` [m],
+    also the other people that came that close to the robot then): the run is
     `run_inprocess`'s own (a controller that raises gets the stop input and the run goes on)."""
     from hmpcc_launch.inprocess import run_inprocess
 
     tracer = _Tracer(steps, scenario.dt,
-                     scenario.controller.safety_distance - SAFETY_TOLERANCE, intrusions)
+                     scenario.controller.safety_distance - SAFETY_TOLERANCE, intrusions, near)
     run_inprocess(scenario, None, progress=False, keep_going=True, observe=tracer)
     events = sorted(tracer.events, key=lambda e: (e.step, e.kind != "intrusion", e.robot,
                                                   e.human))
@@ -170,6 +188,10 @@ def format_event(e: Event, dt: float) -> str:
              f"{e.sensed_for:.1f} s ({first}); commands over the last {RECENT:g} s: {sources}",
              "   step | robot state (x, y, ...)     | source    | u              | person x, y    "
              "| v            | sensed | predicted v"]
+    if e.others:
+        lines.insert(1, "   others near: " + ", ".join(
+            f"person {h} near on {n} steps, sensed on {k}"
+            for h, (n, k) in sorted(e.others.items())))
     for r in e.rows:
         p = r["people"].get(e.human)
         state = " ".join(f"{x:+6.2f}" for x in r["state"])
@@ -199,6 +221,8 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=int, default=15, help="steps printed before each event")
     ap.add_argument("--intrusions", action="store_true",
                     help="also every first entry inside D_s")
+    ap.add_argument("--near", type=float, metavar="M",
+                    help="also show the other people within M m of the robot in those steps")
     ap.add_argument("--json", type=Path, help="write the events to this file")
     a = ap.parse_args(argv)
     logging.disable(logging.WARNING)
@@ -209,7 +233,7 @@ def main(argv=None) -> int:
         settings.append(("controller.alpha", a.alpha))
     s = resolve(with_overrides(load_scenario(a.scenario), seed=a.seed, humans=a.humans,
                                controller=a.controller, settings=tuple(settings)))
-    events = trace(s, a.steps, a.intrusions)
+    events = trace(s, a.steps, a.intrusions, a.near)
     for e in events:
         print(format_event(e, s.dt), end="\n\n")
     print(f"{sum(e.kind == 'contact' for e in events)} contacts, "

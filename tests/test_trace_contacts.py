@@ -50,3 +50,18 @@ def test_the_command_line_writes_the_events(tmp_path, capsys):
     events = json.loads(out.read_text())
     assert [e["kind"] for e in events] == ["contact", "contact"]
     assert "2 contacts, 0 entries inside D_s" in capsys.readouterr().out
+
+
+def test_the_people_near_the_robot_are_kept_with_how_often_they_were_sensed():
+    # the baseline between two walkers: each contact has the other walker near
+    pincer = next(c for c in CASES if c.name == "pincer")
+    s = resolve(scenario_from_dict(scenario_table(pincer, "single_integrator", 0.1,
+                                                  "baseline")))
+    events = trace_contacts.trace(s, STEPS, near=3.0)
+    assert {e.human for e in events if e.kind == "contact"} == {0, 1}
+    for e in events:
+        other = 1 - e.human
+        assert e.others == {other: [STEPS, STEPS]}  # within 3 m and sensed on every step
+        assert all(set(r["people"]) == {0, 1} for r in e.rows)
+    assert all(e.others == {} for e in trace_contacts.trace(s, STEPS))  # only with `near`
+    assert "others near: person" in trace_contacts.format_event(events[0], s.dt)
