@@ -13,38 +13,70 @@ defaults: a unicycle's and a double integrator's positions move no faster) canno
 a run inside D_s where this says "escapable" is the controller's miss, and one where it says
 "not escapable" was lost at the start. The grid is ``cell`` fine: a position within a cell's
 diagonal of the edge of D_s can be misjudged.
+
+The same question of any recorded run in which people do not react to robots (walkers, replayed
+pedestrians): for every contact (and with ``--intrusions`` every first entry inside D_s) of the
+run folders given, could an ideal robot with the run's speed limit, starting where the robot
+was ``--lead`` seconds before (or where it was when that person appeared, if later), have kept
+clear of every person until ``--after`` seconds past it? "lost" means that no robot could
+have from there: the failure was decided earlier, or, for a person who appeared beside the
+robot, was never in its hands.
+
+    python benchmarks/escape_oracle.py runs/rec_held --lead 0.5 1 2
+    python benchmarks/escape_oracle.py runs/setc --intrusions
 """
 
 from __future__ import annotations
+
+import argparse
+import csv
+import json
+import logging
+import math
+import sys
+from pathlib import Path
 
 import numpy as np
 import shapely
 from scipy import ndimage
 
+ROOT = Path(__file__).resolve().parent.parent
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
 CELL = 0.02  # [m] the grid's spacing
 
 
 def escapable(start, people: np.ndarray, boundary, obstacles=(), *, speed: float, dt: float,
-              safety_distance: float, radius: float, cell: float = CELL) -> float | None:
-    """None when an ideal single integrator starting at ``start`` (2,) [m] can keep outside
+              safety_distance: float, radius: float, cell: float = CELL, disk: bool = False,
+              obstacle_distance: float | None = None) -> float | None:
+    """None when an ideal robot starting at ``start`` (2,) [m] can keep outside
     ``safety_distance`` [m] of every person over the whole run, ``people`` (S, K, 2) [m]: the
     true positions at steps 0..S-1 (NaN: not in the run then); else the first time [s] at which
-    no position it can reach is still outside D_s (0: already inside at the start)."""
+    no position it can reach is still outside (0: already inside at the start). The robot
+    moves up to ``speed`` [m/s] per axis, or with ``disk`` in any direction (a unicycle that
+    could turn at once); it keeps ``obstacle_distance`` [m] (default: safety_distance) from
+    obstacles and its ``radius`` inside the boundary."""
     poly = shapely.Polygon(boundary)
     x0, y0, x1, y1 = poly.bounds
     gx = x0 + cell * np.arange(int(np.ceil((x1 - x0) / cell)) + 1)
     gy = y0 + cell * np.arange(int(np.ceil((y1 - y0) / cell)) + 1)
     x, y = np.meshgrid(gx, gy, indexing="ij")
     room = shapely.contains_xy(poly.buffer(-radius), x, y)
+    keep = safety_distance if obstacle_distance is None else obstacle_distance
     for o in obstacles:
-        room &= ~shapely.contains_xy(shapely.Polygon(o).buffer(safety_distance), x, y)
+        room &= ~shapely.contains_xy(shapely.Polygon(o).buffer(keep), x, y)
     k = max(1, int(round(speed * dt / cell)))
+    offsets = np.arange(-k, k + 1)
+    motion = (offsets[:, None] ** 2 + offsets[None, :] ** 2 <= k * k) if disk else None
     reach = np.zeros_like(room)
     reach[int(np.argmin(np.abs(gx - start[0]))), int(np.argmin(np.abs(gy - start[1])))] = True
     w = int(np.ceil(safety_distance / cell))  # a person's disk fits in a (2w+1)^2 window
     for s, xy in enumerate(np.asarray(people, dtype=float)):
-        if s:  # one step's motion: a square, dilated per axis
+        if s and motion is None:  # one step's motion: a square, dilated per axis
             reach = ndimage.maximum_filter(reach, size=2 * k + 1)
+        elif s:
+            reach = ndimage.binary_dilation(reach, motion)
         reach &= room
         for px, py in xy[np.isfinite(xy).all(axis=1)]:
             i, j = int(round((px - x0) / cell)), int(round((py - y0) / cell))
@@ -55,3 +87,137 @@ def escapable(start, people: np.ndarray, boundary, obstacles=(), *, speed: float
         if not reach.any():
             return s * dt
     return None
+
+
+# -- the command line: every failure of recorded runs, judged from some time before it -------
+
+LEADS = (0.5, 1.0, 2.0)  # [s] before a failure, the ideal robot starts where the robot was
+AFTER = 2.0  # [s] after the failure's step, it must keep clear too (then the window ends)
+
+
+def _limits(s) -> tuple[float, bool]:
+    """(speed [m/s], disk) of a run's robots at most: per axis for the integrators (the double
+    integrator at its v_max), any direction for a unicycle at its largest |v|."""
+    from hmpcc.contract.scenario.config import default_input_bounds
+
+    lo, hi = (default_input_bounds(s.robots.dynamics) if s.robots.u_max is None
+              else (s.robots.u_min, s.robots.u_max))
+    if s.robots.dynamics == "unicycle":
+        return max(abs(lo[0]), abs(hi[0])), True
+    if s.robots.dynamics == "double_integrator":
+        return float(s.robots.v_max), False
+    return max(max(abs(v) for v in lo), max(abs(v) for v in hi)), False
+
+
+def _states(path: Path) -> tuple[dict, dict]:
+    """From states.csv: per step, {robot id: (x, y)} and {human id: (x, y)}."""
+    robots: dict = {}
+    humans: dict = {}
+    with open(path, newline="") as f:
+        for row in csv.DictReader(f):
+            into = robots if row["kind"] == "robot" else humans
+            into.setdefault(int(row["step"]), {})[int(row["id"])] = (float(row["x"]),
+                                                                     float(row["y"]))
+    return robots, humans
+
+
+def failures(run: Path, intrusions: bool = False) -> list[dict]:
+    """The run's robot-human contacts (summary.json) and, with ``intrusions``, its first
+    entries inside D_s (states.csv): step, robot, human, kind, and the contact's by and
+    present_for."""
+    from hmpcc.contract.scenario import load_scenario
+    from hmpcc.model.tolerances import SAFETY_TOLERANCE
+
+    summary = json.loads((run / "summary.json").read_text())
+    out = [dict(c, kind="contact") for c in summary.get("contacts", [])]
+    if intrusions:
+        s = load_scenario(run / "scenario.toml")
+        limit = s.controller.safety_distance - SAFETY_TOLERANCE
+        robots, humans = _states(run / "states.csv")
+        inside: set = set()
+        for step in sorted(robots):
+            now = {(r, h) for r, p in robots[step].items()
+                   for h, q in humans.get(step, {}).items() if math.dist(p, q) < limit}
+            out += [{"step": step, "robot": r, "human": h, "kind": "intrusion"}
+                    for r, h in sorted(now - inside)]
+            inside = now
+    return sorted(out, key=lambda e: (e["step"], e["kind"], e["robot"], e["human"]))
+
+
+def judge(run: Path, event: dict, leads=LEADS, after: float = AFTER) -> dict:
+    """Per lead [s]: whether an ideal robot starting where ``event``'s robot was that long
+    before (or when the event's person appeared, if later) could have kept outside the event's
+    distance (contact: the radii's sum; intrusion: D_s) of every person from then until
+    ``after`` [s] past the event (robots ignored)."""
+    from hmpcc.contract.scenario import load_scenario
+
+    s = load_scenario(run / "scenario.toml")
+    robots, humans = _states(run / "states.csv")
+    speed, disk = _limits(s)
+    distance = (s.robots.radius + s.humans.radius if event["kind"] == "contact"
+                else s.controller.safety_distance)
+    walls = [list(o) for o in s.environment.obstacles] + [
+        list(shapely.Point(c.center).buffer(c.radius, quad_segs=16).exterior.coords)
+        for c in s.environment.circles]
+    last = max(robots)
+    answers = {}
+    # no robot can act on a person before it exists: the ideal one starts at the person's
+    # first step at the earliest (foresight of the others' paths, even later ones, it has)
+    arrived = min((k for k in humans if event["human"] in humans[k]), default=0)
+    for lead in leads:
+        first = max(0, arrived, event["step"] - int(round(lead / s.dt)))
+        end = min(last, event["step"] + int(round(after / s.dt)))
+        ids = sorted({h for k in range(first, end + 1) for h in humans.get(k, {})})
+        people = np.full((end - first + 1, len(ids), 2), np.nan)
+        for k in range(first, end + 1):
+            for n, h in enumerate(ids):
+                if h in humans.get(k, {}):
+                    people[k - first, n] = humans[k][h]
+        start = robots.get(first, {}).get(event["robot"])
+        lost = None if start is None else escapable(
+            start, people, s.environment.boundary, walls, speed=speed, dt=s.dt,
+            safety_distance=distance, radius=s.robots.radius, disk=disk,
+            obstacle_distance=s.robots.radius)
+        answers[lead] = lost is None
+    return answers
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("runs", nargs="+", type=Path,
+                    help="run folders, or folders holding them (every summary.json below)")
+    ap.add_argument("--lead", type=float, nargs="+", default=list(LEADS),
+                    help="seconds before each failure the ideal robot starts")
+    ap.add_argument("--after", type=float, default=AFTER,
+                    help="seconds after the failure it must keep clear too")
+    ap.add_argument("--intrusions", action="store_true",
+                    help="also every first entry inside D_s (contacts only by default)")
+    a = ap.parse_args(argv)
+    logging.disable(logging.WARNING)
+    runs = sorted({p.parent for r in a.runs for p in
+                   ([r / "summary.json"] if (r / "summary.json").exists()
+                    else r.rglob("summary.json"))})
+    if not runs:
+        ap.error("no run folder (summary.json) under " + ", ".join(map(str, a.runs)))
+    counts = {(kind, lead): [0, 0] for kind in ("contact", "intrusion") for lead in a.lead}
+    for run in runs:
+        for e in failures(run, a.intrusions):
+            answers = judge(run, e, a.lead, a.after)
+            extra = (f", by {e['by']}, person present for {e['present_for']:.1f} s"
+                     if e["kind"] == "contact" else "")
+            said = ", ".join(f"{lead:g} s before: {'escapable' if ok else 'lost'}"
+                             for lead, ok in answers.items())
+            print(f"{run}: step {e['step']} robot {e['robot']} {e['kind']} with person "
+                  f"{e['human']}{extra}; {said}")
+            for lead, ok in answers.items():
+                counts[e["kind"], lead][0] += 1
+                counts[e["kind"], lead][1] += ok
+    for (kind, lead), (n, ok) in counts.items():
+        if n:
+            print(f"{kind}s: {ok} of {n} escapable for an ideal robot starting {lead:g} s "
+                  f"before")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -77,3 +77,29 @@ def test_every_case_of_the_battery_has_an_escape():
                              s.environment.obstacles, speed=SPEED, dt=s.dt,
                              safety_distance=SAFETY_DISTANCE, radius=s.robots.radius) is None, \
                 case.name
+
+
+def test_the_command_line_judges_a_runs_contacts_from_before_them(tmp_path, capsys):
+    # the baseline standing between two walkers (the pincer): touched at 2.9 s by both; at the
+    # contact it is lost, 2 s before it could have stepped aside
+    import escape_oracle
+
+    from hmpcc.contract.scenario import resolve, scenario_from_dict
+    from hmpcc_launch.inprocess import run_inprocess
+
+    from .conflict_cases import CASES, scenario_table
+
+    pincer = next(c for c in CASES if c.name == "pincer")
+    s = resolve(scenario_from_dict(scenario_table(pincer, "single_integrator", 0.1,
+                                                  "baseline")))
+    run = tmp_path / "runs" / "pincer"
+    summary = run_inprocess(s, run, progress=False)
+    assert len(summary["contacts"]) == 2
+    assert escape_oracle.main([str(tmp_path / "runs"), "--lead", "0", "2",
+                               "--intrusions"]) == 0
+    out = capsys.readouterr().out
+    assert "contacts: 0 of 2 escapable for an ideal robot starting 0 s before" in out
+    assert "contacts: 2 of 2 escapable for an ideal robot starting 2 s before" in out
+    assert "intrusions: 2 of 2 escapable for an ideal robot starting 2 s before" in out
+    with pytest.raises(SystemExit):  # no run folder: an error that says so
+        escape_oracle.main([str(tmp_path / "nothing")])
