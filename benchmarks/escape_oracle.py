@@ -200,7 +200,11 @@ def main(argv=None) -> int:
     if not runs:
         ap.error("no run folder (summary.json) under " + ", ".join(map(str, a.runs)))
     counts = {(kind, lead): [0, 0] for kind in ("contact", "intrusion") for lead in a.lead}
+    # per kind: the runs with such a failure, and per lead those with one that was escapable
+    failed = {kind: 0 for kind in ("contact", "intrusion")}
+    avoidable = {(kind, lead): 0 for kind, lead in counts}
     for run in runs:
+        seen: dict = {}
         for e in failures(run, a.intrusions):
             answers = judge(run, e, a.lead, a.after)
             extra = (f", by {e['by']}, person present for {e['present_for']:.1f} s"
@@ -212,10 +216,18 @@ def main(argv=None) -> int:
             for lead, ok in answers.items():
                 counts[e["kind"], lead][0] += 1
                 counts[e["kind"], lead][1] += ok
+                seen[e["kind"], lead] = seen.get((e["kind"], lead), False) or ok
+        for kind in failed:
+            failed[kind] += any(k == kind for k, _ in seen)
+        for key, ok in seen.items():
+            avoidable[key] += ok
+    print(f"{len(runs)} runs")
     for (kind, lead), (n, ok) in counts.items():
         if n:
             print(f"{kind}s: {ok} of {n} escapable for an ideal robot starting {lead:g} s "
-                  f"before")
+                  f"before; runs with one: {failed[kind]}, {avoidable[kind, lead]} with "
+                  f"one so escapable ({len(runs) - avoidable[kind, lead]} of {len(runs)} free "
+                  f"of {kind}s but for those no robot could have avoided)")
     return 0
 
 

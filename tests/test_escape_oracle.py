@@ -101,5 +101,7 @@ def test_the_command_line_judges_a_runs_contacts_from_before_them(tmp_path, caps
     assert "contacts: 0 of 2 escapable for an ideal robot starting 0 s before" in out
     assert "contacts: 2 of 2 escapable for an ideal robot starting 2 s before" in out
     assert "intrusions: 2 of 2 escapable for an ideal robot starting 2 s before" in out
+    assert "runs with one: 1, 0 with one so escapable (1 of 1 free" in out
+    assert "runs with one: 1, 1 with one so escapable (0 of 1 free" in out
     with pytest.raises(SystemExit):  # no run folder: an error that says so
         escape_oracle.main([str(tmp_path / "nothing")])
