@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import functools
 import json
 import logging
 import math
@@ -109,6 +110,14 @@ def _limits(s) -> tuple[float, bool]:
     return max(max(abs(v) for v in lo), max(abs(v) for v in hi)), False
 
 
+@functools.lru_cache(maxsize=4)
+def _run(run: Path) -> tuple:
+    """A run folder's resolved scenario and its states (`_states`), read once."""
+    from hmpcc.contract.scenario import load_scenario
+
+    return (load_scenario(run / "scenario.toml"), *_states(run / "states.csv"))
+
+
 def _states(path: Path) -> tuple[dict, dict]:
     """From states.csv: per step, {robot id: (x, y)} and {human id: (x, y)}."""
     robots: dict = {}
@@ -125,15 +134,13 @@ def failures(run: Path, intrusions: bool = False) -> list[dict]:
     """The run's robot-human contacts (summary.json) and, with ``intrusions``, its first
     entries inside D_s (states.csv): step, robot, human, kind, and the contact's by and
     present_for."""
-    from hmpcc.contract.scenario import load_scenario
     from hmpcc.model.tolerances import SAFETY_TOLERANCE
 
     summary = json.loads((run / "summary.json").read_text())
     out = [dict(c, kind="contact") for c in summary.get("contacts", [])]
     if intrusions:
-        s = load_scenario(run / "scenario.toml")
+        s, robots, humans = _run(run)
         limit = s.controller.safety_distance - SAFETY_TOLERANCE
-        robots, humans = _states(run / "states.csv")
         inside: set = set()
         for step in sorted(robots):
             now = {(r, h) for r, p in robots[step].items()
@@ -149,10 +156,7 @@ def judge(run: Path, event: dict, leads=LEADS, after: float = AFTER) -> dict:
     before (or when the event's person appeared, if later) could have kept outside the event's
     distance (contact: the radii's sum; intrusion: D_s) of every person from then until
     ``after`` [s] past the event (robots ignored)."""
-    from hmpcc.contract.scenario import load_scenario
-
-    s = load_scenario(run / "scenario.toml")
-    robots, humans = _states(run / "states.csv")
+    s, robots, humans = _run(run)
     speed, disk = _limits(s)
     distance = (s.robots.radius + s.humans.radius if event["kind"] == "contact"
                 else s.controller.safety_distance)
@@ -166,6 +170,9 @@ def judge(run: Path, event: dict, leads=LEADS, after: float = AFTER) -> dict:
     arrived = min((k for k in humans if event["human"] in humans[k]), default=0)
     for lead in leads:
         first = max(0, arrived, event["step"] - int(round(lead / s.dt)))
+        # a robot that joined later starts where it joined
+        first = min((k for k in range(first, event["step"] + 1)
+                     if event["robot"] in robots.get(k, {})), default=event["step"])
         end = min(last, event["step"] + int(round(after / s.dt)))
         ids = sorted({h for k in range(first, end + 1) for h in humans.get(k, {})})
         people = np.full((end - first + 1, len(ids), 2), np.nan)
@@ -173,11 +180,9 @@ def judge(run: Path, event: dict, leads=LEADS, after: float = AFTER) -> dict:
             for n, h in enumerate(ids):
                 if h in humans.get(k, {}):
                     people[k - first, n] = humans[k][h]
-        start = robots.get(first, {}).get(event["robot"])
-        lost = None if start is None else escapable(
-            start, people, s.environment.boundary, walls, speed=speed, dt=s.dt,
-            safety_distance=distance, radius=s.robots.radius, disk=disk,
-            obstacle_distance=s.robots.radius)
+        lost = escapable(robots[first][event["robot"]], people, s.environment.boundary, walls,
+                         speed=speed, dt=s.dt, safety_distance=distance,
+                         radius=s.robots.radius, disk=disk, obstacle_distance=s.robots.radius)
         answers[lead] = lost is None
     return answers
 
