@@ -208,10 +208,16 @@ def main(argv=None) -> int:
     # per kind: the runs with such a failure, and per lead those with one that was escapable
     failed = {kind: 0 for kind in ("contact", "intrusion")}
     avoidable = {(kind, lead): 0 for kind, lead in counts}
+    skipped = 0
     for run in runs:
         seen: dict = {}
-        for e in failures(run, a.intrusions):
-            answers = judge(run, e, a.lead, a.after)
+        try:
+            events = [(e, judge(run, e, a.lead, a.after)) for e in failures(run, a.intrusions)]
+        except (OSError, ValueError, KeyError) as err:  # a folder cut short, a bad file
+            print(f"{run}: skipped, cannot read it ({err})", file=sys.stderr)
+            skipped += 1
+            continue
+        for e, answers in events:
             extra = (f", by {e['by']}, person present for {e['present_for']:.1f} s"
                      if e["kind"] == "contact" else "")
             said = ", ".join(f"{lead:g} s before: {'escapable' if ok else 'lost'}"
@@ -226,12 +232,13 @@ def main(argv=None) -> int:
             failed[kind] += any(k == kind for k, _ in seen)
         for key, ok in seen.items():
             avoidable[key] += ok
-    print(f"{len(runs)} runs")
+    n_runs = len(runs) - skipped
+    print(f"{n_runs} runs" + (f" ({skipped} more skipped)" if skipped else ""))
     for (kind, lead), (n, ok) in counts.items():
         if n:
             print(f"{kind}s: {ok} of {n} escapable for an ideal robot starting {lead:g} s "
                   f"before; runs with one: {failed[kind]}, {avoidable[kind, lead]} with "
-                  f"one so escapable ({len(runs) - avoidable[kind, lead]} of {len(runs)} free "
+                  f"one so escapable ({n_runs - avoidable[kind, lead]} of {n_runs} free "
                   f"of {kind}s but for those no robot could have avoided)")
     return 0
 

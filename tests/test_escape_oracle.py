@@ -105,3 +105,15 @@ def test_the_command_line_judges_a_runs_contacts_from_before_them(tmp_path, caps
     assert "runs with one: 1, 1 with one so escapable (0 of 1 free" in out
     with pytest.raises(SystemExit):  # no run folder: an error that says so
         escape_oracle.main([str(tmp_path / "nothing")])
+
+
+def test_a_folder_that_cannot_be_read_is_skipped_with_a_reason(tmp_path, capsys):
+    import escape_oracle
+
+    bad = tmp_path / "cut-short"
+    bad.mkdir()
+    (bad / "summary.json").write_text('{"contacts": [{"step": 3, "robot": 0, "human": 1}]}')
+    assert escape_oracle.main([str(tmp_path)]) == 0
+    out, err = capsys.readouterr()
+    assert "skipped, cannot read it" in err and "scenario.toml" in err
+    assert "0 runs (1 more skipped)" in out
