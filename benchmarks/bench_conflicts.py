@@ -36,8 +36,6 @@ import statistics
 import sys
 from pathlib import Path
 
-import numpy as np
-
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
@@ -50,7 +48,7 @@ from tests.conflict_cases import CASES, SAFETY_DISTANCE, scenario_table, variant
 def one_run(job: tuple) -> dict:
     case_index, index, spread, dynamics, alpha, controller, safety, escape, oracle = job
     logging.disable(logging.WARNING)
-    from benchmarks.escape_oracle import escapable
+    from benchmarks.escape_oracle import CrowdPaths, every_robot_escapes
     from hmpcc.contract.scenario import resolve, scenario_from_dict
     from hmpcc.contract.scenario.config import default_input_bounds
     from hmpcc_launch.inprocess import run_inprocess
@@ -60,25 +58,15 @@ def one_run(job: tuple) -> dict:
     table = scenario_table(case, dynamics, alpha, controller, safety if hmpcc else None,
                            escape if hmpcc else None)
     s = resolve(scenario_from_dict(table, case.name))
-    people: list = []  # the walkers' true positions at steps 0..N (they ignore the robots)
-
-    def watch(st) -> None:
-        if not people:
-            people.append(st.crowd_xy.copy())
-        people.append(st.sim.crowd.xy.copy())
-
-    summary = run_inprocess(s, None, progress=False, observe=watch if oracle else None)
+    crowd = CrowdPaths() if oracle else None  # the walkers' true paths (they ignore robots)
+    summary = run_inprocess(s, None, progress=False, observe=crowd)
     d = summary["min_distances"]["robot_human"]
     row = {"case": case.name, "variant": index, "dynamics": dynamics, "alpha": alpha,
            "controller": controller, "contact": s.robots.radius + s.humans.radius,
            "closest": math.inf if d is None else d, "escapable": None}
-    if oracle:  # every robot alone (robots ignored): an upper bound on the run
+    if crowd is not None:  # every robot alone (robots ignored): an upper bound on the run
         speed = float(min(default_input_bounds("single_integrator")[1]))
-        row["escapable"] = all(
-            escapable(r[:2], np.array(people), s.environment.boundary,
-                      s.environment.obstacles, speed=speed, dt=s.dt,
-                      safety_distance=SAFETY_DISTANCE, radius=s.robots.radius) is None
-            for r in case.robots)
+        row["escapable"] = every_robot_escapes(s, case.robots, crowd.people, speed)
     return row
 
 

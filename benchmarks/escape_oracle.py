@@ -68,16 +68,12 @@ def escapable(start, people: np.ndarray, boundary, obstacles=(), *, speed: float
     for o in obstacles:
         room &= ~shapely.contains_xy(shapely.Polygon(o).buffer(keep), x, y)
     k = max(1, int(round(speed * dt / cell)))
-    offsets = np.arange(-k, k + 1)
-    motion = (offsets[:, None] ** 2 + offsets[None, :] ** 2 <= k * k) if disk else None
     reach = np.zeros_like(room)
     reach[int(np.argmin(np.abs(gx - start[0]))), int(np.argmin(np.abs(gy - start[1])))] = True
     w = int(np.ceil(safety_distance / cell))  # a person's disk fits in a (2w+1)^2 window
     for s, xy in enumerate(np.asarray(people, dtype=float)):
-        if s and motion is None:  # one step's motion: a square, dilated per axis
-            reach = ndimage.maximum_filter(reach, size=2 * k + 1)
-        elif s:
-            reach = ndimage.binary_dilation(reach, motion)
+        if s:
+            reach = _grown(reach, k, disk)
         reach &= room
         for px, py in xy[np.isfinite(xy).all(axis=1)]:
             i, j = int(round((px - x0) / cell)), int(round((py - y0) / cell))
@@ -88,6 +84,46 @@ def escapable(start, people: np.ndarray, boundary, obstacles=(), *, speed: float
         if not reach.any():
             return s * dt
     return None
+
+
+class CrowdPaths:
+    """An observer of `run_inprocess` (`observe=`) that keeps the crowd's true positions at
+    steps 0..N (`people`, (N + 1, K, 2) [m]), for a crowd whose members stay in the run."""
+
+    def __init__(self):
+        self._xy: list[np.ndarray] = []
+
+    def __call__(self, st) -> None:
+        if not self._xy:
+            self._xy.append(st.crowd_xy.copy())
+        self._xy.append(st.sim.crowd.xy.copy())
+
+    @property
+    def people(self) -> np.ndarray:
+        return np.array(self._xy)
+
+
+def every_robot_escapes(s, starts, people: np.ndarray, speed: float) -> bool:
+    """Whether an ideal single integrator (``speed`` per axis) from each of ``starts`` [m]
+    keeps outside the scenario's D_s of ``people`` over the whole run, each robot alone."""
+    return all(escapable(p[:2], people, s.environment.boundary, s.environment.obstacles,
+                         speed=speed, dt=s.dt, safety_distance=s.controller.safety_distance,
+                         radius=s.robots.radius) is None for p in starts)
+
+
+def _grown(reach: np.ndarray, k: int, disk: bool) -> np.ndarray:
+    """``reach`` grown by one step's motion, k cells: a square (per axis) or a disk, worked
+    out in the window around the reached cells only."""
+    rows, cols = np.flatnonzero(reach.any(axis=1)), np.flatnonzero(reach.any(axis=0))
+    si = slice(max(rows[0] - k, 0), rows[-1] + k + 1)
+    sj = slice(max(cols[0] - k, 0), cols[-1] + k + 1)
+    window = reach[si, sj]
+    out = np.zeros_like(reach)
+    if disk:  # within k of a reached cell (a distance transform)
+        out[si, sj] = ndimage.distance_transform_edt(~window) <= k
+    else:
+        out[si, sj] = ndimage.maximum_filter(window, size=2 * k + 1, mode="constant", cval=0)
+    return out
 
 
 # -- the command line: every failure of recorded runs, judged from some time before it -------

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import logging
 
+import numpy as np
 import pytest
 
 from hmpcc.contract.scenario import resolve, scenario_from_dict
@@ -101,3 +102,25 @@ def test_escapes_that_steer_away_step_aside_too(case, dynamics):
     d = closest(case, dynamics, 0.01, escape="away")
     assert d > CONTACT, f"{case.why}: contact at {d:.3f} m"
     assert d >= SAFETY_DISTANCE - TOLERANCE, f"{case.why}: inside D_s, {d:.3f} m"
+
+
+@pytest.mark.parametrize("name", ["corner", "wall_end"])
+def test_escapes_that_steer_away_change_the_escape_solves_alone(name):
+    """The away mode acts through the stage's escape solves: its run follows the default's
+    until the stage first flies an escape solve (to within OSQP's tolerance: escape solves that
+    do not fly still leave the solver's warm start), and departs from it after that, so the
+    battery above really ran the mode."""
+    case = next(c for c in CASES if c.name == name)
+    runs = {}
+    for escape in ("coverage", "away"):
+        steps: list = []
+        s = resolve(scenario_from_dict(scenario_table(case, "unicycle", 0.01, escape=escape),
+                                       case.name))
+        run_inprocess(s, None, progress=False,
+                      observe=lambda st, steps=steps: steps.append(st.commands[0]))
+        runs[escape] = steps
+    gap = [float(np.abs(a.u - b.u).max())
+           for a, b in zip(runs["coverage"], runs["away"], strict=True)]
+    first_escape = next(k for k, c in enumerate(runs["away"]) if "(escape)" in c.stats.status)
+    assert max(gap[:first_escape], default=0.0) < 0.01  # [m/s, rad/s]
+    assert max(gap[first_escape:]) > 0.5

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "benchmarks"))
-from escape_oracle import escapable  # noqa: E402
+from escape_oracle import CrowdPaths, escapable, every_robot_escapes  # noqa: E402
 
 BOX = [[-5.0, -5.0], [5.0, -5.0], [5.0, 5.0], [-5.0, 5.0]]
 DT, SPEED, DS = 0.1, 1.5, 0.5
@@ -63,20 +63,11 @@ def test_every_case_of_the_battery_has_an_escape():
     for case in CASES:
         s = resolve(scenario_from_dict(scenario_table(case, "single_integrator", 0.1,
                                                       "baseline"), case.name))
-        people: list = []
-
-        def watch(st, people=people):
-            if not people:
-                people.append(st.crowd_xy.copy())
-            people.append(st.sim.crowd.xy.copy())
-
-        run_inprocess(s, None, progress=False, observe=watch)
-        assert len(people) == s.steps + 1
-        for robot in case.robots:
-            assert escapable(robot[:2], np.array(people), s.environment.boundary,
-                             s.environment.obstacles, speed=SPEED, dt=s.dt,
-                             safety_distance=SAFETY_DISTANCE, radius=s.robots.radius) is None, \
-                case.name
+        crowd = CrowdPaths()
+        run_inprocess(s, None, progress=False, observe=crowd)
+        assert crowd.people.shape == (s.steps + 1, len(case.walkers), 2)
+        assert s.controller.safety_distance == SAFETY_DISTANCE
+        assert every_robot_escapes(s, case.robots, crowd.people, SPEED), case.name
 
 
 def test_the_command_line_judges_a_runs_contacts_from_before_them(tmp_path, capsys):
