@@ -5,7 +5,9 @@ density q [m^2/s^3] per axis, discretized exactly over any interval tau:
 
     F(tau) = [[I, tau I], [0, I]],   Q(tau) = q [[tau^3/3 I, tau^2/2 I], [tau^2/2 I, tau I]]
 
-and the sensed position is the state's position plus N(0, sigma_m^2 I). Every track is
+and the sensed position is the state's position plus N(0, sigma_m^2 I). With
+``estimate_noise`` (the default) sigma_m is the sensor's, estimated from what it senses
+(`SensingNoise`), and the configured value is only where the estimate starts. Every track is
 propagated to the observed step, then updated with its sensed position if it has one. A track
 that is not sensed (missed, occluded, out of range) coasts: it is propagated only, its
 covariance growing, for at most `coast_time` [s] since it was last sensed, then it is dropped.
@@ -21,7 +23,7 @@ the full 2 x 2 position block of F(tau_j) P F(tau_j)' + Q(tau_j).
 
 >>> import numpy as np
 >>> kf = KalmanTracker(horizon=2, dt=0.1, accel_noise=1.0, measurement_noise=0.01,
-...                    velocity_prior=1.0, coast_time=0.5)
+...                    velocity_prior=1.0, coast_time=0.5, estimate_noise=False)
 >>> for k in range(20):
 ...     kf.observe(k, [4], [[0.1 * k, 0.0]])  # 1 m/s along x
 >>> means, covs = kf.predict([4])
@@ -37,6 +39,60 @@ from hmpcc.contract.scenario import ControllerConfig
 
 _DEFAULTS = ControllerConfig()  # the one source of the filter's default parameters
 
+NOISE_PRIOR = 20.0  # lag-2 products (per axis) the configured sigma_m counts as, at the start
+NOISE_MEMORY = 4000.0  # the estimate weighs about this many recent products (a few minutes)
+NOISE_FLOOR = 1e-3  # [m] the least sigma_m the filter assumes (exact sensing: its S stays > 0)
+
+
+class SensingNoise:
+    """The sensor's noise sigma [m] per axis, estimated from the sensed positions themselves.
+
+    For three positions of one person sensed at consecutive steps, the second difference
+    d_k = z_k - 2 z_{k-1} + z_{k-2} is the motion's part plus n_k - 2 n_{k-1} + n_{k-2}. Two of
+    them two steps apart, d_k and d_{k-2}, share one noise sample, n_{k-2}, with coefficient 1,
+    and no motion: a white acceleration (the filter's own model) or independent turns between
+    steps change the velocity over [k-2, k] and [k-4, k-2], which overlap in an instant only.
+    So per axis E[d_k d_{k-2}] = sigma^2 whatever the people do, and the mean of those products
+    over every track and axis (the noise is the sensor's, the same for everyone) estimates it. It starts at
+    the configured ``prior`` [m], worth NOISE_PRIOR products, and forgets beyond NOISE_MEMORY.
+
+    >>> import numpy as np
+    >>> rng = np.random.default_rng(0)
+    >>> est = SensingNoise(prior=0.5)
+    >>> z = np.cumsum(np.full((400, 50, 2), 0.1), axis=0) + rng.normal(0, 0.05, (400, 50, 2))
+    >>> for k in range(4, 400):  # 50 people walking straight, 5 cm of noise
+    ...     d = z[k - 4:k + 1]
+    ...     est.add((d[4] - 2 * d[3] + d[2]) * (d[2] - 2 * d[1] + d[0]))
+    >>> round(est.sigma, 3)
+    0.05
+    """
+
+    __slots__ = ("total", "count")
+
+    def __init__(self, prior: float, total: float | None = None, count: float = NOISE_PRIOR):
+        self.total = float(prior) ** 2 * NOISE_PRIOR if total is None else float(total)
+        self.count = float(count)
+
+    def add(self, products: np.ndarray) -> None:
+        """Take lag-2 products d_k d_{k-2} (any shape: one per axis and track)."""
+        self.total += float(np.sum(products))
+        self.count += np.size(products)
+        if self.count > NOISE_MEMORY:
+            self.total *= NOISE_MEMORY / self.count
+            self.count = NOISE_MEMORY
+
+    @property
+    def variance(self) -> float:
+        """[m^2] the estimated sigma^2 per axis, at least NOISE_FLOOR^2."""
+        return max(self.total / self.count, NOISE_FLOOR**2)
+
+    @property
+    def sigma(self) -> float:
+        return float(np.sqrt(self.variance))
+
+    def copy(self) -> SensingNoise:
+        return SensingNoise(0.0, self.total, self.count)
+
 
 class KalmanTracker:
     """Per-robot multi-human tracker and predictor, vectorized over the tracks.
@@ -47,6 +103,8 @@ class KalmanTracker:
     measurement_noise:  sigma_m [m], std of a sensed position per axis
     velocity_prior:     sigma_v [m/s], std of a new track's velocity per axis (mean 0)
     coast_time:         [s] how long a track is predicted without being sensed
+    estimate_noise:     sigma_m is estimated from the sensed positions (`SensingNoise`),
+                        starting at ``measurement_noise``; False: sigma_m is fixed
 
     Same interface as `agents.prediction.HumanPredictor`: observe, predict, velocity,
     tracked_ids, current.
@@ -60,11 +118,15 @@ class KalmanTracker:
         measurement_noise: float = _DEFAULTS.kalman_measurement_noise,
         velocity_prior: float = _DEFAULTS.kalman_velocity_prior,
         coast_time: float = _DEFAULTS.kalman_coast_time,
+        estimate_noise: bool = _DEFAULTS.kalman_estimate_noise,
     ):
         self.horizon = int(horizon)
         self.dt = float(dt)
         self.q = float(accel_noise)
         self.r2 = float(measurement_noise) ** 2
+        self.measurement_noise = float(measurement_noise)
+        self.estimate_noise = bool(estimate_noise)
+        self._noise = SensingNoise(measurement_noise)
         self.v2 = float(velocity_prior) ** 2
         self.coast_time = float(coast_time)
         self._step: int | None = None
@@ -72,6 +134,12 @@ class KalmanTracker:
         self._x = np.zeros((0, 4))  # [m, m, m/s, m/s]
         self._p = np.zeros((0, 4, 4))
         self._seen = np.zeros(0, dtype=int)  # step each track was last sensed
+        # for `SensingNoise`: per track, how many steps in a row up to _seen it was sensed
+        # (at most 4), its sensed positions at _seen - 1 and _seen, and its second
+        # differences there
+        self._run = np.zeros(0, dtype=int)
+        self._raw = np.zeros((0, 2, 2))
+        self._d2 = np.zeros((0, 2, 2))
         self._before: tuple | None = None  # the tracks before the last observe (a re-observe)
 
     @classmethod
@@ -84,6 +152,7 @@ class KalmanTracker:
             measurement_noise=controller.kalman_measurement_noise,
             velocity_prior=controller.kalman_velocity_prior,
             coast_time=controller.kalman_coast_time,
+            estimate_noise=controller.kalman_estimate_noise,
         )
 
     @property
@@ -133,12 +202,16 @@ class KalmanTracker:
         step = int(step)
         if self._step is not None and step == self._step and self._before is not None:
             self._set_tracks(self._before)
+            self._noise = self._noise_before.copy()
         if self._step is not None and step < self._step:
             self._step = None
         if self._step is None:
             empty = np.zeros(0, dtype=int)
-            self._set_tracks((None, empty, np.zeros((0, 4)), np.zeros((0, 4, 4)), empty))
+            self._set_tracks((None, empty, np.zeros((0, 4)), np.zeros((0, 4, 4)), empty, empty,
+                              np.zeros((0, 2, 2)), np.zeros((0, 2, 2))))
+            self._noise = SensingNoise(self.measurement_noise)
         self._before = self._tracks()
+        self._noise_before = self._noise.copy()
         if self._step is not None and step > self._step:
             self._propagate((step - self._step) * self.dt)
         order = np.argsort(ids, kind="stable")
@@ -151,10 +224,15 @@ class KalmanTracker:
         n_new = len(fresh)
         x0 = np.zeros((len(fresh), 4))
         x0[:, :2] = z[~have]
+        raw0 = np.zeros((n_new, 2, 2))
+        raw0[:, 1] = z[~have]
+        rows = np.searchsorted(old[0], ids[have])  # the sensed old tracks, before the merge
+        self._sensed_noise(step, old, rows, z[have])
         p0 = np.zeros((len(fresh), 4, 4))
         p0[:, [0, 1], [0, 1]] = self.r2
         p0[:, [2, 3], [2, 3]] = self.v2
-        new = (fresh, x0, p0, np.full(n_new, step))
+        new = (fresh, x0, p0, np.full(n_new, step), np.ones(n_new, dtype=int), raw0,
+               np.zeros((n_new, 2, 2)))
         order = np.argsort(np.concatenate([old[0], fresh]), kind="stable")
         self._set_tracks((step, *(np.concatenate([a, b])[order]
                                   for a, b in zip(old, new, strict=True))))
@@ -163,11 +241,37 @@ class KalmanTracker:
             self._update(rows, z[have])
             self._seen[rows] = step
 
+    def _sensed_noise(self, step: int, old: list, rows: np.ndarray, z: np.ndarray) -> None:
+        """Carry the sensed old tracks' (``rows`` of the kept tracks ``old``, sensed at z
+        (n, 2) [m] at ``step``) runs, positions and second differences on, feed their lag-2
+        products to `SensingNoise` and, with ``estimate_noise``, take its sigma_m."""
+        _, _, _, seen, run, raw, d2 = old
+        if len(rows):
+            on = seen[rows] == step - 1  # sensed at the step before too: the run goes on
+            r = np.where(on, np.minimum(run[rows] + 1, 4), 1)
+            d = z - 2.0 * raw[rows, 1] + raw[rows, 0]  # valid where the run reaches 3
+            pair = on & (run[rows] >= 4)  # d_k and d_{k-2} both: 5 steps in a row
+            if pair.any():
+                self._noise.add(d[pair] * d2[rows[pair], 0])
+            d2[rows] = np.where((r >= 3)[:, None, None],
+                                np.stack([d2[rows, 1], d], axis=1), 0.0)
+            raw[rows] = np.stack([np.where(on[:, None], raw[rows, 1], 0.0), z], axis=1)
+            run[rows] = r
+        if self.estimate_noise:
+            self.r2 = self._noise.variance
+
+    @property
+    def noise(self) -> float:
+        """[m] the sensed positions' noise sigma_m per axis the filter assumes now."""
+        return float(np.sqrt(self.r2))
+
     def _tracks(self) -> tuple:
-        return (self._step, self._ids, self._x, self._p, self._seen)
+        return (self._step, self._ids, self._x, self._p, self._seen, self._run, self._raw,
+                self._d2)
 
     def _set_tracks(self, tracks: tuple) -> None:
-        (self._step, self._ids, self._x, self._p, self._seen) = tracks
+        (self._step, self._ids, self._x, self._p, self._seen, self._run, self._raw,
+         self._d2) = tracks
 
     def _update(self, rows: np.ndarray, z: np.ndarray) -> None:
         """The Kalman update of tracks ``rows`` with their sensed positions z (n, 2) [m]."""

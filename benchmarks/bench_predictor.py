@@ -23,8 +23,9 @@ target). The field's convention reads every file at 0.4 s, ETH too. Scored side 
 Prints tables and the targets (kalman's 90 % ellipse holds 85-95 % at one step, T/2 and T on
 every held-out scene; its FDE at T no worse than constant velocity's), clean and with 5 cm of
 noise, and writes every number to the JSON (default bench_predictor.json). ``--set
-kalman_measurement_noise=0.000147`` (any kalman_* field, repeatable) scores other values, e.g.
-those `fit_kalman.py` prints for exact sensing. About a minute of CPU.
+kalman_estimate_noise=false --set kalman_measurement_noise=0.05`` (any kalman_* field,
+repeatable) scores other values, e.g. a filter told the noise instead of estimating it. A few
+minutes of CPU.
 """
 
 from __future__ import annotations
@@ -61,9 +62,10 @@ def kalman_params(overrides: list[str]) -> dict:
     for item in overrides:
         key, sep, value = item.partition("=")
         if not sep or not key.startswith("kalman_"):
-            raise SystemExit(f"--set {item}: expected kalman_<field>=<number>")
+            raise SystemExit(f"--set {item}: expected kalman_<field>=<value>")
+        flags = {"true": True, "false": False}
         try:
-            table[key] = float(value)
+            table[key] = flags[value.lower()] if value.lower() in flags else float(value)
         except ValueError:
             raise SystemExit(f"--set {item}: {value!r} is not a number") from None
     try:
@@ -71,7 +73,8 @@ def kalman_params(overrides: list[str]) -> dict:
     except ScenarioError as e:
         raise SystemExit(str(e)) from None
     return dict(accel_noise=c.kalman_accel_noise, measurement_noise=c.kalman_measurement_noise,
-                velocity_prior=c.kalman_velocity_prior, coast_time=c.kalman_coast_time)
+                velocity_prior=c.kalman_velocity_prior, coast_time=c.kalman_coast_time,
+                estimate_noise=c.kalman_estimate_noise)
 
 
 def _row(scene: str, split: str, name: str, s: dict, steps=STEPS_SHOWN) -> str:
@@ -154,9 +157,11 @@ def write_results(result: dict) -> int:
     kal = result["kalman"]
     notes = [f"dt 0.1 s, T = 10 steps (1 s), tracks resampled to dt by linear interpolation; "
              f"ETH read at 0.667 s per sample (its video clock), `biwi_eth@0.4s` at the "
-             f"benchmarks' 0.4 s. kalman with the fitted defaults {kal} "
-             f"(`benchmarks/fit_kalman.py --tracks-dir DIR --noise 0.05`, tuning scenes only); "
-             "constant_velocity is the paper's predictor, Σ^j = 0.1 (j + 1) I.",
+             f"benchmarks' 0.4 s. kalman with the defaults {kal}: q and σ_v fitted on the "
+             f"tuning scenes' exact positions (`benchmarks/fit_kalman.py --tracks-dir DIR`), "
+             f"σ_m estimated by the filter from what it senses, starting at "
+             f"measurement_noise; constant_velocity is the paper's predictor, "
+             f"Σ^j = 0.1 (j + 1) I.",
              "Targets on every held-out scene: " + "; ".join(result["targets"])]
     results_io.write_table(
         "prediction_robot_protocol",

@@ -21,8 +21,17 @@ minimizes
 (calibration first; a 10 % lower error is worth one point of calibration). The coast time is
 then the longest, up to 2 s (the gap that ends a recorded track), at which tracks coasted
 through an occlusion keep their 90 % ellipse within 85-95 %: each track is hidden for that long
-once in every 3 s more and predicted as it ends (coasted the whole time).
-Prints the four `[controller]` settings and the fit's figures; a few minutes.
+once in every 3 s more and predicted as it ends (coasted the whole time), the noise estimated.
+
+The filter estimates the sensor's noise sigma_m from what it senses (`SensingNoise`,
+``kalman_estimate_noise``), so the motion model is fitted on exact positions (the default
+``--noise 0``); the sigma_m fitted with it is the recordings' own, which the estimate finds
+too. The velocity prior sigma_v is then fitted again (`fit_velocity_prior`) on young tracks as
+well, with exact positions and with 5 cm of noise, the noise estimated. The check that follows
+runs the fitted filter with its noise estimated, from a start of PRIOR_NOISE, at each of
+CHECK_NOISES. ``--noise S`` fits with S of noise added instead (the
+fit of a filter told the noise: ``kalman_estimate_noise = false``).
+Prints the `[controller]` settings and the fit's figures; a few minutes.
 """
 
 from __future__ import annotations
@@ -43,6 +52,11 @@ from agents.tracking import KalmanTracker  # noqa: E402
 R90 = pe.chi2_radius2(0.9)
 SCALES = np.exp(np.linspace(math.log(1e-9), math.log(10.0), 600))  # candidate factors c
 ERROR_WEIGHT = 0.1
+PRIOR_NOISE = 0.05  # [m] where the estimate of sigma_m starts (kalman_measurement_noise)
+CHECK_NOISES = (0.0, 0.02, 0.05, 0.1)  # [m] sensing noise of the check with sigma_m estimated
+PRIOR_FIT_NOISE = 0.05  # [m] the sensing noise the velocity prior is also fitted at
+VELOCITY_PRIORS = (0.2, 0.3, 0.4, 0.5, 0.6, 0.8, 1.0)  # [m/s] its candidates
+YOUNG = 10  # steps (1 s): a track seen this long or less is young
 
 
 def _inside90(d2: np.ndarray) -> np.ndarray:
@@ -55,7 +69,8 @@ def _inside90(d2: np.ndarray) -> np.ndarray:
 
 def evaluate(scenes, a: float, b: float, noise: float, cv_ade: float):
     """(objective, c, mean ADE, inside (T,) at c) for shape (a, b)."""
-    kal = dict(accel_noise=a, measurement_noise=1.0, velocity_prior=b, coast_time=0.0)
+    kal = dict(accel_noise=a, measurement_noise=1.0, velocity_prior=b, coast_time=0.0,
+               estimate_noise=False)  # the shape's scale is searched, not estimated
     scores = [pe.score_scene(tr, "kalman", kal, noise=noise, seed=i)
               for i, tr in enumerate(scenes)]
     inside = np.stack([_inside90(s.d2) for s in scores])  # (scenes, C, T)
@@ -82,6 +97,28 @@ def fit_shape(scenes, noise: float):
     obj, la, lb, c, ade, inside = best
     q, sigma_m, sigma_v = math.exp(la) * c, math.sqrt(c), math.exp(lb) * math.sqrt(c)
     return dict(accel_noise=q, measurement_noise=sigma_m, velocity_prior=sigma_v), ade, cv, inside
+
+
+def fit_velocity_prior(scenes, kal: dict):
+    """(sigma_v, worst miss): the velocity prior, on VELOCITY_PRIORS, whose filter (``kal``,
+    sigma_m estimated) holds the 90 % ellipse closest to 90 % on every scene and step ahead,
+    with exact positions and with PRIOR_FIT_NOISE, over all predictions and over those of
+    tracks seen for at most YOUNG steps. The prior is what a person just seen may be doing: the
+    exact fit, scored mostly on long-seen tracks, cannot see it (there two sightings give the
+    velocity), and a prior too small leaves young tracks' ellipses holding half of what they
+    promise."""
+    best = None
+    for sigma_v in VELOCITY_PRIORS:
+        worst = 0.0
+        for noise in (0.0, PRIOR_FIT_NOISE):
+            for young in (None, YOUNG):
+                for i, tr in enumerate(scenes):
+                    s = pe.score_scene(tr, "kalman", dict(kal, velocity_prior=sigma_v),
+                                       noise=noise, seed=i, max_seen=young)
+                    worst = max(worst, float(np.abs((s.d2 <= R90).mean(axis=0) - 0.9).max()))
+        if best is None or worst < best[1] - 1e-9:
+            best = (float(sigma_v), worst)
+    return best
 
 
 def coast_inside(scenes, kal: dict, coast: float, noise: float) -> float | None:
@@ -128,6 +165,18 @@ def main() -> int:
     t0 = time.perf_counter()
     scenes = [pe.load_scene(args.tracks_dir, s) for s in pe.TUNING]
     kal, ade, cv, inside = fit_shape(scenes, args.noise)
+    fitted_noise = kal["measurement_noise"]
+    estimate = args.noise == 0.0
+    if estimate:
+        kal = dict(kal, measurement_noise=PRIOR_NOISE, estimate_noise=True)
+        sigma_v, worst = fit_velocity_prior(scenes, kal)
+        print(f"# velocity prior {sigma_v:g} m/s (the exact fit's {kal['velocity_prior']:.3g}): "
+              f"exact and at {PRIOR_FIT_NOISE:g} m of noise, all tracks and those seen for "
+              f"{YOUNG} steps or less, the 90 % ellipse is at most {100 * worst:.1f} points "
+              f"off on every tuning scene and step")
+        kal = dict(kal, velocity_prior=sigma_v)
+    else:
+        kal = dict(kal, estimate_noise=False)
     coast = 0.0
     for c in (0.5, 1.0, 1.5, 2.0):
         share = coast_inside(scenes, kal, c, args.noise)
@@ -143,11 +192,27 @@ def main() -> int:
           f"j = 1, T/2, T:")
     for name, share in zip(pe.TUNING, inside, strict=True):
         print(f"#   {name:14s} " + ", ".join(f"{100 * share[j]:.1f} %" for j in (0, 4, 9)))
+    if estimate:
+        print(f"# the fit's sigma_m {fitted_noise:.3g} m is the recordings' own; with it "
+              f"estimated from a start of {PRIOR_NOISE:g} m, inside the 90 % ellipse at j = 1, "
+              f"T/2, T and the estimate:")
+        for noise in CHECK_NOISES:
+            for i, (name, tracks) in enumerate(zip(pe.TUNING, scenes, strict=True)):
+                made = pe.make_predictor("kalman", 10, 0.1, dict(kal, coast_time=coast))
+                s = pe.score_scene(tracks, "kalman", kal, noise=noise, seed=i, tracker=made)
+                share = (s.d2 <= R90).mean(axis=0)
+                print(f"#   noise {noise:4.2f} m {name:14s} "
+                      + ", ".join(f"{100 * share[j]:.1f} %" for j in (0, 4, 9))
+                      + f"; sigma_m {made.noise:.4f} m")
+    else:
+        print(f"# sigma_m fixed at the fit's {fitted_noise:.3g} m (kalman_estimate_noise = false)")
     print("[controller]")
     print(f"kalman_accel_noise = {kal['accel_noise']:.3g}        # [m^2/s^3]")
-    print(f"kalman_measurement_noise = {kal['measurement_noise']:.3g}  # [m]")
+    print(f"kalman_measurement_noise = {kal['measurement_noise']:.3g}  # [m]"
+          + ("  (where the estimate starts)" if estimate else ""))
     print(f"kalman_velocity_prior = {kal['velocity_prior']:.3g}     # [m/s]")
     print(f"kalman_coast_time = {coast:g}            # [s]")
+    print(f"kalman_estimate_noise = {'true' if estimate else 'false'}")
     return 0
 
 

@@ -105,9 +105,11 @@ def resampled(tracks, dt: float) -> list[tuple[int, int, np.ndarray]]:
 
 def score_scene(tracks, name: str, kalman: dict, dt: float = 0.1, horizon: int = 10,
                 noise: float = 0.0, miss_rate: float = 0.0, seed: int = 0,
-                min_seen: int = 1) -> Scores:
+                min_seen: int = 1, tracker=None, max_seen: int | None = None) -> Scores:
     """Run one predictor over a scene resampled to dt; score every full-horizon prediction of
-    a pedestrian seen at least ``min_seen`` steps (sensed or, for the Kalman filter, coasting).
+    a pedestrian seen at least ``min_seen`` steps (sensed or, for the Kalman filter, coasting)
+    and, with ``max_seen``, at most that many (a young track).
+    ``tracker``: a fresh predictor to run instead of a new one of ``name`` (to read it after).
     """
     rng = np.random.default_rng([seed, 7])
     tr = resampled(tracks, dt)
@@ -121,7 +123,7 @@ def score_scene(tracks, name: str, kalman: dict, dt: float = 0.1, horizon: int =
     order = np.argsort(steps, kind="stable")
     ids, steps, sensed, seen = ids[order], steps[order], sensed[order], seen[order]
     cuts = np.flatnonzero(np.diff(steps)) + 1
-    pred = make_predictor(name, horizon, dt, kalman)
+    pred = make_predictor(name, horizon, dt, kalman) if tracker is None else tracker
     errs, d2s = [], []
     j = np.arange(1, horizon + 1)
     for idx in np.split(np.arange(len(steps)), cuts):
@@ -130,7 +132,8 @@ def score_scene(tracks, name: str, kalman: dict, dt: float = 0.1, horizon: int =
         pred.observe(k, ids[here], sensed[here])
         tracked, _ = pred.current()
         ok = [h for h in tracked.tolist()
-              if k - first[h] + 1 >= min_seen and k + horizon - first[h] < len(truth[h])]
+              if k - first[h] + 1 >= min_seen and k + horizon - first[h] < len(truth[h])
+              and (max_seen is None or k - first[h] + 1 <= max_seen)]
         if not ok:
             continue
         means, covs = pred.predict(ok)

@@ -125,8 +125,10 @@ Q, SM, SV = 0.5, 0.05, 1.0  # [m^2/s^3], [m], [m/s]
 
 
 def kalman(horizon=10, coast_time=0.5, **kw):
+    """The filter at sigma_m = SM fixed (``estimate_noise=True``: SM is where it starts)."""
     return KalmanTracker(horizon, DT, **{"accel_noise": Q, "measurement_noise": SM,
-                                         "velocity_prior": SV, "coast_time": coast_time, **kw})
+                                         "velocity_prior": SV, "coast_time": coast_time,
+                                         "estimate_noise": False, **kw})
 
 
 def reference_filter(zs, seen, q=Q, sm=SM, sv=SV):
@@ -178,31 +180,70 @@ def test_kalman_is_the_textbook_filter():
                                        atol=1e-12)
 
 
-def test_kalman_calibrated_on_its_own_model():
-    """Walkers that move exactly as the filter assumes (white acceleration, noisy sensing):
-    the 50 / 90 / 99 % ellipses hold 50 / 90 / 99 % +- 2 points one step, T/2 and T ahead."""
-    rng = np.random.default_rng(4)
-    n, steps, horizon = 3000, 30, 10
+def _own_model_walkers(rng, n, steps):
+    """(steps, n, 2) [m]: walkers that move exactly as the filter assumes (white acceleration
+    of density Q, initial velocity from the prior)."""
     qd = Q * np.array([[DT**3 / 3, DT**2 / 2], [DT**2 / 2, DT]])
     chol = np.linalg.cholesky(qd)
     x = np.zeros((n, 2, 2))  # (walker, axis, [position, velocity])
     x[..., 1] = rng.normal(0.0, SV, (n, 2))  # the filter's velocity prior
     path = []
-    for _ in range(steps + horizon):
+    for _ in range(steps):
         path.append(x[..., 0].copy())
         w = rng.standard_normal((n, 2, 2)) @ chol.T
         x = np.stack([x[..., 0] + DT * x[..., 1], x[..., 1]], axis=-1) + w
-    path = np.array(path)  # (steps + T, n, 2)
-    kf = kalman(horizon=horizon)
+    return np.array(path)
+
+
+@pytest.mark.parametrize("estimate", [False, True])
+def test_kalman_calibrated_on_its_own_model(estimate):
+    """Walkers that move exactly as the filter assumes (white acceleration, noisy sensing):
+    the 50 / 90 / 99 % ellipses hold 50 / 90 / 99 % +- 2 points one step, T/2 and T ahead;
+    with the noise estimated, from a start 4 times too large, too."""
+    rng = np.random.default_rng(4)
+    n, steps, horizon = 3000, 30, 10
+    path = _own_model_walkers(rng, n, steps + horizon)  # (steps + T, n, 2)
+    kf = kalman(horizon=horizon, estimate_noise=estimate,
+                measurement_noise=4 * SM if estimate else SM)
     ids = np.arange(n)
     for k in range(steps):
         kf.observe(k, ids, path[k] + rng.normal(0.0, SM, (n, 2)))
+    assert kf.noise == pytest.approx(SM, rel=0.03)
     means, covs = kf.predict(ids)
     e = path[steps : steps + horizon].transpose(1, 0, 2) - means  # (n, T, 2)
     d2 = np.einsum("ntj,ntjk,ntk->nt", e, np.linalg.inv(covs), e)
     for p in (0.5, 0.9, 0.99):
         inside = (d2 <= -2 * np.log(1 - p)).mean(axis=0)
         np.testing.assert_allclose(inside[[0, 4, 9]], p, atol=0.02)
+
+
+@pytest.mark.parametrize("sigma", [0.0, 0.02, 0.1])
+def test_kalman_estimates_the_sensing_noise_of_turning_walkers(sigma):
+    """The paper's walkers (1 m/s, heading turned by N(0, 1 rad/s) per step) sensed with sigma
+    of noise, a fifth of the sightings missed: the filter's sigma_m is the sensor's within 5 %
+    (exact sensing: under 3 mm, what is left of the 5 cm it started from after 6 s); gaps in a
+    track bias nothing."""
+    rng = np.random.default_rng(6)
+    n, steps = 200, 60
+    heading = rng.uniform(-np.pi, np.pi, n)
+    xy = rng.uniform(0.0, 10.0, (n, 2))
+    kf = kalman(estimate_noise=True, measurement_noise=0.05)
+    for k in range(steps):
+        seen = rng.random(n) >= 0.2
+        kf.observe(k, np.flatnonzero(seen), xy[seen] + rng.normal(0.0, sigma, (seen.sum(), 2)))
+        heading += rng.normal(0.0, 1.0, n) * DT
+        xy = xy + DT * np.column_stack([np.cos(heading), np.sin(heading)])
+    if sigma:
+        assert kf.noise == pytest.approx(sigma, rel=0.05)
+    else:
+        assert kf.noise < 3e-3
+
+
+def test_kalman_fixed_noise_stays_fixed():
+    kf = kalman(estimate_noise=False, measurement_noise=0.2)
+    for k in range(30):
+        kf.observe(k, [1, 2], [[0.1 * k, 0.0], [0.0, 0.1 * k]])
+    assert kf.noise == pytest.approx(0.2)
 
 
 def test_kalman_new_track_uses_the_velocity_prior():
@@ -256,12 +297,16 @@ def test_kalman_coasts_then_drops_an_unseen_track():
 
 
 def test_kalman_same_step_again_replaces_and_bad_input():
-    kf = kalman()
-    kf.observe(0, [3], [[0.0, 0.0]])
-    kf.observe(1, [3], [[0.1, 0.0]])
-    once = kf.predict([3])
-    kf.observe(1, [3], [[0.5, 0.0]])
-    kf.observe(1, [3], [[0.1, 0.0]])  # the same step again, as at first
+    kf = kalman(estimate_noise=True)
+    rng = np.random.default_rng(7)
+    for k in range(8):  # long enough for the noise estimate to take the sightings in
+        kf.observe(k, [3], [[0.1 * k + rng.normal(0, 0.05), 0.0]])
+    kf.observe(8, [3], [[0.8, 0.0]])
+    once, noise = kf.predict([3]), kf.noise
+    kf.observe(8, [3], [[1.5, 0.3]])
+    assert kf.noise != noise
+    kf.observe(8, [3], [[0.8, 0.0]])  # the same step again, as at first
+    assert kf.noise == noise
     for a, b in zip(once, kf.predict([3]), strict=True):
         np.testing.assert_array_equal(a, b)
     with pytest.raises(ValueError, match="duplicate"):
@@ -277,12 +322,16 @@ def test_kalman_is_built_from_the_config():
     kf = build_tracker(replace(cfg, kalman_coast_time=0.7, horizon=4), DT)
     assert isinstance(kf, KalmanTracker) and (kf.coast_time, kf.horizon) == (0.7, 4)
     assert kf.q == cfg.kalman_accel_noise
+    assert kf.estimate_noise and kf.noise == cfg.kalman_measurement_noise  # where it starts
+    assert not build_tracker(replace(cfg, kalman_estimate_noise=False), DT).estimate_noise
     assert isinstance(build_tracker(replace(cfg, predictor="constant_velocity"), DT),
                       HumanPredictor)
     with pytest.raises(ScenarioError, match=r"controller\.kalman_measurement_noise"):
         controller_from_table({"kalman_measurement_noise": 0.0})
     with pytest.raises(ScenarioError, match=r"controller\.chance"):
         controller_from_table({"chance": "exact"})
+    with pytest.raises(ScenarioError, match=r"controller\.kalman_estimate_noise"):
+        controller_from_table({"kalman_estimate_noise": "yes"})
 
 
 def test_controller_predicts_an_occluded_human_while_it_coasts():

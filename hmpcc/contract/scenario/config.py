@@ -184,12 +184,15 @@ class ControllerConfig:
     history: int = setting(5, integer(2))  # M, sensed positions used by the predictor
     human_cov0: float = setting(0.1, number(gt=0))  # [m^2] isotropic Sigma^0
     human_cov_growth: float = setting(0.1, number(ge=0))  # [m^2] isotropic Q added per step
-    # kalman: a constant-velocity Kalman filter per human; the defaults are fitted on recorded
-    # pedestrians sensed with 5 cm of noise (benchmarks/fit_kalman.py --noise 0.05; §5 of
-    # docs/design.md gives the values for exact sensing)
-    kalman_accel_noise: float = setting(0.0339, number(gt=0))  # [m^2/s^3] white-accel. PSD
-    kalman_measurement_noise: float = setting(0.0527, number(gt=0))  # [m] sensing sigma per axis
-    kalman_velocity_prior: float = setting(0.431, number(gt=0))  # [m/s] a new track's sigma_v
+    # kalman: a constant-velocity Kalman filter per human; q and sigma_v are fitted on recorded
+    # pedestrians (benchmarks/fit_kalman.py: q on exact positions, sigma_v on young tracks too),
+    # the sensing noise sigma_m is estimated from what the robot senses, from
+    # kalman_measurement_noise on
+    kalman_accel_noise: float = setting(0.0583, number(gt=0))  # [m^2/s^3] white-accel. PSD
+    kalman_measurement_noise: float = setting(0.05, number(gt=0))  # [m] sensing sigma per axis
+    kalman_velocity_prior: float = setting(0.8, number(gt=0))  # [m/s] a new track's sigma_v
+    # estimate sigma_m online (agents.tracking.SensingNoise); false: kalman_measurement_noise
+    kalman_estimate_noise: bool = setting(True, flag)
     kalman_coast_time: float = setting(2.0, number(ge=0))  # [s] an unseen track is kept this long
     # the chance rows: "conservative" keeps P <= alpha at every Sigma, "paper" the small disk
     chance: str = setting("conservative", choice(CHANCE_FORMS))
