@@ -53,8 +53,9 @@ class SensingNoise:
     and no motion: a white acceleration (the filter's own model) or independent turns between
     steps change the velocity over [k-2, k] and [k-4, k-2], which overlap in an instant only.
     So per axis E[d_k d_{k-2}] = sigma^2 whatever the people do, and the mean of those products
-    over every track and axis (the noise is the sensor's, the same for everyone) estimates it. It starts at
-    the configured ``prior`` [m], worth NOISE_PRIOR products, and forgets beyond NOISE_MEMORY.
+    over every track and axis (the noise is the sensor's, the same for everyone) estimates it.
+    It starts at the configured ``prior`` [m], worth NOISE_PRIOR products, and forgets beyond
+    NOISE_MEMORY.
 
     >>> import numpy as np
     >>> rng = np.random.default_rng(0)
@@ -88,9 +89,11 @@ class SensingNoise:
 
     @property
     def sigma(self) -> float:
+        """[m] the estimated sigma per axis."""
         return float(np.sqrt(self.variance))
 
     def copy(self) -> SensingNoise:
+        """An independent estimate with the same evidence."""
         return SensingNoise(0.0, self.total, self.count)
 
 
