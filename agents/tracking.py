@@ -130,6 +130,7 @@ class KalmanTracker:
         self.measurement_noise = float(measurement_noise)
         self.estimate_noise = bool(estimate_noise)
         self._noise = SensingNoise(measurement_noise)
+        self._noise_before = self._noise.copy()  # the estimate before the last observe
         self.v2 = float(velocity_prior) ** 2
         self.coast_time = float(coast_time)
         self._step: int | None = None
@@ -251,14 +252,18 @@ class KalmanTracker:
         _, _, _, seen, run, raw, d2 = old
         if len(rows):
             on = seen[rows] == step - 1  # sensed at the step before too: the run goes on
-            r = np.where(on, np.minimum(run[rows] + 1, 4), 1)
-            d = z - 2.0 * raw[rows, 1] + raw[rows, 0]  # valid where the run reaches 3
+            before, last = raw[rows, 0], raw[rows, 1]
+            d = z - 2.0 * last + before  # valid where the run reaches 3
             pair = on & (run[rows] >= 4)  # d_k and d_{k-2} both: 5 steps in a row
             if pair.any():
                 self._noise.add(d[pair] * d2[rows[pair], 0])
-            d2[rows] = np.where((r >= 3)[:, None, None],
-                                np.stack([d2[rows, 1], d], axis=1), 0.0)
-            raw[rows] = np.stack([np.where(on[:, None], raw[rows, 1], 0.0), z], axis=1)
+            r = np.where(on, np.minimum(run[rows] + 1, 4), 1)
+            d[r < 3] = 0.0
+            d2[rows, 0] = d2[rows, 1]
+            d2[rows, 1] = d
+            last[~on] = 0.0
+            raw[rows, 0] = last
+            raw[rows, 1] = z
             run[rows] = r
         if self.estimate_noise:
             self.r2 = self._noise.variance

@@ -33,7 +33,6 @@ import csv
 import functools
 import json
 import logging
-import math
 import sys
 from pathlib import Path
 
@@ -171,19 +170,18 @@ def failures(run: Path, intrusions: bool = False) -> list[dict]:
     entries inside D_s (states.csv): step, robot, human, kind, and the contact's by and
     present_for."""
     from hmpcc.model.tolerances import SAFETY_TOLERANCE
+    from world.contacts import Entries, pair_distances
 
     summary = json.loads((run / "summary.json").read_text())
     out = [dict(c, kind="contact") for c in summary.get("contacts", [])]
     if intrusions:
         s, robots, humans = _run(run)
-        limit = s.controller.safety_distance - SAFETY_TOLERANCE
-        inside: set = set()
+        inside = Entries(s.controller.safety_distance - SAFETY_TOLERANCE)
         for step in sorted(robots):
-            now = {(r, h) for r, p in robots[step].items()
-                   for h, q in humans.get(step, {}).items() if math.dist(p, q) < limit}
+            here = humans.get(step, {})
+            d = pair_distances(list(robots[step].values()), list(here.values()))
             out += [{"step": step, "robot": r, "human": h, "kind": "intrusion"}
-                    for r, h in sorted(now - inside)]
-            inside = now
+                    for r, h in inside.update(list(robots[step]), list(here), d)]
     return sorted(out, key=lambda e: (e["step"], e["kind"], e["robot"], e["human"]))
 
 

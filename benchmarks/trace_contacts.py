@@ -34,6 +34,7 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from hmpcc.model.tolerances import SAFETY_TOLERANCE  # noqa: E402
+from world.contacts import Entries, pair_distances  # noqa: E402
 
 RECENT = 1.0  # [s] the window whose command sources the summary line counts
 
@@ -76,7 +77,7 @@ class _Tracer:
         self.run_start: dict[tuple[int, int], int] = {}  # the step an unbroken run began
         self.events: list[Event] = []
         self._last_xy: dict[int, np.ndarray] = {}  # the crowd at the step before
-        self._inside: set[tuple[int, int]] = set()
+        self._inside = Entries(limit)  # the pairs inside D_s
         self._contacts_seen = 0
 
     def __call__(self, s) -> None:
@@ -95,16 +96,12 @@ class _Tracer:
         self._contacts_seen = len(log)
         if not self.intrusions:
             return
-        now = set()
-        for rid, state in sim.robots.items():
-            for hid, q in zip(sim.crowd.ids.tolist(), sim.crowd.xy, strict=True):
-                d = float(np.hypot(*(q - state[:2])))
-                if d < self.limit:
-                    now.add((rid, hid))
-                    if (rid, hid) not in self._inside:
-                        self.events.append(self._event("intrusion", sim.step, rid, hid, d,
-                                                       None))
-        self._inside = now
+        rids = list(sim.robots)
+        d = pair_distances([sim.robots[r][:2] for r in rids], sim.crowd.xy)
+        column = {h: j for j, h in enumerate(sim.crowd.ids.tolist())}
+        for rid, hid in self._inside.update(rids, sim.crowd.ids, d):
+            self.events.append(self._event("intrusion", sim.step, rid, hid,
+                                           float(d[rids.index(rid), column[hid]]), None))
 
     def _control_step(self, step: int, views: dict, commands: dict, robots: dict,
                       human_ids: np.ndarray, human_xy: np.ndarray, human_v: np.ndarray) -> None:

@@ -25,6 +25,32 @@ INTIMATE = 0.45  # [m] centre distances of the proxemic shares
 PERSONAL = 1.2
 
 
+class Entries:
+    """The (robot, human) pairs closer than ``limit`` [m], step by step, and which of them have
+    just come that close: a contact (the radii's sum) or an entry inside D_s begins there."""
+
+    def __init__(self, limit: float):
+        self.limit = float(limit)
+        self.inside: set[tuple[int, int]] = set()
+
+    def update(self, robot_ids, human_ids, distances: np.ndarray) -> list[tuple[int, int]]:
+        """``distances`` (N, H) [m] between the robots ``robot_ids`` (N,) and the humans
+        ``human_ids`` (H,) at one step; the pairs that were not this close at the step before,
+        sorted (`inside` holds every pair this close now)."""
+        now = {(int(robot_ids[i]), int(human_ids[j]))
+               for i, j in zip(*np.nonzero(np.asarray(distances) < self.limit), strict=True)}
+        new = sorted(now - self.inside)
+        self.inside = now
+        return new
+
+
+def pair_distances(robot_xy, human_xy) -> np.ndarray:
+    """(N, H) [m] between robot positions (N, 2) and human positions (H, 2)."""
+    robot_xy = np.asarray(robot_xy, float).reshape(-1, 2)
+    human_xy = np.asarray(human_xy, float).reshape(-1, 2)
+    return np.hypot(*(robot_xy[:, None] - human_xy[None]).transpose(2, 0, 1))
+
+
 class ContactLog:
     """Contacts with `by`, and proxemic shares, of one run; `update` once per recorded step."""
 
@@ -37,7 +63,7 @@ class ContactLog:
         self.intimate_steps = 0
         self.personal_steps = 0
         self._history: deque = deque(maxlen=self.window + 1)  # (robots {id: xy}, humans)
-        self._touching: set[tuple[int, int]] = set()
+        self._touching = Entries(self.reach)
         self._arrived: dict[int, int] = {}  # human id -> the first step it was in the run
 
     def update(self, step: int, robot_ids, robot_xy, human_ids, human_xy,
@@ -47,7 +73,7 @@ class ContactLog:
         robot_xy = np.asarray(robot_xy, float).reshape(-1, 2)
         human_xy = np.asarray(human_xy, float).reshape(-1, 2)
         if distances is None:
-            distances = np.hypot(*(robot_xy[:, None] - human_xy[None]).transpose(2, 0, 1))
+            distances = pair_distances(robot_xy, human_xy)
         robots = {int(r): xy for r, xy in zip(robot_ids, robot_xy, strict=True)}
         humans = {int(h): xy for h, xy in zip(human_ids, human_xy, strict=True)}
         for hid in humans:
@@ -58,12 +84,9 @@ class ContactLog:
             nearest = distances.min(axis=1)
             self.intimate_steps += int(np.sum(nearest < INTIMATE))
             self.personal_steps += int(np.sum(nearest < PERSONAL))
-        touching = {(int(robot_ids[i]), int(human_ids[j]))
-                    for i, j in zip(*np.nonzero(distances < self.reach), strict=True)}
-        for rid, hid in sorted(touching - self._touching):
+        for rid, hid in self._touching.update(robot_ids, human_ids, distances):
             self.contacts.append(self._classify(step, rid, hid))
-        self._touching = touching
-        return touching
+        return self._touching.inside
 
     def _classify(self, step: int, rid: int, hid: int) -> dict:
         robot_now, human_now = self._history[-1][0][rid], self._history[-1][1][hid]
