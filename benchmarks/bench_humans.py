@@ -19,7 +19,9 @@ intrusion-free (no robot centre closer than D_s - 1 mm to a person) counts with 
 intervals, contacts split by who moved into whom (summary.json `contacts`: the robot moved toward
 the person over the 0.5 s before, or the person walked into it), how many of them were
 arrivals (a person in the run for less than `ARRIVAL`: a recorded track that begins beside a
-robot) and the episodes contact-free but for arrivals, the mean shares of robot-time
+robot) and the episodes contact-free but for arrivals (with ``--table … --oracle``, also but
+for the contacts no robot could have avoided, `escape_oracle.free_but_unavoidable`: people who
+do not react to robots only), the mean shares of robot-time
 within 0.45 m and 1.2 m of a person, the closest approach (min / median over episodes), E (mean
 final), and the controller step p50 / p99 [ms] (medians over episodes).  Every run is in-process
 (the same closed loop as a lockstep run), in ``--jobs`` worker processes.
@@ -230,8 +232,8 @@ def cell_row(runs: list[dict]) -> dict:
 
 HEADER = ("| population | noise [m] | occlusion | controller | contact-free [95 % CI] | "
           "intrusion-free [95 % CI] | contacts by robot / human | of them arrivals | "
-          "contact-free but for arrivals | time within 0.45 / 1.2 m | "
-          "closest min / median [m] | E | step p50 / p99 [ms] |")
+          "contact-free but for arrivals | contact-free but for the unavoidable | "
+          "time within 0.45 / 1.2 m | closest min / median [m] | E | step p50 / p99 [ms] |")
 
 
 def markdown(row: dict) -> str:
@@ -245,14 +247,15 @@ def markdown(row: dict) -> str:
             f"{row['contacts_by_robot']} / {row['contacts_by_human']} | "
             f"{_arrivals(row, 'contacts_arrivals')} | "
             f"{_arrivals(row, 'contact_free_but_arrivals', n)} | "
+            f"{_arrivals(row, 'contact_free_but_unavoidable', n)} | "
             f"{100 * row['share_within_0.45']:.1f} % / {100 * row['share_within_1.2']:.1f} % | "
             f"{row['closest_min']:.3f} / {row['closest_median']:.3f} | {row['E_mean']:.3f} | "
             f"{row['step_ms_p50']:.2f} / {row['step_ms_p99']:.2f} |")
 
 
 def _arrivals(row: dict, key: str, n: int | None = None) -> str:
-    """A count of the arrival columns; "-" for a cell measured before contacts had
-    `present_for`."""
+    """A count of the arrival and oracle columns; "-" for a cell measured before contacts had
+    `present_for`, or not judged by the oracle (`--table … --oracle`)."""
     if key not in row:
         return "-"
     return f"{row[key]}" if n is None else f"{row[key]}/{n}"
@@ -337,16 +340,41 @@ def write_outputs(out: Path, table: list[dict], runs: list[dict], argv: list[str
                 w.writerows(rows)
 
 
+def unavoidable_counts(folder: Path) -> dict[tuple, int]:
+    """Per cell (population, noise, occlusion, controller) of an --out folder: the episodes
+    whose every contact no ideal robot could have avoided from 2 s before, or when the person
+    appeared (`escape_oracle.free_but_unavoidable`; contact-free ones count), for people who
+    do not react to robots (not `social_force`)."""
+    import escape_oracle
+
+    counts: dict[tuple, int] = {}
+    with open(folder / "runs.csv", newline="") as f:
+        for r in csv.DictReader(f):
+            if r["population"] == "social_force":
+                continue
+            key = (r["population"], float(r["noise"]), r["occlusion"] == "True",
+                   r["controller"])
+            ok = r["contacts"] == "0" or escape_oracle.free_but_unavoidable(Path(r["run_dir"]))
+            counts[key] = counts.get(key, 0) + ok
+    return counts
+
+
 def print_tables(folders: list[str], results: str | None = None, title: str = "",
-                 measured: str | None = None) -> None:
+                 measured: str | None = None, oracle: bool = False) -> None:
     """The markdown table of earlier runs of this benchmark, each with its command and time;
-    with `results`, also the results document's table of that name (docs/results/)."""
+    with `results`, also the results document's table of that name (docs/results/); with
+    `oracle`, the episodes contact-free but for the unavoidable (`unavoidable_counts`)."""
     print(HEADER)
     print("|" + "---|" * (HEADER.count("|") - 1))
     rows, notes = [], []
     for folder in folders:
         table = json.loads((Path(folder) / "cells.json").read_text())
+        judged = unavoidable_counts(Path(folder)) if oracle else {}
         for row in table["cells"]:
+            key = (row["population"], float(row["noise"]), bool(row["occlusion"]),
+                   row["controller"])
+            if key in judged:
+                row["contact_free_but_unavoidable"] = judged[key]
             print(markdown(row))
             rows.append([c.strip() for c in markdown(row).strip("|").split("|")])
         runs = sum(row["episodes"] for row in table["cells"])
@@ -438,12 +466,15 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--results-title", default="", help="its title")
     ap.add_argument("--results-measured", default=None,
                     help="the state of the code the runs measured, in words")
+    ap.add_argument("--oracle", action="store_true",
+                    help="with --table: also judge every contact with the escape oracle "
+                         "(benchmarks/escape_oracle.py): contact-free but for the unavoidable")
     a = ap.parse_args(argv)
     if a.tick:
         tick(a.scenario, a.steps)
         return 0
     if a.table:
-        print_tables(a.table, a.results, a.results_title, a.results_measured)
+        print_tables(a.table, a.results, a.results_title, a.results_measured, a.oracle)
         return 0
     if a.populations is None:
         a.populations = list(TUNING) + (list(HELD_OUT) if a.tracks_dir else [])

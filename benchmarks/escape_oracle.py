@@ -129,6 +129,7 @@ def _grown(reach: np.ndarray, k: int, disk: bool) -> np.ndarray:
 
 LEADS = (0.5, 1.0, 2.0)  # [s] before a failure, the ideal robot starts where the robot was
 AFTER = 2.0  # [s] after the failure's step, it must keep clear too (then the window ends)
+UNAVOIDABLE_LEAD = 2.0  # [s] the lead of `free_but_unavoidable`
 
 
 def _limits(s) -> tuple[float, bool]:
@@ -219,6 +220,13 @@ def judge(run: Path, event: dict, leads=LEADS, after: float = AFTER) -> dict:
                          radius=s.robots.radius, disk=disk, obstacle_distance=s.robots.radius)
         answers[lead] = lost is None
     return answers
+
+
+def free_but_unavoidable(run: Path, lead: float = UNAVOIDABLE_LEAD) -> bool:
+    """Whether every contact of the run is one that no ideal robot starting ``lead`` [s]
+    before it (or when its person appeared) could have avoided; True for a run without
+    contacts. Judged for people who do not react to robots only (walkers, replay)."""
+    return not any(judge(run, e, (lead,))[lead] for e in failures(run))
 
 
 def main(argv=None) -> int:

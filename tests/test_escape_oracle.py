@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import csv
 import sys
 from pathlib import Path
 
@@ -72,7 +73,8 @@ def test_every_case_of_the_battery_has_an_escape():
 
 def test_the_command_line_judges_a_runs_contacts_from_before_them(tmp_path, capsys):
     # the baseline standing between two walkers (the pincer): touched at 2.9 s by both; at the
-    # contact it is lost, 2 s before it could have stepped aside
+    # contact it is lost, 2 s before it could have stepped aside; bench_humans' column counts
+    # the run contact-free but for the unavoidable only from 0 s before
     import escape_oracle
 
     from hmpcc.contract.scenario import resolve, scenario_from_dict
@@ -96,6 +98,18 @@ def test_the_command_line_judges_a_runs_contacts_from_before_them(tmp_path, caps
     assert "runs with one: 1, 1 with one so escapable (0 of 1 free" in out
     with pytest.raises(SystemExit):  # no run folder: an error that says so
         escape_oracle.main([str(tmp_path / "nothing")])
+    # what bench_humans' oracle column counts: lost from the contact on, escapable from 2 s
+    assert escape_oracle.free_but_unavoidable(run, lead=0.0)
+    assert not escape_oracle.free_but_unavoidable(run, lead=2.0)
+    import bench_humans
+
+    rows = [{"population": "walkers", "noise": "0.0", "occlusion": "False",
+             "controller": "baseline", "contacts": n, "run_dir": str(run)} for n in ("2", "0")]
+    with open(tmp_path / "runs.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    assert bench_humans.unavoidable_counts(tmp_path) == {("walkers", 0.0, False, "baseline"): 1}
 
 
 def test_a_folder_that_cannot_be_read_is_skipped_with_a_reason(tmp_path, capsys):
