@@ -40,7 +40,7 @@ from hmpcc.contract.scenario import ControllerConfig
 _DEFAULTS = ControllerConfig()  # the one source of the filter's default parameters
 
 NOISE_PRIOR = 20.0  # lag-2 products (per axis) the configured sigma_m counts as, at the start
-NOISE_MEMORY = 4000.0  # the estimate weighs about this many recent products (a few minutes)
+NOISE_MEMORY = 4000.0  # the estimate weighs about this many recent products (10 people: 20 s)
 NOISE_FLOOR = 1e-3  # [m] the least sigma_m the filter assumes (exact sensing: its S stays > 0)
 
 
