@@ -39,8 +39,8 @@ from hmpcc.contract.scenario import ControllerConfig
 
 _DEFAULTS = ControllerConfig()  # the one source of the filter's default parameters
 
-NOISE_PRIOR = 20.0  # lag-2 products (per axis) the configured sigma_m counts as, at the start
-NOISE_MEMORY = 4000.0  # the estimate weighs about this many recent products (10 people: 20 s)
+NOISE_PRIOR = 20.0  # second differences (per axis) the configured sigma_m counts as, at first
+NOISE_MEMORY = 4000.0  # the estimate weighs about this many recent ones (10 people: 20 s)
 NOISE_FLOOR = 1e-3  # [m] the least sigma_m the filter assumes (exact sensing: its S stays > 0)
 
 
@@ -48,44 +48,55 @@ class SensingNoise:
     """The sensor's noise sigma [m] per axis, estimated from the sensed positions themselves.
 
     For three positions of one person sensed at consecutive steps, the second difference
-    d_k = z_k - 2 z_{k-1} + z_{k-2} is the motion's part plus n_k - 2 n_{k-1} + n_{k-2}. Two of
-    them two steps apart, d_k and d_{k-2}, share one noise sample, n_{k-2}, with coefficient 1,
-    and no motion: a white acceleration (the filter's own model) or independent turns between
-    steps change the velocity over [k-2, k] and [k-4, k-2], which overlap in an instant only.
-    So per axis E[d_k d_{k-2}] = sigma^2 whatever the people do, and the mean of those products
-    over every track and axis (the noise is the sensor's, the same for everyone) estimates it.
-    It starts at the configured ``prior`` [m], worth NOISE_PRIOR products, and forgets beyond
-    NOISE_MEMORY.
+    d_k = z_k - 2 z_{k-1} + z_{k-2} is the motion's part plus n_k - 2 n_{k-1} + n_{k-2}. Per axis
+    the noise gives E[d_k^2] = 6 sigma^2 and E[d_k d_{k-1}] = -4 sigma^2; a white acceleration
+    of density q (the filter's own model) adds 2/3 q dt^3 and 1/6 q dt^3 to them. So
+
+        sigma^2 = (E[d_k^2] - 4 E[d_k d_{k-1}]) / 22
+
+    whatever q is, and the means over every track and axis (the noise is the sensor's, the same
+    for everyone) estimate it; people who turn at random between steps (the paper's walkers)
+    bias it by a 22nd of their velocity change's variance times dt^2, 2e-6 m^2 for them. It
+    starts at the configured ``prior`` [m], worth NOISE_PRIOR second differences, and forgets
+    beyond NOISE_MEMORY. (The lag-2 product E[d_k d_{k-2}] = sigma^2 needs no model at all, but
+    for the same data its estimate scatters about four times as much.)
 
     >>> import numpy as np
     >>> rng = np.random.default_rng(0)
     >>> est = SensingNoise(prior=0.5)
     >>> z = np.cumsum(np.full((400, 50, 2), 0.1), axis=0) + rng.normal(0, 0.05, (400, 50, 2))
-    >>> for k in range(4, 400):  # 50 people walking straight, 5 cm of noise
-    ...     d = z[k - 4:k + 1]
-    ...     est.add((d[4] - 2 * d[3] + d[2]) * (d[2] - 2 * d[1] + d[0]))
-    >>> round(est.sigma, 3)
+    >>> d = z[2:] - 2 * z[1:-1] + z[:-2]  # 50 people walking straight, 5 cm of noise
+    >>> for k in range(1, len(d)):
+    ...     est.add(d[k], d[k - 1])
+    >>> round(est.sigma, 2)
     0.05
     """
 
-    __slots__ = ("total", "count")
+    __slots__ = ("squares", "products", "count")
 
-    def __init__(self, prior: float, total: float | None = None, count: float = NOISE_PRIOR):
-        self.total = float(prior) ** 2 * NOISE_PRIOR if total is None else float(total)
+    def __init__(self, prior: float, squares: float | None = None, products: float | None = None,
+                 count: float = NOISE_PRIOR):
+        var = float(prior) ** 2
+        self.squares = 6.0 * var * count if squares is None else float(squares)
+        self.products = -4.0 * var * count if products is None else float(products)
         self.count = float(count)
 
-    def add(self, products: np.ndarray) -> None:
-        """Take lag-2 products d_k d_{k-2} (any shape: one per axis and track)."""
-        self.total += float(np.sum(products))
-        self.count += np.size(products)
+    def add(self, d: np.ndarray, before: np.ndarray) -> None:
+        """Take second differences ``d`` and, at the same entries, those one step before them
+        (any shape: one per axis and track)."""
+        self.squares += float(np.sum(d * d))
+        self.products += float(np.sum(d * before))
+        self.count += np.size(d)
         if self.count > NOISE_MEMORY:
-            self.total *= NOISE_MEMORY / self.count
+            keep = NOISE_MEMORY / self.count
+            self.squares *= keep
+            self.products *= keep
             self.count = NOISE_MEMORY
 
     @property
     def variance(self) -> float:
         """[m^2] the estimated sigma^2 per axis, at least NOISE_FLOOR^2."""
-        return max(self.total / self.count, NOISE_FLOOR**2)
+        return max((self.squares - 4.0 * self.products) / (22.0 * self.count), NOISE_FLOOR**2)
 
     @property
     def sigma(self) -> float:
@@ -94,7 +105,7 @@ class SensingNoise:
 
     def copy(self) -> SensingNoise:
         """An independent estimate with the same evidence."""
-        return SensingNoise(0.0, self.total, self.count)
+        return SensingNoise(0.0, self.squares, self.products, self.count)
 
 
 class KalmanTracker:
@@ -139,11 +150,11 @@ class KalmanTracker:
         self._p = np.zeros((0, 4, 4))
         self._seen = np.zeros(0, dtype=int)  # step each track was last sensed
         # for `SensingNoise`: per track, how many steps in a row up to _seen it was sensed
-        # (at most 4), its sensed positions at _seen - 1 and _seen, and its second
-        # differences there
+        # (at most 3), its sensed positions at _seen - 1 and _seen, and its second difference
+        # at _seen
         self._run = np.zeros(0, dtype=int)
         self._raw = np.zeros((0, 2, 2))
-        self._d2 = np.zeros((0, 2, 2))
+        self._d2 = np.zeros((0, 2))
         self._before: tuple | None = None  # the tracks before the last observe (a re-observe)
 
     @classmethod
@@ -212,7 +223,7 @@ class KalmanTracker:
         if self._step is None:
             empty = np.zeros(0, dtype=int)
             self._set_tracks((None, empty, np.zeros((0, 4)), np.zeros((0, 4, 4)), empty, empty,
-                              np.zeros((0, 2, 2)), np.zeros((0, 2, 2))))
+                              np.zeros((0, 2, 2)), np.zeros((0, 2))))
             self._noise = SensingNoise(self.measurement_noise)
         self._before = self._tracks()
         self._noise_before = self._noise.copy()
@@ -236,7 +247,7 @@ class KalmanTracker:
         p0[:, [0, 1], [0, 1]] = self.r2
         p0[:, [2, 3], [2, 3]] = self.v2
         new = (fresh, x0, p0, np.full(n_new, step), np.ones(n_new, dtype=int), raw0,
-               np.zeros((n_new, 2, 2)))
+               np.zeros((n_new, 2)))
         order = np.argsort(np.concatenate([old[0], fresh]), kind="stable")
         self._set_tracks((step, *(np.concatenate([a, b])[order]
                                   for a, b in zip(old, new, strict=True))))
@@ -247,20 +258,19 @@ class KalmanTracker:
 
     def _sensed_noise(self, step: int, old: list, rows: np.ndarray, z: np.ndarray) -> None:
         """Carry the sensed old tracks' (``rows`` of the kept tracks ``old``, sensed at z
-        (n, 2) [m] at ``step``) runs, positions and second differences on, feed their lag-2
-        products to `SensingNoise` and, with ``estimate_noise``, take its sigma_m."""
+        (n, 2) [m] at ``step``) runs, positions and second differences on, feed the second
+        differences to `SensingNoise` and, with ``estimate_noise``, take its sigma_m."""
         _, _, _, seen, run, raw, d2 = old
         if len(rows):
             on = seen[rows] == step - 1  # sensed at the step before too: the run goes on
             before, last = raw[rows, 0], raw[rows, 1]
             d = z - 2.0 * last + before  # valid where the run reaches 3
-            pair = on & (run[rows] >= 4)  # d_k and d_{k-2} both: 5 steps in a row
+            pair = on & (run[rows] >= 3)  # d_k and d_{k-1} both: 4 steps in a row
             if pair.any():
-                self._noise.add(d[pair] * d2[rows[pair], 0])
-            r = np.where(on, np.minimum(run[rows] + 1, 4), 1)
+                self._noise.add(d[pair], d2[rows[pair]])
+            r = np.where(on, np.minimum(run[rows] + 1, 3), 1)
             d[r < 3] = 0.0
-            d2[rows, 0] = d2[rows, 1]
-            d2[rows, 1] = d
+            d2[rows] = d
             last[~on] = 0.0
             raw[rows, 0] = last
             raw[rows, 1] = z
