@@ -259,7 +259,9 @@ class KalmanTracker:
     def _sensed_noise(self, step: int, old: list, rows: np.ndarray, z: np.ndarray) -> None:
         """Carry the sensed old tracks' (``rows`` of the kept tracks ``old``, sensed at z
         (n, 2) [m] at ``step``) runs, positions and second differences on, feed the second
-        differences to `SensingNoise` and, with ``estimate_noise``, take its sigma_m."""
+        differences to `SensingNoise` and take its sigma_m (only with ``estimate_noise``)."""
+        if not self.estimate_noise:  # sigma_m fixed: nothing to carry
+            return
         _, _, _, seen, run, raw, d2 = old
         if len(rows):
             on = seen[rows] == step - 1  # sensed at the step before too: the run goes on
@@ -275,8 +277,7 @@ class KalmanTracker:
             raw[rows, 0] = last
             raw[rows, 1] = z
             run[rows] = r
-        if self.estimate_noise:
-            self.r2 = self._noise.variance
+        self.r2 = self._noise.variance
 
     @property
     def noise(self) -> float:

@@ -191,13 +191,14 @@ def judge(run: Path, event: dict, leads=LEADS, after: float = AFTER) -> dict:
     before (or when the event's person appeared, if later) could have kept outside the event's
     distance (contact: the radii's sum; intrusion: D_s) of every person from then until
     ``after`` [s] past the event (robots ignored)."""
+    from hmpcc.model.regions import disk_xy
+
     s, robots, humans = _run(run)
     speed, disk = _limits(s)
     distance = (s.robots.radius + s.humans.radius if event["kind"] == "contact"
                 else s.controller.safety_distance)
     walls = [list(o) for o in s.environment.obstacles] + [
-        list(shapely.Point(c.center).buffer(c.radius, quad_segs=16).exterior.coords)
-        for c in s.environment.circles]
+        disk_xy(c.center, c.radius).tolist() for c in s.environment.circles]  # the world's disks
     last = max(robots)
     answers = {}
     # no robot can act on a person before it exists: the ideal one starts at the person's
