@@ -5,6 +5,9 @@
 PYTHON ?= python3
 VENV   ?= .venv
 PY     := $(VENV)/bin/python
+# the suite's tests run in this many processes (pytest-xdist); each test keeps its own ports,
+# run ids and temporary folders, so they do not meet
+TEST_WORKERS ?= 2
 export OMP_NUM_THREADS=1
 export OPENBLAS_NUM_THREADS=1
 
@@ -22,7 +25,7 @@ demo: setup
 	$(PY) launch.py run
 
 test: setup
-	$(PY) -m pytest
+	$(PY) -m pytest -n $(TEST_WORKERS)
 
 bench: setup
 	$(PY) benchmarks/bench_step.py

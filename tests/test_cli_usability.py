@@ -101,7 +101,9 @@ def test_stop_without_a_run_says_so():
 
 
 def _temp_logs() -> set[str]:
-    return {p for p in os.listdir(tempfile.gettempdir()) if p.startswith("hmpcc-")}
+    # not the batch runner's scratch folders ("hmpcc-run-"): another test may run one meanwhile
+    return {p for p in os.listdir(tempfile.gettempdir())
+            if p.startswith("hmpcc-") and not p.startswith("hmpcc-run-")}
 
 
 def test_world_only_says_what_it_waits_for_and_a_failed_add_says_why(tmp_path):
