@@ -34,6 +34,10 @@ final), and the controller step p50 / p99 [ms] (medians over episodes).  Every r
     python benchmarks/bench_humans.py --tick     # the world's sensing cost per tick on `hall`
     python benchmarks/bench_humans.py --table /tmp/humans-c /tmp/humans-all   # one table again
 
+``--replicates K`` runs every episode through K draws of the sensor (`sensing.seed`, as
+`bench_safety.py --replicates`): a cell then counts K x episodes runs, and its row in cells.json
+also lists the contact-free count of each draw.
+
 With ``--out DIR`` it writes DIR/cells.json (the table, machine-readable, with the command),
 DIR/cells.csv, DIR/runs.csv (one row per run) and the run folders under DIR/runs/ (each
 reproducible with `launch.py run DIR/runs/…/scenario.toml`).
@@ -43,6 +47,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import itertools
 import json
 import math
 import re
@@ -60,6 +65,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from hmpcc.model.tolerances import SAFETY_TOLERANCE as TOLERANCE  # noqa: E402  [m] on D_s
+from hmpcc_launch.batch.grid import replicate_settings  # noqa: E402
 from hmpcc_launch.batch.tables import wilson  # noqa: E402
 
 
@@ -177,7 +183,7 @@ def prepare(run_dir: Path, pop: Population, seed: int, settings: tuple, controll
 # -- one run, one cell ----------------------------------------------------------------------
 
 
-def run_record(run_dir: Path, cell: dict, seed: int) -> dict:
+def run_record(run_dir: Path, cell: dict, seed: int, replicate: int = 0) -> dict:
     """What the table needs of one finished run (its summary.json and scenario)."""
     from hmpcc.contract.scenario import load_scenario
 
@@ -186,7 +192,8 @@ def run_record(run_dir: Path, cell: dict, seed: int) -> dict:
     d = summary["min_distances"]["robot_human"]
     closest = math.inf if d is None else d
     contacts = summary["contacts"]
-    return {**cell, "seed": seed, "start": s.humans.start if cell["replay"] else None,
+    return {**cell, "seed": seed, "replicate": replicate,
+            "start": s.humans.start if cell["replay"] else None,
             "closest": closest, "contacts": len(contacts),
             "by_robot": sum(c["by"] == "robot" for c in contacts),
             "by_human": sum(c["by"] == "human" for c in contacts),
@@ -214,7 +221,10 @@ def cell_row(runs: list[dict]) -> dict:
     closest = [r["closest"] for r in runs]
     head = {k: runs[0][k] for k in ("population", "held_out", "noise", "occlusion",
                                     "controller")}
-    return {**head, "episodes": n, "contact_free": free,
+    draws = sorted({r.get("replicate", 0) for r in runs})
+    per_draw = {} if len(draws) < 2 else {"contact_free_per_draw": [
+        sum(r["contacts"] == 0 for r in runs if r["replicate"] == k) for k in draws]}
+    return {**head, "episodes": n, **per_draw, "contact_free": free,
             "contact_free_ci": wilson(free, n), "intrusion_free": clear,
             "intrusion_free_ci": wilson(clear, n),
             "contacts": sum(r["contacts"] for r in runs),
@@ -287,14 +297,18 @@ def run_grid(a, extra: tuple, out: Path) -> tuple[list[dict], list[dict]]:
                             "noise": noise, "occlusion": occlusion == "on",
                             "controller": controller}
                     folder = f"{name}-n{noise:g}-{occlusion}-{controller}"
-                    for k, (seed, settings) in enumerate(eps):
-                        run_dir = out / "runs" / folder / f"{k:03d}-seed{seed}"
-                        prepare(run_dir, pop, seed, settings + sensing, controller, a.duration)
+                    for (k, (seed, settings)), draw in itertools.product(
+                            enumerate(eps), range(a.replicates)):
+                        name = f"{k:03d}-seed{seed}" + (f"-draw{draw}" if draw else "")
+                        run_dir = out / "runs" / folder / name
+                        prepare(run_dir, pop, seed,
+                                settings + sensing + replicate_settings(seed, draw),
+                                controller, a.duration)
                         # on a cluster the scenario travels with the task, the files come back
                         text = (run_dir / "scenario.toml").read_text() if a.cluster else None
                         tasks.append(RunTask(str(run_dir), True, False, "", 0.0,
                                              scenario_text=text))
-                        where.append((len(cells), seed))
+                        where.append((len(cells), seed, draw))
                     cells.append(cell)
     done: dict[int, list[dict]] = {}
     rows: list[dict | None] = [None] * len(cells)
@@ -306,16 +320,17 @@ def run_grid(a, extra: tuple, out: Path) -> tuple[list[dict], list[dict]]:
 
     def on_done(i, outcome, _attempts):
         nonlocal shown
-        c, seed = where[i]
+        c, seed, draw = where[i]
         outcome = write_files(Path(tasks[i].run_dir), outcome)
         if outcome.ok:
-            done.setdefault(c, []).append(run_record(Path(tasks[i].run_dir), cells[c], seed))
+            done.setdefault(c, []).append(run_record(Path(tasks[i].run_dir), cells[c], seed,
+                                                     draw))
         else:
             print(f"run failed: {tasks[i].run_dir}: {outcome.message}", file=sys.stderr)
         todo[c] -= 1
         while shown < len(cells) and todo[shown] == 0:  # print the cells in order
             if done.get(shown):
-                cell_runs = sorted(done[shown], key=lambda r: r["seed"])
+                cell_runs = sorted(done[shown], key=lambda r: (r["seed"], r["replicate"]))
                 rows[shown] = cell_row(cell_runs)
                 runs.extend(cell_runs)
                 print(markdown(rows[shown]), flush=True)
@@ -447,6 +462,8 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--controllers", nargs="+", default=["hmpcc", "baseline"])
     ap.add_argument("--episodes", type=int, default=30, help="episodes per cell")
     ap.add_argument("--first-seed", type=int, default=0)
+    ap.add_argument("--replicates", type=int, default=1, metavar="K",
+                    help="each episode through K draws of the sensor (default 1)")
     ap.add_argument("--duration", type=float, help="[s] per run (default: the scenario's)")
     ap.add_argument("--jobs", type=int, default=2, help="worker processes")
     ap.add_argument("--cluster", metavar="tcp://HOST:PORT", default=None,

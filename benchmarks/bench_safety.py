@@ -17,11 +17,18 @@ and a classification of every contact from states.csv:
         --set controller.safety=none    # the paper's controller, no safety stage
     python benchmarks/bench_safety.py --seeds 20 --humans 9 --controllers hmpcc --runs
     python benchmarks/bench_safety.py --seeds 30 --cluster tcp://HOST:8786   # on a Dask cluster
+    python benchmarks/bench_safety.py --seeds 60 --humans 9 --controllers hmpcc \
+        --set sensing.noise=0.05 --replicates 3   # each episode through 3 draws of the sensor
 
 Another built-in scenario (``--scenario``, with ``--set KEY=VALUE`` as `launch.py run` takes
 them) is measured the same way; contact and intrusion then use its radii and D_s.  The runs
 go through the batch engine (`hmpcc_launch.batch.engine`): ``--jobs`` local processes, or a
 Dask scheduler with ``--cluster`` (workers with this repository on their PYTHONPATH).
+
+``--replicates K`` runs every episode K times, sensed through K draws of the same sensor
+(`sensing.seed` = seed, seed + 10^6, ...; the first is the episode as run without the flag).
+The closed loop is chaotic, so one draw moves a cell by several episodes; a cell then counts
+K * seeds episodes, and the row also gives the count per draw.
 """
 
 from __future__ import annotations
@@ -41,6 +48,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from hmpcc_launch.batch.engine import open_executor  # noqa: E402
+from hmpcc_launch.batch.grid import replicate_settings  # noqa: E402
 from hmpcc_launch.batch.tables import TOLERANCE, wilson  # noqa: E402, F401 - bench_conflicts
 
 WINDOW = 5  # steps of motion looked at before a contact
@@ -82,7 +90,8 @@ def classify(states_csv: Path, failures: list[dict], dt: float) -> list[str]:
 
 
 def one_run(job: tuple) -> dict:
-    humans, seed, alpha, controller, scenario, settings = job
+    humans, seed, alpha, controller, scenario, settings, replicate = job
+    settings = tuple(settings) + replicate_settings(seed, replicate)
     logging.disable(logging.WARNING)
     from hmpcc.contract.scenario import load_scenario, resolve, with_overrides
     from hmpcc_launch.inprocess import run_inprocess
@@ -94,7 +103,8 @@ def one_run(job: tuple) -> dict:
         summary = run_inprocess(s, tmp, progress=False)
         labels = classify(Path(tmp) / "states.csv", summary["failures"], s.dt)
     d = summary["min_distances"]["robot_human"]
-    return {"humans": humans, "seed": seed, "alpha": alpha, "controller": controller,
+    return {"humans": humans, "seed": seed, "replicate": replicate, "alpha": alpha,
+            "controller": controller,
             "contact": s.robots.radius + s.humans.radius,
             "intrusion": s.controller.safety_distance - TOLERANCE,
             "closest": math.inf if d is None else d, "E": summary["final"]["E"],
@@ -113,8 +123,9 @@ def _with_alpha(s, alpha: float):
 def print_header() -> None:
     print("| humans | alpha | controller | contact-free [95 % CI] | intrusion-free [95 % CI] | "
           "closest min / median [m] | E | fallbacks | escapes | solve share (min run) | "
-          "step p50 / p99 [ms] | contacts: toward / stopped / evading |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|", flush=True)
+          "step p50 / p99 [ms] | contacts: toward / stopped / evading | "
+          "contact-free / intrusion-free per draw |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|", flush=True)
 
 
 def print_row(cell: list[dict]) -> None:
@@ -139,7 +150,16 @@ def print_row(cell: list[dict]) -> None:
           f"{clear}/{n} [{lo2:.2f}, {hi2:.2f}] | {min(closest):.3f} / "
           f"{statistics.median(closest):.3f} | {statistics.mean(r['E'] for r in cell):.3f} | "
           f"{sum(r['fallbacks'] for r in cell)} | {sum(r['escapes'] for r in cell)} | "
-          f"{share} | {p50:.2f} / {p99:.2f} | {counts} |", flush=True)
+          f"{share} | {p50:.2f} / {p99:.2f} | {counts} | {_per_draw(cell)} |", flush=True)
+
+
+def _per_draw(cell: list[dict]) -> str:
+    """Contact-free and intrusion-free episodes of each sensor draw, e.g. "57, 59 / 50, 52"."""
+    draws = sorted({r["replicate"] for r in cell})
+    free = [sum(r["closest"] >= r["contact"] for r in cell if r["replicate"] == k) for k in draws]
+    clear = [sum(r["closest"] >= r["intrusion"] for r in cell if r["replicate"] == k)
+             for k in draws]
+    return f"{', '.join(map(str, free))} / {', '.join(map(str, clear))}"
 
 
 def main() -> int:
@@ -155,6 +175,8 @@ def main() -> int:
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="a scenario field, as `launch.py run --set` (repeatable)")
     ap.add_argument("--detail", action="store_true", help="list the runs with an intrusion")
+    ap.add_argument("--replicates", type=int, default=1, metavar="K",
+                    help="each episode through K draws of the sensor (default 1)")
     ap.add_argument("--runs", action="store_true",
                     help="list every run (closest distance, E, contacts): to pair seeds")
     a = ap.parse_args()
@@ -169,14 +191,16 @@ def main() -> int:
     with open_executor(a.jobs, a.cluster) as pool:
         for h, al, c in cells:  # a row as soon as its cell is done
             seeds = range(a.first_seed, a.first_seed + a.seeds)
-            jobs = [(h, s, al, c, a.scenario, settings) for s in seeds]
+            jobs = [(h, s, al, c, a.scenario, settings, k) for s in seeds
+                    for k in range(a.replicates)]
             cell = list(pool.map(one_run, jobs))
             print_row(cell)
             rows += cell
     for r in rows:
         if a.runs or (a.detail and r["closest"] < r["intrusion"]):
+            draw = f" draw {r['replicate']}" if a.replicates > 1 else ""
             print(f"humans {r['humans']} alpha {r['alpha']:g} {r['controller']} seed "
-                  f"{r['seed']}: closest {r['closest']:.3f} m, E {r['E']:.3f}, "
+                  f"{r['seed']}{draw}: closest {r['closest']:.3f} m, E {r['E']:.3f}, "
                   f"contacts {r['labels']}")
     return 0
 

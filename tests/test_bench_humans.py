@@ -66,3 +66,16 @@ def test_a_cell_counts_arrivals_and_the_episodes_contact_free_but_for_them():
     assert (row["contact_free"], row["contacts_arrivals"]) == (1, 3)
     assert row["contact_free_but_arrivals"] == 2  # seeds 0 and 1
     assert "| 3 | 2/4 |" in bench_humans.markdown(row)
+    assert "contact_free_per_draw" not in row  # one draw of the sensor: no per-draw counts
+    draws = [{**run(0, []), "replicate": 0}, {**run(0, [2.0]), "replicate": 1},
+             {**run(1, []), "replicate": 0}, {**run(1, []), "replicate": 1}]
+    row = bench_humans.cell_row(draws)
+    assert (row["episodes"], row["contact_free"], row["contact_free_per_draw"]) == (4, 3, [2, 1])
+
+
+def test_a_replicate_is_the_same_episode_through_another_sensor_draw():
+    from hmpcc_launch.batch.grid import replicate_settings
+
+    assert replicate_settings(7, 0) == ()  # the episode as it runs without --replicates
+    seeds = {replicate_settings(s, k)[0][1] for s in range(100) for k in range(1, 4)}
+    assert len(seeds) == 300 and not seeds & set(range(100))  # no two draws share a stream

@@ -175,8 +175,33 @@ def test_the_resolved_scenario_writes_the_sensing_table(tmp_path):
                                settings=(("sensing.noise", 0.05), ("sensing.occlusion", True))))
     dump_scenario(s, tmp_path / "s.toml")
     again = load_scenario(tmp_path / "s.toml")
-    assert again.sensing == SensingConfig(noise=0.05, occlusion=True, miss_rate=0.0)
+    assert again.sensing == SensingConfig(noise=0.05, occlusion=True, miss_rate=0.0, seed=0)
     assert "[sensing]" in (tmp_path / "s.toml").read_text()
+
+
+def test_another_sensing_seed_senses_the_same_episode_through_other_draws():
+    base = resolve(with_overrides(load_scenario("crowd"), seed=4, duration=0.5,
+                                  settings=(("sensing.noise", 0.05),)))
+    assert base.sensing.seed == 4  # resolved: the scenario's seed, so the run is as it was
+
+    def first_views(s):
+        sim = Simulation(s)
+        for rid in range(s.robots.count):
+            sim.add_robot(rid, sim.slot_state(rid))
+        return sim, sim.sense_all()
+
+    sim, views = first_views(base)
+    _, same = first_views(replace(base, sensing=replace(base.sensing, seed=None)))
+    other_sim, other = first_views(replace(base, sensing=replace(base.sensing, seed=5)))
+    sensed = [r for r, v in views.items() if len(v.human_ids)]
+    assert sensed
+    for r in sensed:
+        np.testing.assert_array_equal(same[r].humans, views[r].humans)
+        # the same people at the same true positions, told with other noise of the same size
+        np.testing.assert_array_equal(other[r].human_ids, views[r].human_ids)
+        assert not np.array_equal(other[r].humans, views[r].humans)
+        assert np.max(np.abs(other[r].humans - views[r].humans)) < 10 * 0.05
+    np.testing.assert_array_equal(other_sim.crowd.xy, sim.crowd.xy)
 
 
 def test_lockstep_equals_inprocess_with_imperfect_sensing(tmp_path):

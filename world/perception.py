@@ -6,11 +6,12 @@ the segment from the robot's centre to the human's centre), minus the ones it mi
 (`miss_rate`, per robot, human and step), at positions blurred by Gaussian noise (`noise` σ per
 axis and step).  Ground truth (collisions, metrics, states.csv) never sees any of this.
 
-Determinism: the draws of a robot at a step come from their own generator, seeded by (scenario
-seed, `STREAM_SENSING`, step, robot id), one miss draw then two noise draws per in-range human
-in ascending order, whether or not it is hidden.  So a view depends on nothing but the state of
-that step: which process asks, how often, for which robots, and in which order does not change
-it (`sense` equals `sense_all`, lockstep equals in-process byte for byte).
+Determinism: the draws of a robot at a step come from their own generator, seeded by
+(`sensing.seed`, else the scenario seed; `STREAM_SENSING`, step, robot id), one miss draw then
+two noise draws per in-range human in ascending order, whether or not it is hidden. So a view
+depends on nothing but the state of that step: which process asks, how often, for which robots,
+and in which order does not change it (`sense` equals `sense_all`, lockstep equals in-process
+byte for byte).
 """
 
 from __future__ import annotations

@@ -35,7 +35,9 @@ class Simulation:
         self.u_max = np.asarray(scenario.robots.u_max, float)
         self.crowd = make_humans(scenario, self.env)  # walkers, replay or social force (§5)
         self._poses_rng = rng_for(scenario.seed, STREAM_NOISE)
-        perception = Perception(scenario.sensing, self.env, scenario.seed)
+        sensing_seed = scenario.sensing.seed
+        perception = Perception(scenario.sensing, self.env,
+                                scenario.seed if sensing_seed is None else sensing_seed)
         # a perfect sensor takes the plain path: the runs without [sensing] stay as they were
         self.perception = perception if perception.active else None
         self.robots: dict[int, np.ndarray] = {}

@@ -29,6 +29,14 @@ from hmpcc_launch.experiments.catalog import controller_variant
 _SWEEP_KEYS = {"seed": "--seeds", "controller.kind": "--controllers"}
 _SAFE = re.compile(r"[^A-Za-z0-9._=+-]")  # characters kept in a folder name
 MAX_FOLDER = 80  # characters of a cell's folder name before it is shortened with a hash
+REPLICATE_STRIDE = 10**6  # the sensing seeds of a seed's replicates: seed + k * stride
+
+
+def replicate_settings(seed: int, replicate: int) -> tuple:
+    """The ``--set`` settings of replicate `replicate` of episode `seed`: the same episode
+    sensed through another draw of its sensor (`sensing.seed`); none for replicate 0, which is
+    the episode as it runs without."""
+    return () if replicate == 0 else (("sensing.seed", seed + replicate * REPLICATE_STRIDE),)
 
 
 @dataclass(frozen=True, slots=True)

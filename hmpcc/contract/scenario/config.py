@@ -159,6 +159,9 @@ class SensingConfig:
     noise: float = setting(0.0, number(ge=0))  # sigma [m] per axis and step on a sensed human
     occlusion: bool = setting(False, flag)  # obstacles block the line of sight to a human
     miss_rate: float = setting(0.0, number(ge=0, lt=1))  # chance per step a seen human is not
+    # the seed of the noise and miss draws (none: the scenario's seed); another value senses the
+    # same episode (same people, maps and starts) through another draw of the same sensor
+    seed: int | None = setting(None, optional(integer(0)))
 
 
 @dataclass(frozen=True, slots=True)

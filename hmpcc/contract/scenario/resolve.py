@@ -115,7 +115,8 @@ def resolve(s: Scenario) -> Scenario:
       (theta drawn uniform in [-pi, pi), or 0 for a given [x, y] row); human rows
       [x, y, heading];
     - `robots.u_min`/`u_max` from the dynamics' defaults, `robots.start_clearance` =
-      3 * `controller.safety_distance`.
+      3 * `controller.safety_distance`;
+    - `sensing.seed` = `seed`.
 
     The density and the starts use separate streams, so that making the density explicit does
     not move the starts.  Resolving a resolved scenario returns an equal scenario.  Raises
@@ -142,4 +143,6 @@ def resolve(s: Scenario) -> Scenario:
         u_max=r.u_max if r.u_max is not None else hi,
         start_clearance=clearance,
     )
-    return replace(s, density=density, robots=robots_cfg, humans=replace(s.humans, initial=humans))
+    sensing = s.sensing if s.sensing.seed is not None else replace(s.sensing, seed=s.seed)
+    return replace(s, density=density, robots=robots_cfg, humans=replace(s.humans, initial=humans),
+                   sensing=sensing)
