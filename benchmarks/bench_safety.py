@@ -34,7 +34,6 @@ K * seeds episodes, and the row also gives the count per draw.
 from __future__ import annotations
 
 import argparse
-import csv
 import logging
 import math
 import statistics
@@ -51,34 +50,28 @@ from hmpcc_launch.batch.engine import open_executor  # noqa: E402
 from hmpcc_launch.batch.grid import replicate_settings  # noqa: E402
 from hmpcc_launch.batch.tables import TOLERANCE, wilson  # noqa: E402, F401 - bench_conflicts
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from escape_oracle import read_states  # noqa: E402
+
 WINDOW = 5  # steps of motion looked at before a contact
-
-
-def _tracks(states_csv: Path) -> tuple[dict, dict]:
-    robots: dict[int, dict[int, np.ndarray]] = {}
-    humans: dict[int, dict[int, np.ndarray]] = {}
-    with open(states_csv) as f:
-        for row in csv.DictReader(f):
-            table = robots if row["kind"] == "robot" else humans
-            table.setdefault(int(row["id"]), {})[int(row["step"])] = np.array(
-                [float(row["x"]), float(row["y"])])
-    return robots, humans
 
 
 def classify(states_csv: Path, failures: list[dict], dt: float) -> list[str]:
     """One label per human contact: toward | stopped | evading (see the module docstring)."""
-    robots, humans = _tracks(states_csv)
+    robots, humans = read_states(states_csv)  # per step: {id: (x, y)}
     labels = []
     for f in failures:
         if f["kind"] != "human":
             continue
-        k, r, h = f["step"], robots[f["robot"]], humans[f["other"]]
-        k0 = max(min(r), k - WINDOW)
-        if k0 not in r or k not in r or k not in h:
+        k, rid, hid = f["step"], f["robot"], f["other"]
+        k0 = max(min(step for step, here in robots.items() if rid in here), k - WINDOW)
+        if rid not in robots.get(k0, {}) or rid not in robots.get(k, {}) \
+                or hid not in humans.get(k0, {}) or hid not in humans.get(k, {}):
             labels.append("evading")
             continue
-        v = (r[k] - r[k0]) / ((k - k0) * dt) if k > k0 else np.zeros(2)
-        to_walker = h[k0] - r[k0]
+        r0, r1 = np.array(robots[k0][rid]), np.array(robots[k][rid])
+        v = (r1 - r0) / ((k - k0) * dt) if k > k0 else np.zeros(2)
+        to_walker = np.array(humans[k0][hid]) - r0
         radial = float(v @ to_walker) / max(float(np.hypot(*to_walker)), 1e-9)
         if np.hypot(*v) < 0.05:
             labels.append("stopped")

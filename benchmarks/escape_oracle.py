@@ -151,11 +151,11 @@ def _run(run: Path) -> tuple:
     """A run folder's resolved scenario and its states (`_states`), read once."""
     from hmpcc.contract.scenario import load_scenario
 
-    return (load_scenario(run / "scenario.toml"), *_states(run / "states.csv"))
+    return (load_scenario(run / "scenario.toml"), *read_states(run / "states.csv"))
 
 
-def _states(path: Path) -> tuple[dict, dict]:
-    """From states.csv: per step, {robot id: (x, y)} and {human id: (x, y)}."""
+def read_states(path: Path) -> tuple[dict, dict]:
+    """From states.csv: per step, {robot id: (x, y)} and {human id: (x, y)} [m]."""
     robots: dict = {}
     humans: dict = {}
     with open(path, newline="") as f:
