@@ -413,3 +413,30 @@ def test_a_forged_real_time_command_far_ahead_cannot_hijack_a_robot(tmp_path):
     drops = summary["dropped_messages"]["world"]  # it carries neither the instance nor a ticket
     assert drops.get("cmd: not of this run's instance", 0) > 10, drops
     assert summary["success"] and summary["solver"]["per_robot"]["0"]["steps"] > 10
+
+
+def test_a_robot_asked_to_leave_is_counted_as_left_even_when_its_token_goes_first(tmp_path):
+    """The request (robot/<id>/control) and the robot's token going are separate callbacks; on
+    a loaded machine the token's end can be handled first. The robot still left because it was
+    asked: robots_left says "left" (and "killed" for a crash), a robot gone unasked "lost", and
+    a request for a robot long gone does not rewrite how it went."""
+    from hmpcc.contract.scenario import load_scenario, resolve, with_overrides
+    from world.node import LATE_REQUEST_STEPS
+
+    from .fuzz_cases import WorldHarness
+
+    s = resolve(with_overrides(load_scenario("crowd"), robots=4, humans=1, duration=100.0))
+    with open_session(session_config("peer", [], [endpoint(free_port())])) as session:
+        world = WorldHarness(session, s, tmp_path, run_id="left-order")
+        node = world.node
+        for rid in (1, 2, 3):  # three tokens go, then two requests come late
+            node.on_alive(world.keys.alive_robot(rid), False)
+        world.lockstep_step()
+        node.events.put(("asked", (1, "leave")))
+        node.events.put(("asked", (2, "crash")))
+        world.lockstep_step()
+        for _ in range(LATE_REQUEST_STEPS + 1):
+            world.lockstep_step()
+        node.events.put(("asked", (3, "leave")))  # forged, or far too late: robot 3 was lost
+        world.lockstep_step()
+        assert {e["robot"]: e["how"] for e in node.left} == {1: "left", 2: "killed", 3: "lost"}

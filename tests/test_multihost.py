@@ -170,7 +170,10 @@ def _add_robots(h: Hosts, hosts_of_robots, run_id, logdir: Path) -> dict:
 
     {robot id: (host, pid, log path)}.  At once, not one after the other: see the report on
     agents/node.py (a real-time robot gives up when step 0 takes more than 10 ticks to come).
+    The world must be alive first (`add` waits 3 s for it, and a loaded machine starts a
+    world more slowly): `launch.py list` on host A is asked until it sees it.
     """
+    _wait_for_world(h, run_id, 90)
     adds = []
     for i, ns in enumerate(hosts_of_robots):
         log = logdir / f"robot{i}.log"
@@ -202,6 +205,17 @@ def _add_robots(h: Hosts, hosts_of_robots, run_id, logdir: Path) -> dict:
         h.pids.add(int(m[2]))
         robots[int(m[1])] = (ns, int(m[2]), log)
     return robots
+
+
+def _wait_for_world(h: Hosts, run_id: str, timeout: float) -> None:
+    deadline = time.monotonic() + timeout
+    while True:
+        probe = h.launch(h.a, "list", "--connect", h.endpoint, "--run-id", run_id)
+        if probe.wait(60) == 0:
+            return
+        if time.monotonic() > deadline:
+            pytest.fail(f"no world alive in run {run_id!r} after {timeout:.0f} s")
+        time.sleep(0.5)
 
 
 def _text(f) -> str:

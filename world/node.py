@@ -46,6 +46,8 @@ log = logging.getLogger("hmpcc.world")
 # how a robot left (summary.json robots_left): the op it was sent; "lost" when it went unasked
 # (its process ended or was killed, or its link dropped); "missed_steps" when the world dropped it
 LEFT_HOW = {"leave": "left", "crash": "killed"}
+# steps a request to leave may come after the robot's token has gone and still say how it left
+LATE_REQUEST_STEPS = 10
 START_REPORT_EVERY = 2.0  # [s] how often the start wait says who is in
 START_GIVE_UP = 3.0  # [s] the start wait ends this long after every robot that had joined is gone
 
@@ -258,7 +260,14 @@ class WorldNode:
                     how = LEFT_HOW.get(self.asked.pop(value, ""), "lost")
                     self.left.append({"robot": value, "step": self.sim.step, "how": how})
         elif kind == "asked":
-            self.asked[value[0]] = value[1]
+            rid, op = value
+            gone = next((e for e in reversed(self.left) if e["robot"] == rid), None)
+            if gone is not None and gone["how"] == "lost" \
+                    and self.sim.step - gone["step"] <= LATE_REQUEST_STEPS:
+                # its token's end overtook the request it left on (separate callbacks)
+                gone["how"] = LEFT_HOW[op]
+            else:
+                self.asked[rid] = op
         elif kind == "kill" and value is not None:
             self.asked[value] = "leave"
             self.session.put(self.keys.robot_control(value),
