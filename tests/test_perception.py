@@ -175,14 +175,14 @@ def test_the_resolved_scenario_writes_the_sensing_table(tmp_path):
                                settings=(("sensing.noise", 0.05), ("sensing.occlusion", True))))
     dump_scenario(s, tmp_path / "s.toml")
     again = load_scenario(tmp_path / "s.toml")
-    assert again.sensing == SensingConfig(noise=0.05, occlusion=True, miss_rate=0.0, seed=0)
+    assert again.sensing == SensingConfig(noise=0.05, occlusion=True, miss_rate=0.0)
     assert "[sensing]" in (tmp_path / "s.toml").read_text()
 
 
 def test_another_sensing_seed_senses_the_same_episode_through_other_draws():
     base = resolve(with_overrides(load_scenario("crowd"), seed=4, duration=0.5,
                                   settings=(("sensing.noise", 0.05),)))
-    assert base.sensing.seed == 4  # resolved: the scenario's seed, so the run is as it was
+    assert base.sensing.seed is None  # unset: the scenario's seed, so the run is as it was
 
     def first_views(s):
         sim = Simulation(s)
@@ -191,7 +191,7 @@ def test_another_sensing_seed_senses_the_same_episode_through_other_draws():
         return sim, sim.sense_all()
 
     sim, views = first_views(base)
-    _, same = first_views(replace(base, sensing=replace(base.sensing, seed=None)))
+    _, same = first_views(replace(base, sensing=replace(base.sensing, seed=4)))
     other_sim, other = first_views(replace(base, sensing=replace(base.sensing, seed=5)))
     sensed = [r for r, v in views.items() if len(v.human_ids)]
     assert sensed

@@ -109,7 +109,9 @@ def test_builtins_load_resolve_and_match_the_paper():
         r = resolve(s)
         assert r.name == name
         nones = [p for p, x in _walk(r) if x is None]
-        assert nones == [], nones
+        # unset sensing.seed is no random part: the sensor draws from the scenario's seed, and
+        # stays with it when a sweep gives a resolved file other seeds
+        assert nones == ["s.sensing.seed"], nones
         assert len(r.robots.initial) == r.robots.count
         assert all(len(row) == 3 for row in r.robots.initial)
         assert len(r.humans.initial) == r.humans.count

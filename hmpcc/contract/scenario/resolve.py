@@ -115,8 +115,7 @@ def resolve(s: Scenario) -> Scenario:
       (theta drawn uniform in [-pi, pi), or 0 for a given [x, y] row); human rows
       [x, y, heading];
     - `robots.u_min`/`u_max` from the dynamics' defaults, `robots.start_clearance` =
-      3 * `controller.safety_distance`;
-    - `sensing.seed` = `seed`.
+      3 * `controller.safety_distance`.
 
     The density and the starts use separate streams, so that making the density explicit does
     not move the starts.  Resolving a resolved scenario returns an equal scenario.  Raises
@@ -143,6 +142,4 @@ def resolve(s: Scenario) -> Scenario:
         u_max=r.u_max if r.u_max is not None else hi,
         start_clearance=clearance,
     )
-    sensing = s.sensing if s.sensing.seed is not None else replace(s.sensing, seed=s.seed)
-    return replace(s, density=density, robots=robots_cfg, humans=replace(s.humans, initial=humans),
-                   sensing=sensing)
+    return replace(s, density=density, robots=robots_cfg, humans=replace(s.humans, initial=humans))
