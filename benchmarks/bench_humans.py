@@ -299,8 +299,8 @@ def run_grid(a, extra: tuple, out: Path) -> tuple[list[dict], list[dict]]:
                     folder = f"{name}-n{noise:g}-{occlusion}-{controller}"
                     for (k, (seed, settings)), draw in itertools.product(
                             enumerate(eps), range(a.replicates)):
-                        name = f"{k:03d}-seed{seed}" + (f"-draw{draw}" if draw else "")
-                        run_dir = out / "runs" / folder / name
+                        run_name = f"{k:03d}-seed{seed}" + (f"-draw{draw}" if draw else "")
+                        run_dir = out / "runs" / folder / run_name
                         prepare(run_dir, pop, seed,
                                 settings + sensing + replicate_settings(seed, draw),
                                 controller, a.duration)
