@@ -79,3 +79,21 @@ def test_a_replicate_is_the_same_episode_through_another_sensor_draw():
     assert replicate_settings(7, 0) == ()  # the episode as it runs without --replicates
     seeds = {replicate_settings(s, k)[0][1] for s in range(100) for k in range(1, 4)}
     assert len(seeds) == 300 and not seeds & set(range(100))  # no two draws share a stream
+
+
+def test_replicates_run_each_episode_through_other_draws_under_its_own_cell(tmp_path):
+    """Real in-process runs: 1 episode x 2 draws x 2 controllers on zara1, 0.5 s each."""
+    import json
+
+    assert bench_humans.main(["--populations", "zara1", "--episodes", "1", "--noise", "0.05",
+                              "--duration", "0.5", "--replicates", "2", "--jobs", "1",
+                              "--out", str(tmp_path)]) == 0
+    cells = json.loads((tmp_path / "cells.json").read_text())["cells"]
+    assert [(c["population"], c["controller"], c["episodes"]) for c in cells] == [
+        ("zara1", "hmpcc", 2), ("zara1", "baseline", 2)]
+    folders = sorted(p.name for p in (tmp_path / "runs").iterdir())
+    assert folders == ["zara1-n0.05-off-baseline", "zara1-n0.05-off-hmpcc"]
+    runs = sorted(p.name for p in (tmp_path / "runs" / folders[1]).iterdir())
+    assert runs == ["000-seed0", "000-seed0-draw1"]
+    scenario = (tmp_path / "runs" / folders[1] / runs[1] / "scenario.toml").read_text()
+    assert "seed = 1000000" in scenario.split("[sensing]")[1].split("[")[0]
