@@ -324,17 +324,6 @@ def test_cutting_the_link_mid_run_stops_the_cut_off_robots_and_the_world_drops_t
     h, run_id = hosts, "mh-cut"
     s = _scenario(tmp_path, duration=7.0, robots=3, humans=2, seed=4)
     _start_router(h)
-    echo = h.launch(
-        h.a,
-        "echo",
-        f"hmpcc/{run_id}/world/metrics",
-        "--connect",
-        h.endpoint,
-        "--timeout",
-        "60",
-        stdout=subprocess.PIPE,
-    )
-    steps = _Steps(echo)
     world = h.launch(
         h.a,
         "run",
@@ -353,6 +342,18 @@ def test_cutting_the_link_mid_run_stops_the_cut_off_robots_and_the_world_drops_t
     )
     # one robot on host A (it keeps its link), two on host B (cut off)
     robots = _add_robots(h, [h.a, h.b, h.b], run_id, tmp_path)
+    # the steps from here (echo gives up after 3 s without a message: not before the run is on)
+    echo = h.launch(
+        h.a,
+        "echo",
+        f"hmpcc/{run_id}/world/metrics",
+        "--connect",
+        h.endpoint,
+        "--timeout",
+        "60",
+        stdout=subprocess.PIPE,
+    )
+    steps = _Steps(echo)
     cut_off = sorted(r for r, (ns, _, _) in robots.items() if ns == h.b)
     (kept,) = [r for r, (ns, _, _) in robots.items() if ns == h.a]
     deadline = time.monotonic() + 20
