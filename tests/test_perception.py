@@ -201,6 +201,11 @@ def test_another_sensing_seed_senses_the_same_episode_through_other_draws():
         np.testing.assert_array_equal(other[r].human_ids, views[r].human_ids)
         assert not np.array_equal(other[r].humans, views[r].humans)
         assert np.max(np.abs(other[r].humans - views[r].humans)) < 10 * 0.05
+    start = sim.crowd.xy.copy()
+    for _ in range(5):  # the people walk on as before: the sensor's seed is the sensor's only
+        sim.advance({})
+        other_sim.advance({})
+    assert np.max(np.abs(sim.crowd.xy - start)) > 0.1  # they did walk
     np.testing.assert_array_equal(other_sim.crowd.xy, sim.crowd.xy)
 
 
