@@ -44,6 +44,14 @@ NOISE_MEMORY = 4000.0  # the estimate weighs about this many recent ones (10 peo
 NOISE_FLOOR = 1e-3  # [m] the least sigma_m the filter assumes (exact sensing: its S stays > 0)
 
 
+def _member(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(len(a),) bool: which of the ids ``a`` are in the sorted ids ``b`` (`np.isin`, without
+    its set-up cost, which for a few ids is most of a tracker's step)."""
+    if not len(b):
+        return np.zeros(len(a), dtype=bool)
+    return b[np.minimum(np.searchsorted(b, a), len(b) - 1)] == a
+
+
 class SensingNoise:
     """The sensor's noise sigma [m] per axis, estimated from the sensed positions themselves.
 
@@ -212,7 +220,8 @@ class KalmanTracker:
         z = np.asarray(positions, dtype=float).reshape(-1, 2)
         if len(ids) != len(z):
             raise ValueError(f"{len(ids)} ids for {len(z)} positions")
-        if len(np.unique(ids)) != len(ids):
+        order = np.argsort(ids, kind="stable")
+        if np.any(ids[order[1:]] == ids[order[:-1]]):
             raise ValueError(f"duplicate human ids {ids.tolist()}")
         step = int(step)
         if self._step is not None and step == self._step and self._before is not None:
@@ -229,12 +238,11 @@ class KalmanTracker:
         self._noise_before = self._noise.copy()
         if self._step is not None and step > self._step:
             self._propagate((step - self._step) * self.dt)
-        order = np.argsort(ids, kind="stable")
         ids, z = ids[order], z[order]
-        sensed = np.isin(self._ids, ids)
+        sensed = _member(self._ids, ids)
         keep = sensed | ((step - self._seen) * self.dt <= self.coast_time + 1e-9)
         old = [a[keep] for a in self._tracks()[1:]]
-        have = np.isin(ids, old[0])
+        have = _member(ids, old[0])
         fresh = ids[~have]
         n_new = len(fresh)
         x0 = np.zeros((len(fresh), 4))
