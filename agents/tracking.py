@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from agents.calibration import EllipseCalibration
 from hmpcc.contract.scenario import ControllerConfig
 
 _DEFAULTS = ControllerConfig()  # the one source of the filter's default parameters
@@ -127,6 +128,9 @@ class KalmanTracker:
     coast_time:         [s] how long a track is predicted without being sensed
     estimate_noise:     sigma_m is estimated from the sensed positions (`SensingNoise`),
                         starting at ``measurement_noise``; False: sigma_m is fixed
+    calibration_level:  the predicted covariances are scaled so that this ellipse holds its
+                        share of the sensed positions (`EllipseCalibration`); None: as the
+                        motion model gives them
 
     Same interface as `agents.prediction.HumanPredictor`: observe, predict, velocity,
     tracked_ids, current.
@@ -141,6 +145,7 @@ class KalmanTracker:
         velocity_prior: float = _DEFAULTS.kalman_velocity_prior,
         coast_time: float = _DEFAULTS.kalman_coast_time,
         estimate_noise: bool = _DEFAULTS.kalman_estimate_noise,
+        calibration_level: float | None = 1.0 - _DEFAULTS.alpha,
     ):
         self.horizon = int(horizon)
         self.dt = float(dt)
@@ -152,6 +157,9 @@ class KalmanTracker:
         self._noise_before = self._noise.copy()  # the estimate before the last observe
         self.v2 = float(velocity_prior) ** 2
         self.coast_time = float(coast_time)
+        self.calibration_level = calibration_level
+        self._calibration = self._fresh_calibration()
+        self._calibration_before = self._calibration
         self._step: int | None = None
         self._ids = np.zeros(0, dtype=int)  # sorted
         self._x = np.zeros((0, 4))  # [m, m, m/s, m/s]
@@ -163,6 +171,11 @@ class KalmanTracker:
         self._run = np.zeros(0, dtype=int)
         self._raw = np.zeros((0, 2, 2))
         self._d2 = np.zeros((0, 2))
+        # for `EllipseCalibration`: per track, its state and covariance at each of the last T
+        # steps (slot step % T) and which step each slot holds (-1: none)
+        self._hist_x = np.zeros((0, self.horizon, 4))
+        self._hist_p = np.zeros((0, self.horizon, 4, 4))
+        self._hist_step = np.zeros((0, self.horizon), dtype=int)
         self._before: tuple | None = None  # the tracks before the last observe (a re-observe)
 
     @classmethod
@@ -176,6 +189,7 @@ class KalmanTracker:
             velocity_prior=controller.kalman_velocity_prior,
             coast_time=controller.kalman_coast_time,
             estimate_noise=controller.kalman_estimate_noise,
+            calibration_level=1.0 - controller.alpha if controller.kalman_calibrate else None,
         )
 
     @property
@@ -227,15 +241,20 @@ class KalmanTracker:
         if self._step is not None and step == self._step and self._before is not None:
             self._set_tracks(self._before)
             self._noise = self._noise_before.copy()
+            self._calibration = self._calibration_before and self._calibration_before.copy()
         if self._step is not None and step < self._step:
             self._step = None
         if self._step is None:
             empty = np.zeros(0, dtype=int)
+            t = self.horizon
             self._set_tracks((None, empty, np.zeros((0, 4)), np.zeros((0, 4, 4)), empty, empty,
-                              np.zeros((0, 2, 2)), np.zeros((0, 2))))
+                              np.zeros((0, 2, 2)), np.zeros((0, 2)), np.zeros((0, t, 4)),
+                              np.zeros((0, t, 4, 4)), np.zeros((0, t), dtype=int)))
             self._noise = SensingNoise(self.measurement_noise)
+            self._calibration = self._fresh_calibration()
         self._before = self._tracks()
         self._noise_before = self._noise.copy()
+        self._calibration_before = self._calibration and self._calibration.copy()
         if self._step is not None and step > self._step:
             self._propagate((step - self._step) * self.dt)
         ids, z = ids[order], z[order]
@@ -251,11 +270,14 @@ class KalmanTracker:
         raw0[:, 1] = z[~have]
         rows = np.searchsorted(old[0], ids[have])  # the sensed old tracks, before the merge
         self._sensed_noise(step, old, rows, z[have])
+        self._calibrate(step, old, rows, z[have])
         p0 = np.zeros((len(fresh), 4, 4))
         p0[:, [0, 1], [0, 1]] = self.r2
         p0[:, [2, 3], [2, 3]] = self.v2
+        t = self.horizon
         new = (fresh, x0, p0, np.full(n_new, step), np.ones(n_new, dtype=int), raw0,
-               np.zeros((n_new, 2)))
+               np.zeros((n_new, 2)), np.zeros((n_new, t, 4)), np.zeros((n_new, t, 4, 4)),
+               np.full((n_new, t), -1))
         order = np.argsort(np.concatenate([old[0], fresh]), kind="stable")
         self._set_tracks((step, *(np.concatenate([a, b])[order]
                                   for a, b in zip(old, new, strict=True))))
@@ -263,6 +285,45 @@ class KalmanTracker:
         if len(rows):
             self._update(rows, z[have])
             self._seen[rows] = step
+        if self._calibration is not None:  # every live track's state, for later checks
+            slot = step % t
+            self._hist_x[:, slot], self._hist_p[:, slot] = self._x, self._p
+            self._hist_step[:, slot] = step
+
+    def _fresh_calibration(self) -> EllipseCalibration | None:
+        if self.calibration_level is None:
+            return None
+        return EllipseCalibration(self.horizon, self.calibration_level)
+
+    def _calibrate(self, step: int, old: list, rows: np.ndarray, z: np.ndarray) -> None:
+        """Check, for the sensed old tracks (``rows`` of the kept tracks ``old``, sensed at z
+        (n, 2) [m] at ``step``), every prediction made j = 1..T steps before against z, and
+        feed the checks to `EllipseCalibration` (only with ``calibration_level``)."""
+        if self._calibration is None or not len(rows):
+            return
+        t = self.horizon
+        j = np.arange(1, t + 1)
+        slots = (step - j) % t
+        hist_x, hist_p, hist_step = old[7][rows][:, slots], old[8][rows][:, slots], \
+            old[9][rows][:, slots]  # (n, T, ...) the states j steps before
+        ok = hist_step == step - j[None, :]
+        if not ok.any():
+            return
+        n_idx, j_idx = np.nonzero(ok)
+        x, p = hist_x[n_idx, j_idx], hist_p[n_idx, j_idx]
+        tau = (self.dt * (j_idx + 1))[:, None, None]
+        mean = x[:, :2] + tau[:, :, 0] * x[:, 2:]
+        sigma = (p[:, :2, :2] + tau * (p[:, :2, 2:] + p[:, 2:, :2]) + tau * tau * p[:, 2:, 2:]
+                 + (self.q * tau**3 / 3.0) * np.eye(2))
+        self._calibration.update(j_idx + 1, z[n_idx] - mean, sigma, self.r2)
+
+    @property
+    def calibration(self) -> np.ndarray:
+        """(T,) the factor of each step ahead's predicted covariance (`EllipseCalibration`;
+        ones without it)."""
+        if self._calibration is None:
+            return np.ones(self.horizon)
+        return self._calibration.scales
 
     def _sensed_noise(self, step: int, old: list, rows: np.ndarray, z: np.ndarray) -> None:
         """Carry the sensed old tracks' (``rows`` of the kept tracks ``old``, sensed at z
@@ -270,7 +331,7 @@ class KalmanTracker:
         differences to `SensingNoise` and take its sigma_m (only with ``estimate_noise``)."""
         if not self.estimate_noise:  # sigma_m fixed: nothing to carry
             return
-        _, _, _, seen, run, raw, d2 = old
+        _, _, _, seen, run, raw, d2 = old[:7]
         if len(rows):
             on = seen[rows] == step - 1  # sensed at the step before too: the run goes on
             before, last = raw[rows, 0], raw[rows, 1]
@@ -294,11 +355,11 @@ class KalmanTracker:
 
     def _tracks(self) -> tuple:
         return (self._step, self._ids, self._x, self._p, self._seen, self._run, self._raw,
-                self._d2)
+                self._d2, self._hist_x, self._hist_p, self._hist_step)
 
     def _set_tracks(self, tracks: tuple) -> None:
         (self._step, self._ids, self._x, self._p, self._seen, self._run, self._raw,
-         self._d2) = tracks
+         self._d2, self._hist_x, self._hist_p, self._hist_step) = tracks
 
     def _update(self, rows: np.ndarray, z: np.ndarray) -> None:
         """The Kalman update of tracks ``rows`` with their sensed positions z (n, 2) [m]."""
@@ -342,4 +403,6 @@ class KalmanTracker:
         tt = tau[None, :, None, None]
         covs = (pp[:, None] + tt * cross[:, None] + tt * tt * vv[:, None]
                 + (self.q * tt**3 / 3.0) * np.eye(2))
+        if self._calibration is not None:
+            covs = covs * self._calibration.scales[None, :, None, None]
         return means, covs

@@ -74,7 +74,8 @@ def kalman_params(overrides: list[str]) -> dict:
         raise SystemExit(str(e)) from None
     return dict(accel_noise=c.kalman_accel_noise, measurement_noise=c.kalman_measurement_noise,
                 velocity_prior=c.kalman_velocity_prior, coast_time=c.kalman_coast_time,
-                estimate_noise=c.kalman_estimate_noise)
+                estimate_noise=c.kalman_estimate_noise,
+                calibration_level=1.0 - c.alpha if c.kalman_calibrate else None)
 
 
 def _row(scene: str, split: str, name: str, s: dict, steps=STEPS_SHOWN) -> str:

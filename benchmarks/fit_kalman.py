@@ -29,7 +29,9 @@ The filter estimates the sensor's noise sigma_m from what it senses (`SensingNoi
 too. The velocity prior sigma_v is then fitted again (`fit_velocity_prior`) on young tracks as
 well, with exact positions and with 5 cm of noise, the noise estimated. The check that follows
 runs the fitted filter with its noise estimated, from a start of PRIOR_NOISE, at each of
-CHECK_NOISES. ``--noise S`` fits with S of noise added instead (the
+CHECK_NOISES, as the model gives its covariances and as the tracker calibrates them online
+(``kalman_calibrate``, `agents.calibration`; everything before is fitted uncalibrated).
+``--noise S`` fits with S of noise added instead (the
 fit of a filter told the noise: ``kalman_estimate_noise = false``).
 Prints the `[controller]` settings and the fit's figures; a few minutes.
 """
@@ -70,7 +72,7 @@ def _inside90(d2: np.ndarray) -> np.ndarray:
 def evaluate(scenes, a: float, b: float, noise: float, cv_ade: float):
     """(objective, c, mean ADE, inside (T,) at c) for shape (a, b)."""
     kal = dict(accel_noise=a, measurement_noise=1.0, velocity_prior=b, coast_time=0.0,
-               estimate_noise=False)  # the shape's scale is searched, not estimated
+               estimate_noise=False, calibration_level=None)  # the scale is searched
     scores = [pe.score_scene(tr, "kalman", kal, noise=noise, seed=i)
               for i, tr in enumerate(scenes)]
     inside = np.stack([_inside90(s.d2) for s in scores])  # (scenes, C, T)
@@ -96,7 +98,8 @@ def fit_shape(scenes, noise: float):
                     best = (obj, la, lb, c, ade, inside)
     obj, la, lb, c, ade, inside = best
     q, sigma_m, sigma_v = math.exp(la) * c, math.sqrt(c), math.exp(lb) * math.sqrt(c)
-    return dict(accel_noise=q, measurement_noise=sigma_m, velocity_prior=sigma_v), ade, cv, inside
+    return (dict(accel_noise=q, measurement_noise=sigma_m, velocity_prior=sigma_v,
+                 calibration_level=None), ade, cv, inside)
 
 
 def fit_velocity_prior(scenes, kal: dict):
@@ -198,12 +201,16 @@ def main() -> int:
               f"T/2, T and the estimate:")
         for noise in CHECK_NOISES:
             for i, (name, tracks) in enumerate(zip(pe.TUNING, scenes, strict=True)):
-                made = pe.make_predictor("kalman", 10, 0.1, dict(kal, coast_time=coast))
-                s = pe.score_scene(tracks, "kalman", kal, noise=noise, seed=i, tracker=made)
-                share = (s.d2 <= R90).mean(axis=0)
+                shares = []
+                for level in (None, 0.9):  # the motion model's, then calibrated online
+                    made = pe.make_predictor("kalman", 10, 0.1, dict(
+                        kal, coast_time=coast, calibration_level=level))
+                    s = pe.score_scene(tracks, "kalman", kal, noise=noise, seed=i, tracker=made)
+                    shares.append((s.d2 <= R90).mean(axis=0))
                 print(f"#   noise {noise:4.2f} m {name:14s} "
-                      + ", ".join(f"{100 * share[j]:.1f} %" for j in (0, 4, 9))
-                      + f"; sigma_m {made.noise:.4f} m")
+                      + ", ".join(f"{100 * shares[0][j]:.1f} %" for j in (0, 4, 9))
+                      + f"; sigma_m {made.noise:.4f} m; calibrated online "
+                      + ", ".join(f"{100 * shares[1][j]:.1f} %" for j in (0, 4, 9)))
     else:
         print(f"# sigma_m fixed at the fit's {fitted_noise:.3g} m (kalman_estimate_noise = false)")
     print("[controller]")
@@ -213,6 +220,7 @@ def main() -> int:
     print(f"kalman_velocity_prior = {kal['velocity_prior']:.3g}     # [m/s]")
     print(f"kalman_coast_time = {coast:g}            # [s]")
     print(f"kalman_estimate_noise = {'true' if estimate else 'false'}")
+    print("kalman_calibrate = true     # the fitted model's covariances scaled online")
     return 0
 
 

@@ -125,10 +125,12 @@ Q, SM, SV = 0.5, 0.05, 1.0  # [m^2/s^3], [m], [m/s]
 
 
 def kalman(horizon=10, coast_time=0.5, **kw):
-    """The filter at sigma_m = SM fixed (``estimate_noise=True``: SM is where it starts)."""
+    """The filter at sigma_m = SM fixed (``estimate_noise=True``: SM is where it starts), its
+    covariances as its motion model gives them (``calibration_level``: scaled online)."""
     return KalmanTracker(horizon, DT, **{"accel_noise": Q, "measurement_noise": SM,
                                          "velocity_prior": SV, "coast_time": coast_time,
-                                         "estimate_noise": False, **kw})
+                                         "estimate_noise": False, "calibration_level": None,
+                                         **kw})
 
 
 def reference_filter(zs, seen, q=Q, sm=SM, sv=SV):
@@ -180,10 +182,10 @@ def test_kalman_is_the_textbook_filter():
                                        atol=1e-12)
 
 
-def _own_model_walkers(rng, n, steps):
+def _own_model_walkers(rng, n, steps, q=Q):
     """(steps, n, 2) [m]: walkers that move exactly as the filter assumes (white acceleration
-    of density Q, initial velocity from the prior)."""
-    qd = Q * np.array([[DT**3 / 3, DT**2 / 2], [DT**2 / 2, DT]])
+    of density q, Q by default; initial velocity from the prior)."""
+    qd = q * np.array([[DT**3 / 3, DT**2 / 2], [DT**2 / 2, DT]])
     chol = np.linalg.cholesky(qd)
     x = np.zeros((n, 2, 2))  # (walker, axis, [position, velocity])
     x[..., 1] = rng.normal(0.0, SV, (n, 2))  # the filter's velocity prior
@@ -215,6 +217,35 @@ def test_kalman_calibrated_on_its_own_model(estimate):
     for p in (0.5, 0.9, 0.99):
         inside = (d2 <= -2 * np.log(1 - p)).mean(axis=0)
         np.testing.assert_allclose(inside[[0, 4, 9]], p, atol=0.02)
+
+
+@pytest.mark.parametrize("factor", [0.2, 8.0])
+@pytest.mark.parametrize("noise", [0.0, SM])
+def test_kalman_calibration_holds_its_ellipse_when_the_model_is_wrong(factor, noise):
+    """Walkers whose acceleration is ``factor`` times the filter's q, sensed with ``noise``
+    (the filter estimates it): as the motion model gives them, the 90 % ellipses hold far from
+    90 % (the check is not vacuous); calibrated online (`agents.calibration`) they hold
+    90 % +- 4 points one step, T/2 and T ahead, wherever the sensed positions can tell
+    (one step ahead under 5 cm of noise they cannot: there it stays within 85-97 %)."""
+    n, steps, horizon = 400, 120, 10
+    shares = {}
+    for level in (None, 0.9):
+        rng = np.random.default_rng(11)
+        path = _own_model_walkers(rng, n, steps + horizon, q=factor * Q)
+        kf = kalman(horizon=horizon, estimate_noise=True, calibration_level=level)
+        ids = np.arange(n)
+        for k in range(steps):
+            kf.observe(k, ids, path[k] + rng.normal(0.0, noise, (n, 2)))
+        means, covs = kf.predict(ids)
+        e = path[steps : steps + horizon].transpose(1, 0, 2) - means  # (n, T, 2)
+        d2 = np.einsum("ntj,ntjk,ntk->nt", e, np.linalg.inv(covs), e)
+        shares[level] = (d2 <= -2 * np.log(0.1)).mean(axis=0)[[0, 4, 9]]
+    assert np.abs(shares[None][1:] - 0.9).min() > 0.06  # the model's ellipses are wrong
+    np.testing.assert_allclose(shares[0.9][1:], 0.9, atol=0.04)
+    if noise == 0.0:
+        assert shares[0.9][0] == pytest.approx(0.9, abs=0.04)
+    else:
+        assert 0.85 <= shares[0.9][0] <= 0.97
 
 
 @pytest.mark.parametrize("sigma", [0.0, 0.02, 0.1])
@@ -296,17 +327,21 @@ def test_kalman_coasts_then_drops_an_unseen_track():
         kf.predict([1])
 
 
-def test_kalman_same_step_again_replaces_and_bad_input():
-    kf = kalman(estimate_noise=True)
+@pytest.mark.parametrize("calibrated", [False, True])
+def test_kalman_same_step_again_replaces_and_bad_input(calibrated):
+    kf = kalman(estimate_noise=True, calibration_level=0.9 if calibrated else None)
     rng = np.random.default_rng(7)
     for k in range(8):  # long enough for the noise estimate to take the sightings in
         kf.observe(k, [3], [[0.1 * k + rng.normal(0, 0.05), 0.0]])
     kf.observe(8, [3], [[0.8, 0.0]])
     once, noise = kf.predict([3]), kf.noise
+    scales = kf.calibration
     kf.observe(8, [3], [[1.5, 0.3]])
     assert kf.noise != noise
+    assert not calibrated or not np.array_equal(kf.calibration, scales)
     kf.observe(8, [3], [[0.8, 0.0]])  # the same step again, as at first
     assert kf.noise == noise
+    np.testing.assert_array_equal(kf.calibration, scales)
     for a, b in zip(once, kf.predict([3]), strict=True):
         np.testing.assert_array_equal(a, b)
     with pytest.raises(ValueError, match="duplicate"):
