@@ -24,8 +24,10 @@ Prints tables and the targets (kalman's 90 % ellipse holds 85-95 % at one step, 
 every held-out scene; its FDE at T no worse than constant velocity's), clean and with 5 cm of
 noise, and writes every number to the JSON (default bench_predictor.json). ``--set
 kalman_estimate_noise=false --set kalman_measurement_noise=0.05`` (any kalman_* field,
-repeatable) scores other values, e.g. a filter told the noise instead of estimating it. A few
-minutes of CPU.
+repeatable) scores other values, e.g. a filter told the noise instead of estimating it;
+``--set kalman_calibrate=false`` the covariances as the motion model gives them, and ``--set
+alpha=0.01`` a tracker that calibrates its 99 % ellipse (a robot at that risk level) instead
+of the 90 % one. About a minute of CPU.
 """
 
 from __future__ import annotations
@@ -57,12 +59,13 @@ STEPS_SHOWN = (1, 5, 10)  # one step, T/2, T (of T = 10)
 
 def kalman_params(overrides: list[str]) -> dict:
     """The filter's parameters: the `[controller]` defaults, with ``KEY=VALUE`` overrides of
-    its kalman_* fields validated as a scenario file's (e.g. kalman_measurement_noise=0.01)."""
+    its kalman_* fields (and alpha, whose 1 - alpha ellipse the tracker calibrates) validated
+    as a scenario file's (e.g. kalman_measurement_noise=0.01)."""
     table = {}
     for item in overrides:
         key, sep, value = item.partition("=")
-        if not sep or not key.startswith("kalman_"):
-            raise SystemExit(f"--set {item}: expected kalman_<field>=<value>")
+        if not sep or not (key.startswith("kalman_") or key == "alpha"):
+            raise SystemExit(f"--set {item}: expected kalman_<field>=<value> or alpha=<value>")
         flags = {"true": True, "false": False}
         try:
             table[key] = flags[value.lower()] if value.lower() in flags else float(value)
