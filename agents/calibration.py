@@ -12,9 +12,10 @@ z is not the true position). Outside the level-p ellipse is a miss, and
 
 per check, an adaptive conformal update (Gibbs & Candès, 2021) per step ahead: it settles where
 misses are 1 - p of the checks, whatever the people's motion. The checks of one step count as
-at most MAX_CHECKS (their mean times that many), so a large crowd does not make it overshoot. The weight w keeps c_j where the sensed
-position cannot tell it (a prediction one step ahead is mostly the sensor's noise); c_j stays
-within [SCALE_MIN, SCALE_MAX] of the fit. The means are the filter's own, untouched.
+at most MAX_CHECKS (their mean times that many), so a large crowd does not make it overshoot.
+The weight w keeps c_j where the sensed position cannot tell it (a prediction one step ahead is
+mostly the sensor's noise); c_j stays within [SCALE_MIN, SCALE_MAX] of the fit. The means are
+the filter's own, untouched.
 
 >>> import numpy as np
 >>> cal = EllipseCalibration(horizon=1, level=0.9)
