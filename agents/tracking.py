@@ -304,13 +304,12 @@ class KalmanTracker:
         t = self.horizon
         j = np.arange(1, t + 1)
         slots = (step - j) % t
-        hist_x, hist_p, hist_step = old[7][rows][:, slots], old[8][rows][:, slots], \
-            old[9][rows][:, slots]  # (n, T, ...) the states j steps before
-        ok = hist_step == step - j[None, :]
+        # (n, T): which of the sensed tracks' slots hold their state j steps before
+        ok = old[9][rows[:, None], slots[None, :]] == step - j[None, :]
         if not ok.any():
             return
         n_idx, j_idx = np.nonzero(ok)
-        x, p = hist_x[n_idx, j_idx], hist_p[n_idx, j_idx]
+        x, p = old[7][rows[n_idx], slots[j_idx]], old[8][rows[n_idx], slots[j_idx]]
         tau = (self.dt * (j_idx + 1))[:, None, None]
         mean = x[:, :2] + tau[:, :, 0] * x[:, 2:]
         sigma = (p[:, :2, :2] + tau * (p[:, :2, 2:] + p[:, 2:, :2]) + tau * tau * p[:, 2:, 2:]
