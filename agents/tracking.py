@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from agents.calibration import EllipseCalibration
+from agents.calibration import SETTLED, YOUNG, YOUNG_TIME, EllipseCalibration
 from hmpcc.contract.scenario import ControllerConfig
 
 _DEFAULTS = ControllerConfig()  # the one source of the filter's default parameters
@@ -176,6 +176,8 @@ class KalmanTracker:
         self._hist_x = np.zeros((0, self.horizon, 4))
         self._hist_p = np.zeros((0, self.horizon, 4, 4))
         self._hist_step = np.zeros((0, self.horizon), dtype=int)
+        self._born = np.zeros(0, dtype=int)  # the step each track started
+        self._young = max(1, int(round(YOUNG_TIME / self.dt)))  # steps a track is young for
         self._before: tuple | None = None  # the tracks before the last observe (a re-observe)
 
     @classmethod
@@ -249,7 +251,7 @@ class KalmanTracker:
             t = self.horizon
             self._set_tracks((None, empty, np.zeros((0, 4)), np.zeros((0, 4, 4)), empty, empty,
                               np.zeros((0, 2, 2)), np.zeros((0, 2)), np.zeros((0, t, 4)),
-                              np.zeros((0, t, 4, 4)), np.zeros((0, t), dtype=int)))
+                              np.zeros((0, t, 4, 4)), np.zeros((0, t), dtype=int), empty))
             self._noise = SensingNoise(self.measurement_noise)
             self._calibration = self._fresh_calibration()
         self._before = self._tracks()
@@ -277,7 +279,7 @@ class KalmanTracker:
         t = self.horizon
         new = (fresh, x0, p0, np.full(n_new, step), np.ones(n_new, dtype=int), raw0,
                np.zeros((n_new, 2)), np.zeros((n_new, t, 4)), np.zeros((n_new, t, 4, 4)),
-               np.full((n_new, t), -1))
+               np.full((n_new, t), -1), np.full(n_new, step))
         order = np.argsort(np.concatenate([old[0], fresh]), kind="stable")
         self._set_tracks((step, *(np.concatenate([a, b])[order]
                                   for a, b in zip(old, new, strict=True))))
@@ -310,18 +312,19 @@ class KalmanTracker:
             return
         n_idx, j_idx = np.nonzero(ok)
         x, p = old[7][rows[n_idx], slots[j_idx]], old[8][rows[n_idx], slots[j_idx]]
+        young = step - (j_idx + 1) - old[10][rows[n_idx]] + 1 <= self._young  # its age then
         tau = (self.dt * (j_idx + 1))[:, None, None]
         mean = x[:, :2] + tau[:, :, 0] * x[:, 2:]
         sigma = (p[:, :2, :2] + tau * (p[:, :2, 2:] + p[:, 2:, :2]) + tau * tau * p[:, 2:, 2:]
                  + (self.q * tau**3 / 3.0) * np.eye(2))
-        self._calibration.update(j_idx + 1, z[n_idx] - mean, sigma, self.r2)
+        self._calibration.update(j_idx + 1, z[n_idx] - mean, sigma, self.r2, young)
 
     @property
     def calibration(self) -> np.ndarray:
-        """(T,) the factor of each step ahead's predicted covariance (`EllipseCalibration`;
-        ones without it)."""
+        """(2, T) the factor of each step ahead's predicted covariance, for young tracks and for
+        the others (`EllipseCalibration`; ones without it)."""
         if self._calibration is None:
-            return np.ones(self.horizon)
+            return np.ones((2, self.horizon))
         return self._calibration.scales
 
     def _sensed_noise(self, step: int, old: list, rows: np.ndarray, z: np.ndarray) -> None:
@@ -354,11 +357,11 @@ class KalmanTracker:
 
     def _tracks(self) -> tuple:
         return (self._step, self._ids, self._x, self._p, self._seen, self._run, self._raw,
-                self._d2, self._hist_x, self._hist_p, self._hist_step)
+                self._d2, self._hist_x, self._hist_p, self._hist_step, self._born)
 
     def _set_tracks(self, tracks: tuple) -> None:
         (self._step, self._ids, self._x, self._p, self._seen, self._run, self._raw,
-         self._d2, self._hist_x, self._hist_p, self._hist_step) = tracks
+         self._d2, self._hist_x, self._hist_p, self._hist_step, self._born) = tracks
 
     def _update(self, rows: np.ndarray, z: np.ndarray) -> None:
         """The Kalman update of tracks ``rows`` with their sensed positions z (n, 2) [m]."""
@@ -403,5 +406,6 @@ class KalmanTracker:
         covs = (pp[:, None] + tt * cross[:, None] + tt * tt * vv[:, None]
                 + (self.q * tt**3 / 3.0) * np.eye(2))
         if self._calibration is not None:
-            covs = covs * self._calibration.scales[None, :, None, None]
+            young = self._step - self._born[rows] + 1 <= self._young
+            covs = covs * self._calibration.scales[np.where(young, YOUNG, SETTLED)][..., None, None]
         return means, covs

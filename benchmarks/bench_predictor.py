@@ -36,7 +36,7 @@ import argparse
 import json
 import sys
 import time
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -140,37 +140,72 @@ def targets(robot: dict) -> list[str]:
     return lines
 
 
-def write_results(result: dict) -> int:
-    """The results document's predictor tables (``make results``), from a --json file."""
+def _scored(scene: str, split: str, condition: str, name: str, r: dict) -> list:
+    i90, i50, i99 = r["inside"]["90"], r["inside"]["50"], r["inside"]["99"]
+    half = len(i90) // 2 - 1
+    return [scene, split, condition, name, round(r["ade"], 3), round(r["fde"], 3),
+            f"{100 * i90[0]:.1f} / {100 * i90[half]:.1f} / {100 * i90[-1]:.1f}",
+            f"{100 * i50[-1]:.1f} / {100 * i99[-1]:.1f}"]
+
+
+def _held_out_range(robot: dict, level: str) -> str:
+    """The share inside the level's ellipse at one step, T/2 and T: least-most over the held-out
+    scenes, exact and at 5 cm."""
+    v = [100 * r["kalman"]["inside"][level][j - 1] for cond in ("clean", "noise 5 cm")
+         for r in robot[cond].values() if r["split"] == "held-out" for j in STEPS_SHOWN]
+    return f"{min(v):.1f}–{max(v):.1f} %"
+
+
+def _setting(key: str, value) -> str:
+    """A filter parameter that a variant --json file changed, as the --set that made it."""
+    if key == "calibration_level":
+        return ("kalman_calibrate = false" if value is None
+                else f"alpha = {1.0 - value:.3g}: its {100 * value:.3g} % ellipse calibrated")
+    return f"kalman_{key} = {value}"
+
+
+def write_results(result: dict, variants: list[dict] = ()) -> int:
+    """The results document's predictor tables (``make results``), from a --json file and,
+    beside its kalman rows, those of ``variants`` (--json files of other --set values)."""
     from hmpcc_launch import results_io
 
     cond = result["robot_protocol"]["results"]
     columns = ["scene", "split", "sensing", "predictor", "ADE [m]", "FDE at T [m]",
                "inside 90 % at 1 / T/2 / T [%]", "inside 50 / 99 % at T [%]"]
+    kal = result["kalman"]
+    labels = [", ".join(_setting(k, v) for k, v in var["kalman"].items() if kal.get(k) != v)
+              for var in variants]
     rows = []
     for condition, scenes in cond.items():
         for scene, by in scenes.items():
-            for name in ("kalman", "constant_velocity", "static"):
-                r = by[name]
-                i90, i50, i99 = r["inside"]["90"], r["inside"]["50"], r["inside"]["99"]
-                half = len(i90) // 2 - 1
-                rows.append([scene, by["split"], condition, name, round(r["ade"], 3),
-                             round(r["fde"], 3),
-                             f"{100 * i90[0]:.1f} / {100 * i90[half]:.1f} / {100 * i90[-1]:.1f}",
-                             f"{100 * i50[-1]:.1f} / {100 * i99[-1]:.1f}"])
-    kal = result["kalman"]
+            rows.append(_scored(scene, by["split"], condition, "kalman", by["kalman"]))
+            for var, label in zip(variants, labels, strict=True):
+                r = var["robot_protocol"]["results"][condition][scene]["kalman"]
+                rows.append(_scored(scene, by["split"], condition, f"kalman ({label})", r))
+            for name in ("constant_velocity", "static"):
+                rows.append(_scored(scene, by["split"], condition, name, by[name]))
     notes = [f"dt 0.1 s, T = 10 steps (1 s), tracks resampled to dt by linear interpolation; "
              f"ETH read at 0.667 s per sample (its video clock), `biwi_eth@0.4s` at the "
              f"benchmarks' 0.4 s. kalman with the defaults {kal}: q and σ_v fitted on the "
              f"tuning scenes' exact positions (`benchmarks/fit_kalman.py --tracks-dir DIR`), "
              f"σ_m estimated by the filter from what it senses, starting at "
-             f"measurement_noise; constant_velocity is the paper's predictor, "
-             f"Σ^j = 0.1 (j + 1) I.",
+             f"measurement_noise, and Σ^j calibrated online so that the 1 − α ellipse (α 0.1: "
+             f"90 %) holds 1 − α of what the robot senses next (docs/design.md §5); "
+             f"constant_velocity is the paper's predictor, Σ^j = 0.1 (j + 1) I.",
              "Targets on every held-out scene: " + "; ".join(result["targets"])]
+    for var, label in zip(variants, labels, strict=True):
+        robot = var["robot_protocol"]["results"]
+        notes.append(f"kalman ({label}): on the held-out scenes, exact and at 5 cm, its 90 % "
+                     f"ellipse holds {_held_out_range(robot, '90')} and its 99 % ellipse "
+                     f"{_held_out_range(robot, '99')} at one step, T/2 and T (the default's: "
+                     f"{_held_out_range(cond, '90')} and {_held_out_range(cond, '99')}). The "
+                     f"means are the same: one filter, its covariances scaled or not.")
     results_io.write_table(
         "prediction_robot_protocol",
-        "python benchmarks/bench_predictor.py --tracks-dir DIR --json F", results_io.MACHINE,
-        columns, rows, notes, title="Prediction on recorded pedestrians (the robot's protocol)",
+        "python benchmarks/bench_predictor.py --tracks-dir DIR --json F [--set "
+        "kalman_calibrate=false] [--set alpha=0.01]; the table: --results-from F [F ...]",
+        results_io.MACHINE, columns, rows, notes,
+        title="Prediction on recorded pedestrians (the robot's protocol)",
         section="safety", order=3)
     field = result["field_convention"]
     rows = []
@@ -201,23 +236,35 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=0, help="noise and misses seed (default 0)")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="a kalman_* [controller] field instead of its default (repeatable)")
-    ap.add_argument("--results-from", type=Path, metavar="JSON",
+    ap.add_argument("--results-from", type=Path, nargs="+", metavar="JSON",
                     help="write the results document's tables (docs/results/) from an earlier "
-                         "--json file instead of measuring")
+                         "--json file (the defaults') instead of measuring; further files "
+                         "(other --set values) add their kalman rows beside the default's")
+    ap.add_argument("--time-scale", type=float, default=1.0, metavar="F",
+                    help="every recorded person F times as fast (their clock divided by F): "
+                         "people unlike those the filter was fitted on (default 1)")
     args = ap.parse_args()
     if args.results_from is not None:
-        return write_results(json.loads(args.results_from.read_text()))
+        first, *rest = (json.loads(f.read_text()) for f in args.results_from)
+        return write_results(first, rest)
     if args.tracks_dir is None:
         ap.error("--tracks-dir is required (or --results-from)")
     t0 = time.perf_counter()
     kal = kalman_params(args.set)
     print("kalman parameters:", kal, "(defaults)" if not args.set else f"(--set {args.set})")
-    scenes = {s: ("tuning", pe.load_scene(args.tracks_dir, s)) for s in pe.TUNING}
-    scenes |= {s: ("held-out", pe.load_scene(args.tracks_dir, s)) for s in pe.HELD_OUT}
+    if args.time_scale <= 0:
+        ap.error("--time-scale must be > 0")
+
+    def load(scene, recorded=True):
+        tracks = pe.load_scene(args.tracks_dir, scene, recorded)
+        return [replace(t, t=t.t / args.time_scale) for t in tracks]
+
+    scenes = {s: ("tuning", load(s)) for s in pe.TUNING}
+    scenes |= {s: ("held-out", load(s)) for s in pe.HELD_OUT}
     # ETH on the field's clock too, for the record (not a target: its people at 2.45 m/s)
-    scenes["biwi_eth@0.4s"] = ("other", pe.load_scene(args.tracks_dir, "biwi_eth", False))
+    scenes["biwi_eth@0.4s"] = ("other", load("biwi_eth", False))
     robot = robot_protocol(scenes, kal, args.seed)
-    field_scenes = {s: (split, pe.load_scene(args.tracks_dir, s, False))
+    field_scenes = {s: (split, load(s, False))
                     for s, (split, _) in scenes.items() if "@" not in s}
     field = field_protocol(field_scenes, kal, args.seed)
     print("\n## targets (held-out scenes)")
@@ -234,6 +281,7 @@ def main() -> int:
         "field_convention": {"dt": pe.TRACK_DT, "observed": 8, "predicted": 12,
                              "results": field},
         "targets": lines,
+        "time_scale": args.time_scale,
         "seconds": seconds,
         "controller_defaults": {k: v for k, v in asdict(ControllerConfig()).items()
                                 if k.startswith("kalman") or k in ("predictor", "chance")},
