@@ -241,8 +241,9 @@ def main() -> int:
                          "--json file (the defaults') instead of measuring; further files "
                          "(other --set values) add their kalman rows beside the default's")
     ap.add_argument("--time-scale", type=float, default=1.0, metavar="F",
-                    help="every recorded person F times as fast (their clock divided by F): "
-                         "people unlike those the filter was fitted on (default 1)")
+                    help="in the robot protocol, every recorded person F times as fast (their "
+                         "clock divided by F): people unlike those the filter was fitted on "
+                         "(default 1)")
     args = ap.parse_args()
     if args.results_from is not None:
         first, *rest = (json.loads(f.read_text()) for f in args.results_from)
@@ -264,7 +265,8 @@ def main() -> int:
     # ETH on the field's clock too, for the record (not a target: its people at 2.45 m/s)
     scenes["biwi_eth@0.4s"] = ("other", load("biwi_eth", False))
     robot = robot_protocol(scenes, kal, args.seed)
-    field_scenes = {s: (split, load(s, False))
+    # the field's convention is its own clock: --time-scale is for the robot protocol only
+    field_scenes = {s: (split, pe.load_scene(args.tracks_dir, s, False))
                     for s, (split, _) in scenes.items() if "@" not in s}
     field = field_protocol(field_scenes, kal, args.seed)
     print("\n## targets (held-out scenes)")
