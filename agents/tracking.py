@@ -19,7 +19,10 @@ Prediction over the horizon is the filter's own: for tau_j = j dt, j = 1..T,
 
     mu^j = p + tau_j v,   Sigma^j = P_pp + tau_j (P_pv + P_vp) + tau_j^2 P_vv + q tau_j^3 / 3 I
 
-the full 2 x 2 position block of F(tau_j) P F(tau_j)' + Q(tau_j).
+the full 2 x 2 position block of F(tau_j) P F(tau_j)' + Q(tau_j), with ``calibration_level``
+(the default, 1 - alpha) scaled per step ahead by the factor `agents.calibration` learns from
+checking each prediction against the next sightings (young tracks apart); the means are as
+above.
 
 >>> import numpy as np
 >>> kf = KalmanTracker(horizon=2, dt=0.1, accel_noise=1.0, measurement_noise=0.01,
@@ -303,16 +306,17 @@ class KalmanTracker:
         feed the checks to `EllipseCalibration` (only with ``calibration_level``)."""
         if self._calibration is None or not len(rows):
             return
+        hist_x, hist_p, hist_step, born = old[7:11]
         t = self.horizon
         j = np.arange(1, t + 1)
         slots = (step - j) % t
         # (n, T): which of the sensed tracks' slots hold their state j steps before
-        ok = old[9][rows[:, None], slots[None, :]] == step - j[None, :]
+        ok = hist_step[rows[:, None], slots[None, :]] == step - j[None, :]
         if not ok.any():
             return
         n_idx, j_idx = np.nonzero(ok)
-        x, p = old[7][rows[n_idx], slots[j_idx]], old[8][rows[n_idx], slots[j_idx]]
-        young = step - (j_idx + 1) - old[10][rows[n_idx]] + 1 <= self._young  # its age then
+        x, p = hist_x[rows[n_idx], slots[j_idx]], hist_p[rows[n_idx], slots[j_idx]]
+        young = step - (j_idx + 1) - born[rows[n_idx]] + 1 <= self._young  # its age then
         tau = (self.dt * (j_idx + 1))[:, None, None]
         mean = x[:, :2] + tau[:, :, 0] * x[:, 2:]
         sigma = (p[:, :2, :2] + tau * (p[:, :2, 2:] + p[:, 2:, :2]) + tau * tau * p[:, 2:, 2:]
