@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from agents.prediction import HumanPredictor, build_tracker
+from agents.calibration import SETTLED, YOUNG
 from agents.tracking import KalmanTracker
 from hmpcc.contract.scenario import ControllerConfig, ScenarioError, controller_from_table
 
@@ -246,6 +247,32 @@ def test_kalman_calibration_holds_its_ellipse_when_the_model_is_wrong(factor, no
         assert shares[0.9][0] == pytest.approx(0.9, abs=0.04)
     else:
         assert 0.85 <= shares[0.9][0] <= 0.97
+
+
+def test_kalman_calibration_keeps_young_tracks_apart():
+    """Walkers who barely accelerate (a fifth of q) scale the settled tracks' ellipses down. For
+    people who keep arriving, with velocities drawn from the filter's prior, most of Σ is that
+    prior's, which is right for them: their own scales follow their own checks and stay about
+    twice as large (pooled, they would have the settled crowd's), so a person just seen is not
+    predicted with the settled crowd's confidence."""
+    rng = np.random.default_rng(12)
+    steps, horizon, settled_n, arrivals = 100, 10, 200, 6
+    settled = _own_model_walkers(rng, settled_n, steps, q=0.2 * Q)
+    kf = kalman(horizon=horizon, calibration_level=0.9)
+    young = {}  # id -> (first step, path)
+    next_id = settled_n
+    for k in range(steps):
+        for _ in range(arrivals):
+            young[next_id] = (k, _own_model_walkers(rng, 1, 15, q=0.2 * Q)[:, 0])
+            next_id += 1
+        live = {h: p[k - k0] for h, (k0, p) in young.items() if k - k0 < len(p)}
+        ids = np.concatenate([np.arange(settled_n), list(live)])
+        xy = np.vstack([settled[k], np.array(list(live.values())).reshape(-1, 2)])
+        kf.observe(k, ids, xy + rng.normal(0.0, SM, xy.shape))
+    scales = kf.calibration
+    assert scales.shape == (2, horizon)
+    assert scales[SETTLED, -1] < 0.5  # the settled walkers' ellipses were too wide
+    assert scales[YOUNG, -1] > 1.5 * scales[SETTLED, -1]
 
 
 @pytest.mark.parametrize("sigma", [0.0, 0.02, 0.1])
