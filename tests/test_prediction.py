@@ -6,8 +6,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from agents.prediction import HumanPredictor, build_tracker
 from agents.calibration import SETTLED, YOUNG
+from agents.prediction import HumanPredictor, build_tracker
 from agents.tracking import KalmanTracker
 from hmpcc.contract.scenario import ControllerConfig, ScenarioError, controller_from_table
 
