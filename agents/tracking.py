@@ -48,6 +48,13 @@ NOISE_MEMORY = 4000.0  # the estimate weighs about this many recent ones (10 peo
 NOISE_FLOOR = 1e-3  # [m] the least sigma_m the filter assumes (exact sensing: its S stays > 0)
 
 
+def _position_cov(pp, cross, vv, tau, q: float) -> np.ndarray:
+    """The position block of F(tau) P F(tau)' + Q(tau) from P's blocks P_pp, P_pv + P_vp and
+    P_vv (..., 2, 2) and tau [s] (broadcast to them): what `predict` gives and the
+    calibration checks."""
+    return pp + tau * cross + tau * tau * vv + (q * tau**3 / 3.0) * np.eye(2)
+
+
 def _member(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """(len(a),) bool: which of the ids ``a`` are in the sorted ids ``b`` (`np.isin`, without
     its set-up cost, which for a few ids is most of a tracker's step)."""
@@ -319,8 +326,7 @@ class KalmanTracker:
         young = step - (j_idx + 1) - born[rows[n_idx]] + 1 <= self._young  # its age then
         tau = (self.dt * (j_idx + 1))[:, None, None]
         mean = x[:, :2] + tau[:, :, 0] * x[:, 2:]
-        sigma = (p[:, :2, :2] + tau * (p[:, :2, 2:] + p[:, 2:, :2]) + tau * tau * p[:, 2:, 2:]
-                 + (self.q * tau**3 / 3.0) * np.eye(2))
+        sigma = _position_cov(p[:, :2, :2], p[:, :2, 2:] + p[:, 2:, :2], p[:, 2:, 2:], tau, self.q)
         self._calibration.update(j_idx + 1, z[n_idx] - mean, sigma, self.r2, young)
 
     @property
@@ -406,9 +412,8 @@ class KalmanTracker:
         x, p = self._x[rows], self._p[rows]
         means = x[:, None, :2] + tau[None, :, None] * x[:, None, 2:]
         pp, cross, vv = p[:, :2, :2], p[:, :2, 2:] + p[:, 2:, :2], p[:, 2:, 2:]
-        tt = tau[None, :, None, None]
-        covs = (pp[:, None] + tt * cross[:, None] + tt * tt * vv[:, None]
-                + (self.q * tt**3 / 3.0) * np.eye(2))
+        covs = _position_cov(pp[:, None], cross[:, None], vv[:, None], tau[None, :, None, None],
+                             self.q)
         if self._calibration is not None:
             young = self._step - self._born[rows] + 1 <= self._young
             covs = covs * self._calibration.scales[np.where(young, YOUNG, SETTLED)][..., None, None]
