@@ -2,6 +2,8 @@
 
     .venv/bin/python benchmarks/bench_step.py [--seeds 3] [--duration 15]
     .venv/bin/python benchmarks/bench_step.py --scenario hall --seeds 1 --duration 5
+    .venv/bin/python benchmarks/bench_step.py --against HEAD~1 [--rounds 3]
+    .venv/bin/python benchmarks/bench_step.py --set controller.kalman_calibrate=false
 
 Runs the crowd scenario (or another built-in, ``--scenario``) in one process (world and
 metrics included), times every HMPCC step per robot and its phases, then, on the same views of
@@ -10,25 +12,43 @@ centroid, plus `sqp_iterations` warm OSQP solves of the robot's own QP (same siz
 already at its optimum).  Prints p50/p99 and our step as a multiple of the floor, in wall time
 and in this process's CPU time (which other work on a shared machine inflates less); the mean
 CPU time too (what a machine running many robots pays).  Numbers only, no assertions.
+
+``--against REF`` times this checkout and the commit REF side by side in one run: REF is
+checked out into a temporary worktree, and each round runs this script on both codes, one
+after the other, in alternating order (ABBA: a machine that slows down mid-run does not
+favour either), each in its own process. It prints every run's p50/p99 (CPU time) and the
+pooled figures and the p50 ratio per round. ``--set`` (a scenario field, repeatable) applies
+to both sides.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
+import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+HERE = Path(__file__).resolve().parents[1]
+# the checkout whose code is timed: this script's own, or an --against run's other side
+CODE = Path(os.environ.get("HMPCC_BENCH_CODE", HERE))
+sys.path.insert(0, str(CODE))
 
 import numpy as np  # noqa: E402
 import shapely  # noqa: E402
 
 from agents.controller import make_controller  # noqa: E402
-from hmpcc.contract.scenario import load_scenario, with_overrides  # noqa: E402
+from hmpcc.contract.scenario import (  # noqa: E402
+    load_scenario,
+    parse_setting,
+    resolve,
+    with_overrides,
+)
 from hmpcc.model.geometry import disk_xy  # noqa: E402
 from hmpcc.model.quadrature import moments  # noqa: E402
 from world.metrics import CoverageMetrics  # noqa: E402
@@ -41,8 +61,9 @@ def pct(values, q):
     return float(np.percentile(values, q)) if len(values) else float("nan")
 
 
-def run(scenario: str, seed: int, duration: float):
-    s = with_overrides(load_scenario(scenario), seed=seed, duration=duration)
+def run(scenario: str, seed: int, duration: float, settings: tuple = ()):
+    s = resolve(with_overrides(load_scenario(scenario), seed=seed, duration=duration,
+                               settings=settings))
     sim = Simulation(s)
     for rid in range(s.robots.count):
         sim.add_robot(rid, sim.slot_state(rid))
@@ -99,11 +120,17 @@ def floor(s, sim, ctrls, views):
     return tuple(map(np.array, cell_ms)), tuple(map(np.array, qp_ms))
 
 
-def main(scenario: str, seeds: int, duration: float) -> None:
+def main(scenario: str, seeds: int, duration: float, settings: tuple = (),
+         samples: Path | None = None) -> None:
     steps, all_phases, run_ms = {"wall": [], "cpu": [], "qp": [], "fallbacks": 0}, {}, []
     cell_f, qp_f = ([], []), ([], [])
     for seed in range(seeds):
-        s, sim, ctrls, stats, phases, views, per_robot_step = run(scenario, seed, duration)
+        s, sim, ctrls, stats, phases, views, per_robot_step = run(scenario, seed, duration,
+                                                                  settings)
+        if samples is not None:  # an --against run's side: the step times are all it needs
+            steps["cpu"] += stats["cpu"]
+            run_ms.append(per_robot_step)
+            continue
         for k in ("wall", "cpu", "qp"):
             steps[k] += stats[k]
         steps["fallbacks"] += stats["fallbacks"]
@@ -114,6 +141,11 @@ def main(scenario: str, seeds: int, duration: float) -> None:
             cell_f[i].append(c[i])
             qp_f[i].append(q[i])
         run_ms.append(per_robot_step)
+    if samples is not None:
+        samples.write_text(json.dumps({
+            "cpu_ms": steps["cpu"], "run_ms": float(np.mean([r[1] for r in run_ms])),
+            "robots": s.robots.count, "humans": s.humans.count}))
+        return
     n = len(steps["wall"])
     print(
         f"{scenario}: {s.robots.count} {s.robots.dynamics}s, {s.humans.count} humans, "
@@ -161,6 +193,47 @@ def main(scenario: str, seeds: int, duration: float) -> None:
     )
 
 
+def side_by_side(against: str, rounds: int, argv: list[str]) -> None:
+    """Time this checkout and the commit ``against`` in alternating runs (module docstring)."""
+    ref = subprocess.run(["git", "-C", str(HERE), "rev-parse", "--short", against],
+                         capture_output=True, text=True)
+    if ref.returncode:
+        raise SystemExit(f"--against {against}: not a commit of {HERE} ({ref.stderr.strip()})")
+    with tempfile.TemporaryDirectory(prefix="bench-step-") as tmp:
+        tree = Path(tmp) / "against"
+        subprocess.run(["git", "-C", str(HERE), "worktree", "add", "--detach", "--quiet",
+                        str(tree), ref.stdout.strip()], check=True)
+        try:
+            codes = {"now": HERE, f"before ({ref.stdout.strip()})": tree}
+            runs = {name: [] for name in codes}
+            for i in range(rounds):
+                order = list(codes) if i % 2 == 0 else list(codes)[::-1]
+                for name in order:
+                    out = Path(tmp) / "samples.json"
+                    subprocess.run([sys.executable, __file__, *argv, "--samples", str(out)],
+                                   check=True, env={**os.environ,
+                                                    "HMPCC_BENCH_CODE": str(codes[name])})
+                    runs[name].append(json.loads(out.read_text()))
+                    cpu = runs[name][-1]["cpu_ms"]
+                    print(f"round {i + 1} {name:22s} p50 {pct(cpu, 50):6.2f}  "
+                          f"p99 {pct(cpu, 99):6.2f}  mean {np.mean(cpu):6.2f} ms CPU  "
+                          f"(whole run {runs[name][-1]['run_ms']:.2f} ms per robot-step)",
+                          flush=True)
+        finally:
+            subprocess.run(["git", "-C", str(HERE), "worktree", "remove", "--force",
+                            str(tree)], check=False)
+    first = runs[next(iter(runs))][0]
+    print(f"\ncontroller step, {first['robots']} robots, {first['humans']} humans, "
+          f"{rounds} rounds, CPU time [ms]:")
+    for name, rs in runs.items():
+        cpu = np.concatenate([r["cpu_ms"] for r in rs])
+        print(f"  {name:22s} pooled p50 {pct(cpu, 50):6.2f}  p99 {pct(cpu, 99):6.2f}  "
+              f"mean {cpu.mean():6.2f}   (target p50 <= 2, p99 <= 12)")
+    now, before = runs.values()
+    ratios = [pct(a["cpu_ms"], 50) / pct(b["cpu_ms"], 50) for a, b in zip(now, before)]
+    print(f"  p50 now / before per round: {', '.join(f'{r:.3f}' for r in ratios)}")
+
+
 if __name__ == "__main__":
     p = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -168,5 +241,17 @@ if __name__ == "__main__":
     p.add_argument("--scenario", default="crowd", help="a built-in scenario (default crowd)")
     p.add_argument("--seeds", type=int, default=3)
     p.add_argument("--duration", type=float, default=15.0)
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="a scenario field, as `launch.py run --set` (repeatable)")
+    p.add_argument("--against", metavar="REF",
+                   help="a commit to time side by side with this checkout")
+    p.add_argument("--rounds", type=int, default=3, help="with --against: runs of each")
+    p.add_argument("--samples", type=Path, help=argparse.SUPPRESS)  # an --against side
     a = p.parse_args()
-    main(a.scenario, a.seeds, a.duration)
+    if a.against:
+        argv = ["--scenario", a.scenario, "--seeds", str(a.seeds), "--duration",
+                str(a.duration)] + [f"--set={x}" for x in a.set]
+        side_by_side(a.against, a.rounds, argv)
+    else:
+        main(a.scenario, a.seeds, a.duration, tuple(parse_setting(x) for x in a.set),
+             a.samples)
