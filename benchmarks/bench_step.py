@@ -17,7 +17,9 @@ CPU time too (what a machine running many robots pays).  Numbers only, no assert
 checked out into a temporary worktree, and each round runs this script on both codes, one
 after the other, in alternating order (ABBA: a machine that slows down mid-run does not
 favour either), each in its own process. It prints every run's p50/p99 (CPU time) and the
-pooled figures and the p50 ratio per round. ``--set`` (a scenario field, repeatable) applies
+pooled figures and the p50 ratio per round, and the step in units of a fixed
+workload timed in each round (`machine_gauge`: the same VM has been 4 times slower on one day
+than on another, for the same commit). ``--set`` (a scenario field, repeatable) applies
 to both sides.
 """
 
@@ -186,11 +188,32 @@ def main(scenario: str, seeds: int, duration: float, settings: tuple = (),
         + ", ".join(f"{r:.2f}x {k}" for k, r in ratios)
         + "   (aim <= 3x)"
     )
+    gauge = machine_gauge()
+    print(f"machine gauge {gauge:.1f} ms CPU: our step p50 is "
+          f"{pct(np.array(steps['cpu']), 50) / gauge:.3f} gauges (CPU)")
     p50 = pct(np.array(steps["wall"]), 50)
     print(
         f"authors' code: ~{AUTHORS_MS:.0f} ms per robot tick -> ours is "
         f"{AUTHORS_MS / p50:.0f}x faster at p50"
     )
+
+
+def machine_gauge(repeats: int = 5) -> float:
+    """CPU ms of a fixed mix of Python and small-numpy work (p50 of ``repeats``).
+
+    The same VM has run this project's step 1.7 to 7.8 ms p50 on different days: a step in
+    gauge units is what can be compared across machines and days, not the milliseconds.
+    """
+    rng = np.random.default_rng(0)
+    a, v = rng.standard_normal((12, 12)), rng.standard_normal(12)
+    times = []
+    for _ in range(repeats):
+        c0 = time.process_time()
+        total = 0.0
+        for i in range(20000):
+            total += float(a[i % 12] @ v) + i * 0.5
+        times.append(1e3 * (time.process_time() - c0))
+    return float(np.median(times))
 
 
 def side_by_side(against: str, rounds: int, argv: list[str]) -> None:
@@ -206,7 +229,9 @@ def side_by_side(against: str, rounds: int, argv: list[str]) -> None:
         try:
             codes = {"now": HERE, f"before ({ref.stdout.strip()})": tree}
             runs = {name: [] for name in codes}
+            gauges = []
             for i in range(rounds):
+                gauges.append(machine_gauge())
                 order = list(codes) if i % 2 == 0 else list(codes)[::-1]
                 for name in order:
                     out = Path(tmp) / "samples.json"
@@ -232,6 +257,11 @@ def side_by_side(against: str, rounds: int, argv: list[str]) -> None:
     now, before = runs.values()
     ratios = [pct(a["cpu_ms"], 50) / pct(b["cpu_ms"], 50) for a, b in zip(now, before)]
     print(f"  p50 now / before per round: {', '.join(f'{r:.3f}' for r in ratios)}")
+    gauge = float(np.median(gauges))
+    print(f"  machine gauge {gauge:.1f} ms CPU (per round "
+          f"{', '.join(f'{g:.1f}' for g in gauges)}); p50 in gauge units: "
+          + ", ".join(f"{name} {pct(np.concatenate([r['cpu_ms'] for r in rs]), 50) / gauge:.3f}"
+                      for name, rs in runs.items()))
 
 
 if __name__ == "__main__":
