@@ -457,3 +457,45 @@ def test_supporting_half_planes_of_convex_pieces():
         np.testing.assert_allclose(at_p[outside], ref[outside], atol=1e-9)  # exact outside
         inside = shapely.contains_xy(poly, pts[:, 0], pts[:, 1])
         assert np.all(at_p[inside] <= 1e-9)  # inside: the nearest edge's outward normal
+
+
+def _same(a, b) -> bool:
+    """Equal to the bit: arrays, dataclasses of them (field by field), and plain values."""
+    if dataclasses.is_dataclass(a):
+        return type(a) is type(b) and all(
+            _same(getattr(a, f.name), getattr(b, f.name)) for f in dataclasses.fields(a))
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        return np.array_equal(a, b, equal_nan=True)
+    return a == b
+
+
+@pytest.mark.parametrize("name", ["single_integrator", "double_integrator", "unicycle"])
+def test_a_context_built_from_one_with_other_means_is_the_context_built_afresh(name):
+    # the safety stage's escape solves move step T's means only: their context reuses the
+    # first solve's rows but the chance rows, and must be what a fresh build gives
+    from agents.mpc.context import build_context
+    from agents.mpc.problem import parse_problem
+
+    mpc = make(name, max_humans=3)
+    x0 = np.zeros(mpc.model.nx)
+    x0[:2] = [2.0, 2.0]
+    pieces = (box(3.0, 1.0, 4.0, 3.0),)
+    edges = edge_table(pieces)
+    start, step = np.array([[3.0, 2.6], [1.2, 2.2]]), np.array([[-0.1, 0.0], [0.1, 0.0]])
+    walker = start[:, None] + step[:, None] * np.arange(1, 11)[None, :, None]  # (2, T, 2)
+    means, covs = isotropic_predictions(walker)
+    moved = means.copy()
+    moved[:, -1] += [0.4, -0.3]
+    away = means + 50.0  # nobody near: no chance rows at all
+
+    def context(m, like=None):
+        prob = parse_problem(mpc.model, x0, [2.5, 2.5], 1.0, pieces, None, None, m, covs)
+        return build_context(mpc.model, mpc.config, mpc.layout, mpc.values, prob, edges,
+                             mpc.chance, like)
+
+    first = context(means)
+    assert first.humans is not None
+    for other in (moved, away, means):
+        assert _same(context(other, like=first), context(other))
+    assert context(away).humans is None
+    assert _same(context(means, like=context(away)), first)

@@ -7,7 +7,7 @@ and its linearized row would only add conservatism.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -70,9 +70,31 @@ def select_neighbors(p0, neighbors, radius: float, far: float, n_max: int):
     return NeighborRows(nn, off)
 
 
-def build_context(model, cfg, layout, values, prob, edges, chance: ChanceForm) -> SolveContext:
+def _human_rows(model, layout, prob, chance: ChanceForm) -> HumanRows | None:
+    """The `HumanRows` of a `Problem`, or None."""
+    if not (layout.n_hum and len(prob.means)):
+        return None
+    reach = model.horizon * model.dt * model.speed_bound(prob.x0)  # [m]
+    return select_humans(prob.x0[:2], prob.means, prob.covs, reach, model.horizon,
+                         layout.n_hum, chance)
+
+
+def build_context(model, cfg, layout, values, prob, edges, chance: ChanceForm,
+                  like: SolveContext | None = None) -> SolveContext:
     """The `SolveContext` of a `Problem` (edges: the pieces' `EdgeTable`, or None; chance: how
-    the chance rows are written, `ChanceForm.of(cfg)` worked out once per robot)."""
+    the chance rows are written, `ChanceForm.of(cfg)` worked out once per robot).
+
+    like: the context of a problem that differs from this one in the predicted means alone
+    (the safety stage's escape solves move step T's): its other rows are taken as they are.
+    """
+    humans = _human_rows(model, layout, prob, chance)
+    if like is not None:
+        relinearize = not model.linear or like.obstacles.count > 0 or humans is not None
+        free = None  # as below: the free response where a chance or relaxed row needs it
+        if model.linear and (humans is not None or like.obstacle_stop is not None):
+            free = (like.free if like.free is not None
+                    else free_response(values.linear.a, values.linear.a @ prob.x0 - prob.x0))
+        return replace(like, humans=humans, relinearize=relinearize, free=free)
     t, x0 = model.horizon, prob.x0
     p0 = x0[:2]
     reach = t * model.dt * model.speed_bound(x0)  # [m]
@@ -82,9 +104,6 @@ def build_context(model, cfg, layout, values, prob, edges, chance: ChanceForm) -
     neighbors = None
     if layout.n_nbr and len(prob.neighbors):
         neighbors = select_neighbors(p0, prob.neighbors, model.radius, far, layout.n_nbr)
-    humans = None
-    if layout.n_hum and len(prob.means):
-        humans = select_humans(p0, prob.means, prob.covs, reach, t, layout.n_hum, chance)
 
     n_obs = obstacles.count
     relinearize = not model.linear or n_obs > 0 or humans is not None

@@ -132,8 +132,13 @@ class Problem:
         object.__setattr__(self, "finite", finite)
 
     def key(self) -> tuple:
-        """The bytes of everything the per-solve rows depend on (not the centroid or mass)."""
-        data = (self.x0, self.circles, self.neighbors, self.means, self.covs, *self.pieces)
+        """The bytes of everything the per-solve rows depend on (not the centroid or mass):
+        the means' first, then the rest (`rest_key`)."""
+        return (self.means.tobytes(), *self.rest_key())
+
+    def rest_key(self) -> tuple:
+        """`key` without the predicted means: the rows but the chance rows depend on it."""
+        data = (self.x0, self.circles, self.neighbors, self.covs, *self.pieces)
         return tuple(v.tobytes() for v in data) + tuple(len(v) for v in self.pieces)
 
 

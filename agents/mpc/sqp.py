@@ -179,6 +179,7 @@ class HmpccMpc:
         last = self._prev
         plan, prev = self._solve_once(prob, last)
         if prob.finite:
+            slacks: dict = {}  # id(plan.states) -> (states, true slack): the stage's costs
             hooks = StageHooks(
                 solve_seed=lambda seed, budget, gain, last_means, target=None: self._solve_once(
                     replace(prob, means=_with_last(prob.means, last_means),
@@ -186,14 +187,14 @@ class HmpccMpc:
                     None, seed, budget, gain),
                 # worked out once, when the stage first needs it
                 feasible=functools.cache(lambda: self._feasible(prob)),
-                cost=lambda p: self._cost(p, prob),
+                cost=lambda p: self._cost(p, prob, slacks),
                 keep=None if last is None else self.model.shifted(last.u, last.states),
                 empty_prev=lambda u, states: PreviousPlan(u, states, np.zeros(self.T),
                                                           np.zeros(self.layout.m)),
                 free=lambda points: self._free(prob, points),
             )
             plan, prev = self.stage.select(plan, prev, prob.x0, prob.means, hooks)
-            plan = replace(plan, slack=self._true_slack(plan, prob))
+            plan = replace(plan, slack=self._true_slack(plan, prob, slacks))
         else:
             plan = replace(plan, source="fallback")
         self._prev = prev
@@ -213,13 +214,21 @@ class HmpccMpc:
             ok &= (gap > 0.0).all(axis=1)
         return ok
 
-    def _true_slack(self, plan: Plan, prob: Problem) -> np.ndarray:
-        return true_slack(plan.positions, prob.means, prob.covs, self.chance)
+    def _true_slack(self, plan: Plan, prob: Problem, memo: dict | None = None) -> np.ndarray:
+        """The plan's shortfall on the unrelaxed chance rows; ``memo`` keeps it per states
+        array (the stage's candidates, alive together, scored once each)."""
+        if memo is None:
+            return true_slack(plan.positions, prob.means, prob.covs, self.chance)
+        kept = memo.get(id(plan.states))
+        if kept is None or kept[0] is not plan.states:
+            kept = memo[id(plan.states)] = (plan.states, true_slack(
+                plan.positions, prob.means, prob.covs, self.chance))
+        return kept[1]
 
-    def _cost(self, plan: Plan, prob: Problem) -> float:
+    def _cost(self, plan: Plan, prob: Problem, memo: dict | None = None) -> float:
         """Coverage + input cost + the slack's price of a plan, on its nonlinear rollout."""
         scale = coverage_scale(self.config, prob.mass)
-        slack = self._true_slack(plan, prob)
+        slack = self._true_slack(plan, prob, memo)
         cover = scale * np.sum((plan.states[1:, :2] - prob.centroid) ** 2)
         return float(cover + self.config.input_weight * np.sum(plan.u**2)
                      + np.sum(self.values.slack_w * slack))
@@ -282,9 +291,12 @@ class HmpccMpc:
         """The solve's `SolveContext`; the same data again (the escape solves) reuses it."""
         key = prob.key()
         if key != self._ctx_key:
+            # the same data but the means (the escape solves): only the chance rows change
+            like = (self._ctx if self._ctx_key is not None and key[1:] == self._ctx_key[1:]
+                    else None)
             edges = self._edges(prob.pieces) if prob.pieces else None
             ctx = build_context(self.model, self.config, self.layout, self.values, prob, edges,
-                                self.chance)
+                                self.chance, like)
             self._ctx_key, self._ctx = key, ctx
         return self._ctx
 
