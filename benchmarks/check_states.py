@@ -11,10 +11,11 @@ table in `benchmarks/states_golden.json`. A restructuring must leave every hash 
 Each run goes through `launch.py run … --inprocess`, the command line users have, so the
 check survives any reorganisation of the modules behind it.
 
-The hashes depend on the numerical libraries too (another numpy or shapely moves the last bits
-of a run): the table keeps the versions it was recorded with, and a check on other versions
-says so. ``--against REF`` needs no table: it runs the same cases from a temporary checkout of
-REF, in this environment, and compares the two (the check to use on a fresh machine).
+The hashes depend on the environment too: another numpy or shapely, or another CPU (numpy
+picks its SIMD kernels by what the CPU offers), can move the last bits of a run. The table
+keeps the library versions and the CPU it was recorded with, and a check elsewhere says so.
+``--against REF`` needs no table: it runs the same cases from a temporary checkout of REF,
+in this environment, and compares the two (the check to use on another machine).
 ``--noisy`` adds crowd runs with 9 walkers and 5 cm of sensing noise (the tracker and the
 safety stage's escapes at work), seeds 0-5.
 """
@@ -41,7 +42,7 @@ SEEDS = (0, 1, 2)
 NOISY_SEEDS = range(6)
 NOISY = ("--humans", "9", "--set", "sensing.noise=0.05")
 LIBRARIES = ("numpy", "scipy", "osqp", "shapely")
-ENV_KEY = "_libraries"  # the table's entry of the versions it was recorded with
+ENV_KEY = "_environment"  # the table's entry of the versions and CPU it was recorded with
 
 
 def _run(args: list[str], out: Path) -> str:
@@ -75,9 +76,20 @@ def cases(noisy: bool = False) -> list[str]:
     return names + ([f"crowd:hmpcc-noisy:{k}" for k in NOISY_SEEDS] if noisy else [])
 
 
-def libraries() -> dict[str, str]:
-    """The versions of the numerical libraries the runs were made with."""
-    return {name: importlib.metadata.version(name) for name in LIBRARIES}
+def environment() -> dict[str, str]:
+    """The numerical libraries' versions and the CPU the runs were made with."""
+    found = {name: importlib.metadata.version(name) for name in LIBRARIES}
+    cpu = "unknown"
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as f:
+            lines = [ln for ln in f if ln.startswith(("model name", "flags"))]
+        model = next((ln.split(":", 1)[1].strip() for ln in lines if ln.startswith("model")), "")
+        flags = next((ln.split(":", 1)[1].split() for ln in lines if ln.startswith("flags")), [])
+        simd = "avx512" if "avx512f" in flags else "avx2" if "avx2" in flags else "no avx2"
+        cpu = f"{model}, {simd}"
+    except OSError:  # not Linux
+        pass
+    return {**found, "cpu": cpu}
 
 
 def hashes(names: list[str], jobs: int) -> dict[str, str]:
@@ -116,7 +128,7 @@ def main(record: bool, jobs: int, ref: str | None = None, noisy: bool = False,
         dump.write_text(json.dumps(now))
         return 0
     if record:
-        table = {**now, ENV_KEY: libraries()}
+        table = {**now, ENV_KEY: environment()}
         GOLDEN.write_text(json.dumps(table, indent=1, sort_keys=True) + "\n")
         print(f"recorded {len(now)} runs in {GOLDEN}")
         return 0
@@ -125,9 +137,9 @@ def main(record: bool, jobs: int, ref: str | None = None, noisy: bool = False,
     else:
         golden, label = json.loads(GOLDEN.read_text()), GOLDEN.name
         recorded = golden.get(ENV_KEY)
-        if recorded != libraries():
+        if recorded != environment():
             print(f"note: {GOLDEN.name} was recorded with {recorded or 'unrecorded versions'}, "
-                  f"this environment has {libraries()}: hashes can differ for that alone "
+                  f"this environment has {environment()}: hashes can differ for that alone "
                   "(compare with a commit instead: --against REF)")
     changed = [n for n in names if golden.get(n) != now[n]]
     for n in changed:
