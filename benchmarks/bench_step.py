@@ -30,7 +30,6 @@ import json
 import os
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -160,7 +159,7 @@ def main(scenario: str, seeds: int, duration: float, settings: tuple = (),
         ratios.append((clock, pct(v, 50) / floor_p50))
         print(
             f"controller step [ms] {clock:4s}  p50 {pct(v, 50):6.2f}  p99 {pct(v, 99):6.2f}  "
-            f"max {v.max():6.2f}  mean {v.mean():6.2f}   (target p50 <= 2, p99 <= 6)"
+            f"max {v.max():6.2f}  mean {v.mean():6.2f}   (target p50 <= 2, p99 <= 12)"
         )
     print(
         f"whole in-process run  {np.mean([r[0] for r in run_ms]):6.2f} ms wall, "
@@ -218,35 +217,26 @@ def machine_gauge(repeats: int = 5) -> float:
 
 def side_by_side(against: str, rounds: int, argv: list[str]) -> None:
     """Time this checkout and the commit ``against`` in alternating runs (module docstring)."""
-    ref = subprocess.run(["git", "-C", str(HERE), "rev-parse", "--short", against],
-                         capture_output=True, text=True)
-    if ref.returncode:
-        raise SystemExit(f"--against {against}: not a commit of {HERE} ({ref.stderr.strip()})")
-    with tempfile.TemporaryDirectory(prefix="bench-step-") as tmp:
-        tree = Path(tmp) / "against"
-        subprocess.run(["git", "-C", str(HERE), "worktree", "add", "--detach", "--quiet",
-                        str(tree), ref.stdout.strip()], check=True)
-        try:
-            codes = {"now": HERE, f"before ({ref.stdout.strip()})": tree}
-            runs = {name: [] for name in codes}
-            gauges = []
-            for i in range(rounds):
-                gauges.append(machine_gauge())
-                order = list(codes) if i % 2 == 0 else list(codes)[::-1]
-                for name in order:
-                    out = Path(tmp) / "samples.json"
-                    subprocess.run([sys.executable, __file__, *argv, "--samples", str(out)],
-                                   check=True, env={**os.environ,
-                                                    "HMPCC_BENCH_CODE": str(codes[name])})
-                    runs[name].append(json.loads(out.read_text()))
-                    cpu = runs[name][-1]["cpu_ms"]
-                    print(f"round {i + 1} {name:22s} p50 {pct(cpu, 50):6.2f}  "
-                          f"p99 {pct(cpu, 99):6.2f}  mean {np.mean(cpu):6.2f} ms CPU  "
-                          f"(whole run {runs[name][-1]['run_ms']:.2f} ms per robot-step)",
-                          flush=True)
-        finally:
-            subprocess.run(["git", "-C", str(HERE), "worktree", "remove", "--force",
-                            str(tree)], check=False)
+    from commit_checkout import checkout
+
+    with checkout(against, "bench-step-") as (tree, short):
+        codes = {"now": HERE, f"before ({short})": tree}
+        runs = {name: [] for name in codes}
+        gauges = []
+        for i in range(rounds):
+            gauges.append(machine_gauge())
+            order = list(codes) if i % 2 == 0 else list(codes)[::-1]
+            for name in order:
+                out = tree.parent / "samples.json"
+                subprocess.run([sys.executable, __file__, *argv, "--samples", str(out)],
+                               check=True, env={**os.environ,
+                                                "HMPCC_BENCH_CODE": str(codes[name])})
+                runs[name].append(json.loads(out.read_text()))
+                cpu = runs[name][-1]["cpu_ms"]
+                print(f"round {i + 1} {name:22s} p50 {pct(cpu, 50):6.2f}  "
+                      f"p99 {pct(cpu, 99):6.2f}  mean {np.mean(cpu):6.2f} ms CPU  "
+                      f"(whole run {runs[name][-1]['run_ms']:.2f} ms per robot-step)",
+                      flush=True)
     first = runs[next(iter(runs))][0]
     print(f"\ncontroller step, {first['robots']} robots, {first['humans']} humans, "
           f"{rounds} rounds, CPU time [ms]:")

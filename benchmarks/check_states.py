@@ -100,24 +100,14 @@ def hashes(names: list[str], jobs: int) -> dict[str, str]:
 
 def against(ref: str, names: list[str], jobs: int) -> dict[str, str]:
     """The hashes of the cases run from a temporary checkout of the commit ``ref``."""
-    here = Path(__file__).resolve().parent.parent
-    sha = subprocess.run(["git", "-C", str(here), "rev-parse", "--short", ref],
-                         capture_output=True, text=True)
-    if sha.returncode:
-        raise SystemExit(f"--against {ref}: not a commit of {here} ({sha.stderr.strip()})")
-    with tempfile.TemporaryDirectory(prefix="check-states-") as tmp:
-        tree = Path(tmp) / "against"
-        subprocess.run(["git", "-C", str(here), "worktree", "add", "--detach", "--quiet",
-                        str(tree), sha.stdout.strip()], check=True)
-        try:
-            out = Path(tmp) / "hashes.json"
-            subprocess.run([sys.executable, __file__, "--dump", str(out), "--jobs", str(jobs),
-                            *(["--noisy"] if any(":hmpcc-noisy:" in n for n in names) else [])],
-                           check=True, env={**os.environ, "HMPCC_CHECK_CODE": str(tree)})
-            return json.loads(out.read_text())
-        finally:
-            subprocess.run(["git", "-C", str(here), "worktree", "remove", "--force", str(tree)],
-                           check=False)
+    from commit_checkout import checkout
+
+    with checkout(ref, "check-states-") as (tree, _):
+        out = tree.parent / "hashes.json"
+        subprocess.run([sys.executable, __file__, "--dump", str(out), "--jobs", str(jobs),
+                        *(["--noisy"] if any(":hmpcc-noisy:" in n for n in names) else [])],
+                       check=True, env={**os.environ, "HMPCC_CHECK_CODE": str(tree)})
+        return json.loads(out.read_text())
 
 
 def main(record: bool, jobs: int, ref: str | None = None, noisy: bool = False,

@@ -79,6 +79,16 @@ def _human_rows(model, layout, prob, chance: ChanceForm) -> HumanRows | None:
                          layout.n_hum, chance)
 
 
+def _relinearize(model, n_obs: int, humans: HumanRows | None) -> bool:
+    """Whether the SQP relinearizes: the model, or an obstacle or chance row, moves with it."""
+    return not model.linear or n_obs > 0 or humans is not None
+
+
+def _needs_free(model, humans: HumanRows | None, stop_rows: ObstacleStop | None) -> bool:
+    """Whether the solve needs the free response: a linear model's chance or relaxed rows."""
+    return model.linear and (humans is not None or stop_rows is not None)
+
+
 def build_context(model, cfg, layout, values, prob, edges, chance: ChanceForm,
                   like: SolveContext | None = None) -> SolveContext:
     """The `SolveContext` of a `Problem` (edges: the pieces' `EdgeTable`, or None; chance: how
@@ -89,12 +99,12 @@ def build_context(model, cfg, layout, values, prob, edges, chance: ChanceForm,
     """
     humans = _human_rows(model, layout, prob, chance)
     if like is not None:
-        relinearize = not model.linear or like.obstacles.count > 0 or humans is not None
-        free = None  # as below: the free response where a chance or relaxed row needs it
-        if model.linear and (humans is not None or like.obstacle_stop is not None):
+        free = None
+        if _needs_free(model, humans, like.obstacle_stop):
             free = (like.free if like.free is not None
                     else free_response(values.linear.a, values.linear.a @ prob.x0 - prob.x0))
-        return replace(like, humans=humans, relinearize=relinearize, free=free)
+        return replace(like, humans=humans, free=free,
+                       relinearize=_relinearize(model, like.obstacles.count, humans))
     t, x0 = model.horizon, prob.x0
     p0 = x0[:2]
     reach = t * model.dt * model.speed_bound(x0)  # [m]
@@ -106,7 +116,7 @@ def build_context(model, cfg, layout, values, prob, edges, chance: ChanceForm,
         neighbors = select_neighbors(p0, prob.neighbors, model.radius, far, layout.n_nbr)
 
     n_obs = obstacles.count
-    relinearize = not model.linear or n_obs > 0 or humans is not None
+    relinearize = _relinearize(model, n_obs, humans)
     if n_obs or model.linear:  # the true stopped trajectory (T+1, nx)
         xs, _ = model.stopped_rollout(x0)
     stop_rows = None
@@ -123,7 +133,7 @@ def build_context(model, cfg, layout, values, prob, edges, chance: ChanceForm,
         lo[layout.dyn] = hi[layout.dyn] = e_k
         stop = xs[1:] - x0  # (T, nx) centred stopped trajectory
         hard_row_bounds(model, layout, x0, stop, lo, hi, bnd_offsets, neighbors)
-        if humans is not None or stop_rows is not None:
+        if _needs_free(model, humans, stop_rows):
             free = free_response(values.linear.a, e_k)
     else:  # the stopped input of a model without velocity state is constant
         u_s = model.dynamics.stopped_input(x0, model.u_min, model.u_max, model.dt)

@@ -219,11 +219,11 @@ class HmpccMpc:
         array (the stage's candidates, alive together, scored once each)."""
         if memo is None:
             return true_slack(plan.positions, prob.means, prob.covs, self.chance)
-        kept = memo.get(id(plan.states))
-        if kept is None or kept[0] is not plan.states:
-            kept = memo[id(plan.states)] = (plan.states, true_slack(
-                plan.positions, prob.means, prob.covs, self.chance))
-        return kept[1]
+        key = id(plan.states)  # the memo holds the array, so no other one can take its id
+        if key not in memo:
+            memo[key] = (plan.states, true_slack(plan.positions, prob.means, prob.covs,
+                                                 self.chance))
+        return memo[key][1]
 
     def _cost(self, plan: Plan, prob: Problem, memo: dict | None = None) -> float:
         """Coverage + input cost + the slack's price of a plan, on its nonlinear rollout."""
