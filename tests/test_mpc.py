@@ -7,7 +7,8 @@ import pytest
 from scipy.stats import ncx2
 
 from agents.mpc import HmpccMpc, OsqpAdapter, Plan, chance_kappa, convex_halfplanes
-from agents.mpc.obstacles import edge_table, support
+from agents.mpc.obstacles import edge_table, near_pieces, support
+from agents.mpc.safety.backup import first_distinct
 from agents.prediction import HumanPredictor
 from hmpcc.contract.scenario import ControllerConfig
 from hmpcc.model.dynamics import make_dynamics
@@ -457,6 +458,35 @@ def test_supporting_half_planes_of_convex_pieces():
         np.testing.assert_allclose(at_p[outside], ref[outside], atol=1e-9)  # exact outside
         inside = shapely.contains_xy(poly, pts[:, 0], pts[:, 1])
         assert np.all(at_p[inside] <= 1e-9)  # inside: the nearest edge's outward normal
+
+
+@pytest.mark.parametrize("gap", [0.0, 0.5])
+def test_points_not_near_a_piece_are_farther_than_the_gap_from_every_piece(gap):
+    """near_pieces, which lets callers run support on fewer points: a point it leaves out is
+    farther than ``gap`` from every piece, and support on the points kept gives their rows of
+    support on all points, to the bit."""
+    rng = np.random.default_rng(3)
+    pieces = tuple(rng.uniform(-1.0, 1.0, (1, 2)) + np.array([[0.0, 0.0], [0.4, 0.0],
+                                                                [0.4, 0.3], [0.0, 0.3]])
+                   for _ in range(4))
+    edges = edge_table(pieces)
+    pts = rng.uniform(-2.5, 2.5, (3000, 2))
+    near = near_pieces(pts[:, 0], pts[:, 1], edges, gap)
+    every = support(pts[:, 0], pts[:, 1], edges)
+    assert 0 < near.sum() < len(pts)
+    assert np.all(every[3][~near] > gap)
+    kept = support(pts[near, 0], pts[near, 1], edges)
+    for a, b in zip(every, kept, strict=True):
+        assert np.array_equal(a[near], b)
+
+
+def test_first_distinct_is_numpys_unique_rows_in_order():
+    rng = np.random.default_rng(5)
+    for _ in range(200):
+        rows = rng.integers(-2, 3, (int(rng.integers(1, 30)), 4, 2)) * rng.choice([0.5, -1.0])
+        rows[rows == 0] *= -1.0  # -0.0 among the 0.0
+        ref = np.sort(np.unique(rows.reshape(len(rows), -1), axis=0, return_index=True)[1])
+        assert np.array_equal(first_distinct(rows), ref)
 
 
 def _same(a, b) -> bool:

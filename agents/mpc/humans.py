@@ -75,18 +75,29 @@ class ChanceForm:
         return NormalDist().inv_cdf(1.0 - self.alpha)
 
 
-def true_slack(positions, means, covs, form: ChanceForm) -> np.ndarray:
+def everyone_rows(means, covs, form: ChanceForm) -> HumanRows | None:
+    """The conservative form's `HumanRows` of every human (means (H, T, 2), covs (H, T, 2, 2)),
+    centred at the origin: what `true_slack` checks plans against (None for the paper's form
+    or nobody), to build once for many plans."""
+    if form.form != "conservative" or not len(means):
+        return None
+    return _human_rows(np.zeros(2), means, covs, np.arange(len(means)), form)
+
+
+def true_slack(positions, means, covs, form: ChanceForm, rows: HumanRows | None = None
+               ) -> np.ndarray:
     """delta^j (T,) on the nonlinear chance rows at the plan: the largest shortfall over the
     humans at each step, 0 where every row is met. Paper: kappa_j - d_M^2(p^j) [d_M^2];
     conservative: the rows written at the plan's own points, short by [standard deviations].
 
-    positions (T, 2) [m]; means (H, T, 2) [m]; covs (H, T, 2, 2) [m^2].
+    positions (T, 2) [m]; means (H, T, 2) [m]; covs (H, T, 2, 2) [m^2]; rows: their
+    `everyone_rows`, if already built.
     """
     t = len(positions)
     if not len(means):
         return np.zeros(t)
     if form.form == "conservative":
-        h = _human_rows(np.zeros(2), means, covs, np.arange(len(means)), form)
+        h = rows if rows is not None else everyone_rows(means, covs, form)
         rows = chance_rows(positions[:, 0], positions[:, 1], h, np.zeros(2))
         have = rows.g_x * positions[:, 0:1] + rows.g_y * positions[:, 1:2]
         short = np.where(rows.active, np.maximum(rows.rhs - have, 0.0) / rows.inv_gn, 0.0)

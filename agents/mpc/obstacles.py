@@ -12,7 +12,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from agents.mpc.constants import DIRECTION_EPS, DIVISION_FLOOR
-from hmpcc.model.convex_set import EdgeTable, edge_table, select_edges, support  # noqa: F401
+from hmpcc.model.convex_set import (  # noqa: F401
+    EdgeTable,
+    edge_table,
+    near_pieces,
+    select_edges,
+    support,
+)
 from hmpcc.model.geometry import convex_halfplanes  # noqa: F401
 
 

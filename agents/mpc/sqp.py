@@ -26,9 +26,9 @@ from agents.mpc.assemble import Assembly, assemble
 from agents.mpc.constants import ANCHOR, MIN_QP_ITERATIONS
 from agents.mpc.context import SolveContext, build_context
 from agents.mpc.fallback import fallback, hard_constraints_ok_batch, stop_allowance
-from agents.mpc.humans import ChanceForm, slack_used, true_slack
+from agents.mpc.humans import ChanceForm, everyone_rows, slack_used, true_slack
 from agents.mpc.layout import build_layout, p_diagonal, qp_values
-from agents.mpc.obstacles import EdgeCache, support
+from agents.mpc.obstacles import EdgeCache, near_pieces, support
 from agents.mpc.osqp_adapter import OSQP_DEFAULTS, OsqpAdapter, QpResult
 from agents.mpc.plan import Plan, PreviousPlan
 from agents.mpc.problem import Problem, coverage_scale, parse_problem, robot_model
@@ -179,7 +179,7 @@ class HmpccMpc:
         last = self._prev
         plan, prev = self._solve_once(prob, last)
         if prob.finite:
-            slacks: dict = {}  # id(plan.states) -> (states, true slack): the stage's costs
+            slacks = _PlanSlack(prob, self.chance)  # the stage's costs and the flown plan's
             hooks = StageHooks(
                 solve_seed=lambda seed, budget, gain, last_means, target=None: self._solve_once(
                     replace(prob, means=_with_last(prob.means, last_means),
@@ -187,14 +187,14 @@ class HmpccMpc:
                     None, seed, budget, gain),
                 # worked out once, when the stage first needs it
                 feasible=functools.cache(lambda: self._feasible(prob)),
-                cost=lambda p: self._cost(p, prob, slacks),
+                cost=lambda p: self._cost(p, prob, slacks(p)),
                 keep=None if last is None else self.model.shifted(last.u, last.states),
                 empty_prev=lambda u, states: PreviousPlan(u, states, np.zeros(self.T),
                                                           np.zeros(self.layout.m)),
                 free=lambda points: self._free(prob, points),
             )
             plan, prev = self.stage.select(plan, prev, prob.x0, prob.means, hooks)
-            plan = replace(plan, slack=self._true_slack(plan, prob, slacks))
+            plan = replace(plan, slack=slacks(plan))
         else:
             plan = replace(plan, source="fallback")
         self._prev = prev
@@ -207,28 +207,20 @@ class HmpccMpc:
         m = self.model
         ok = np.all(points @ m.boundary_normals.T <= m.boundary_offsets + m.radius, axis=1)
         if prob.pieces:
-            ok &= support(points[:, 0], points[:, 1], self._edges(prob.pieces))[3].min(axis=1) > 0
+            edges = self._edges(prob.pieces)
+            near = np.flatnonzero(near_pieces(points[:, 0], points[:, 1], edges, 0.0))
+            if len(near):  # the others are outside every piece
+                ok[near] &= support(points[near, 0], points[near, 1], edges)[3].min(axis=1) > 0
         if len(prob.circles):
             c = prob.circles
             gap = np.hypot(points[:, None, 0] - c[:, 0], points[:, None, 1] - c[:, 1]) - c[:, 2]
             ok &= (gap > 0.0).all(axis=1)
         return ok
 
-    def _true_slack(self, plan: Plan, prob: Problem, memo: dict | None = None) -> np.ndarray:
-        """The plan's shortfall on the unrelaxed chance rows; ``memo`` keeps it per states
-        array (the stage's candidates, alive together, scored once each)."""
-        if memo is None:
-            return true_slack(plan.positions, prob.means, prob.covs, self.chance)
-        key = id(plan.states)  # the memo holds the array, so no other one can take its id
-        if key not in memo:
-            memo[key] = (plan.states, true_slack(plan.positions, prob.means, prob.covs,
-                                                 self.chance))
-        return memo[key][1]
-
-    def _cost(self, plan: Plan, prob: Problem, memo: dict | None = None) -> float:
-        """Coverage + input cost + the slack's price of a plan, on its nonlinear rollout."""
+    def _cost(self, plan: Plan, prob: Problem, slack: np.ndarray) -> float:
+        """Coverage + input cost + the price of its true slack (T,) of a plan, on its nonlinear
+        rollout."""
         scale = coverage_scale(self.config, prob.mass)
-        slack = self._true_slack(plan, prob, memo)
         cover = scale * np.sum((plan.states[1:, :2] - prob.centroid) ** 2)
         return float(cover + self.config.input_weight * np.sum(plan.u**2)
                      + np.sum(self.values.slack_w * slack))
@@ -412,6 +404,29 @@ class HmpccMpc:
             run.qp_iter += res.iter
             step = take(self.model, self.layout, res, it, qp, x0)
         return res, step
+
+
+class _PlanSlack:
+    """The true slack (`true_slack`) of the plans of one solve: each plan's once (keyed by its
+    states array: the stage's candidates are alive together, and the memo holds the array, so
+    no other can take its id), the people's rows built once for all of them."""
+
+    __slots__ = ("prob", "form", "_rows", "_done")
+
+    def __init__(self, prob: Problem, form: ChanceForm):
+        self.prob, self.form = prob, form
+        self._rows = None
+        self._done: dict = {}
+
+    def __call__(self, plan: Plan) -> np.ndarray:
+        key = id(plan.states)
+        if key not in self._done:
+            p = self.prob
+            if self._rows is None:
+                self._rows = everyone_rows(p.means, p.covs, self.form)
+            self._done[key] = (plan.states, true_slack(plan.positions, p.means, p.covs,
+                                                       self.form, self._rows))
+        return self._done[key][1]
 
 
 def _with_last(means: np.ndarray, last: np.ndarray | None) -> np.ndarray:

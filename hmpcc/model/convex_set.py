@@ -21,12 +21,14 @@ class EdgeTable:
 
     tab (10, P V) rows: edge start ax, ay; edge vector bx, by; 1/|b|^2 and 1/|b| (0 on the
     padding's zero-length edges); the outward unit normal nx, ny; its offset n'a; a mask
-    (+inf on padding edges, which are never "nearest" from inside).
+    (+inf on padding edges, which are never "nearest" from inside). box (P, 4): each piece's
+    bounding box [x_min, y_min, x_max, y_max] [m] (`near_pieces`).
     """
 
     tab: np.ndarray
     n_pieces: int
     n_vertices: int
+    box: np.ndarray
 
 
 def edge_table(pieces: tuple[np.ndarray, ...]) -> EdgeTable:
@@ -53,13 +55,29 @@ def edge_table(pieces: tuple[np.ndarray, ...]) -> EdgeTable:
     tab[6], tab[7] = tab[3] * il, -tab[2] * il
     tab[8] = tab[6] * tab[0] + tab[7] * tab[1]
     tab[9] = np.where(real, 0.0, np.inf)
-    return EdgeTable(tab, n_p, vm)
+    box = np.concatenate([v.min(axis=1), v.max(axis=1)], axis=1)
+    return EdgeTable(tab, n_p, vm, box)
 
 
 def select_edges(edges: EdgeTable, sel: np.ndarray) -> EdgeTable:
     """The edge table of the pieces ``sel`` (indices) only."""
     tab, n_p, vm = edges.tab, edges.n_pieces, edges.n_vertices
-    return EdgeTable(tab.reshape(10, n_p, vm)[:, sel].reshape(10, -1), len(sel), vm)
+    return EdgeTable(tab.reshape(10, n_p, vm)[:, sel].reshape(10, -1), len(sel), vm,
+                     edges.box[sel])
+
+
+BOX_MARGIN = 1e-3  # [m] far beyond any rounding of `support`'s distances (and DIRECTION_EPS)
+
+
+def near_pieces(px: np.ndarray, py: np.ndarray, edges: EdgeTable, gap: float) -> np.ndarray:
+    """(N,) bool: which points px, py (N,) [m] come within ``gap`` [m] (plus BOX_MARGIN) of
+    some piece's bounding box. Every other point is farther than ``gap`` from every piece, so
+    a caller that only asks "is a distance below gap?" runs `support` on these points alone
+    (its results per point do not depend on the other points)."""
+    g = float(gap) + BOX_MARGIN
+    b = edges.box
+    return ((px[:, None] >= b[:, 0] - g) & (px[:, None] <= b[:, 2] + g)
+            & (py[:, None] >= b[:, 1] - g) & (py[:, None] <= b[:, 3] + g)).any(axis=1)
 
 
 def support(px: np.ndarray, py: np.ndarray, edges: EdgeTable):

@@ -44,7 +44,8 @@ class StageHooks:
                 the point (2,) [m] the coverage cost pulls to instead of the cell's centroid,
                 or None) -> (Plan, PreviousPlan) of the MPC solved from those inputs, or
                 (None, None)
-    feasible:   () -> the hard rows' check of rollouts from x^0 (`backup.Feasible`)
+    feasible:   () -> the hard rows' check of rollouts from x^0 (`backup.Feasible`), asked
+                again at each use (the MPC works it out once, and only if asked)
     cost:       Plan -> its cost (coverage + input + slack on the paper's rows)
     keep:       the last plan's inputs (T, nu) shifted by one step, or None
     empty_prev: (u, states) -> the `PreviousPlan` of a plan no QP produced
@@ -104,7 +105,9 @@ class SafetyStage:
         if calm and not len(people):
             self._committed = None
             return first, first_prev  # nobody near: every plan is clear
-        feasible = hooks.feasible()
+        def feasible(states):  # worked out on first use: braking that cannot move never asks
+            return hooks.feasible()(states)
+
         if calm:
             into, tails = self._intrusions([first.states], people, feasible,
                                            evasive=self.contingent)
