@@ -24,7 +24,7 @@ Rows with kappa <= KAPPA_MIN are vacuous.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from statistics import NormalDist
 
 import numpy as np
@@ -47,12 +47,23 @@ def chance_kappa(covs, alpha: float, safety_distance: float) -> np.ndarray:
 @dataclass(frozen=True, slots=True)
 class ChanceForm:
     """How the chance rows are written: form ("paper" | "conservative"), alpha, D_s [m], and
-    floor [m]: the least distance a conservative row keeps from the mean (0: none)."""
+    floor [m]: the least distance a conservative row keeps from the mean (0: none); with
+    log_term, kappa's constant part, and z, the slab's margin [std], derived from them."""
 
     form: str
     alpha: float
     safety_distance: float
     floor: float = 0.0
+    # worked out once (the rows ask for them at every linearization)
+    log_term: float = field(init=False, repr=False, compare=False)
+    z: float = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self):
+        # 2 ln(alpha / (pi D_s^2)), kappa's constant part
+        object.__setattr__(self, "log_term",
+                           2.0 * np.log(self.alpha / (np.pi * self.safety_distance**2)))
+        # z_alpha = Phi^-1(1 - alpha), the slab's margin in standard deviations
+        object.__setattr__(self, "z", NormalDist().inv_cdf(1.0 - self.alpha))
 
     @classmethod
     def of(cls, controller) -> ChanceForm:
@@ -63,16 +74,6 @@ class ChanceForm:
         if controller.safety != "none":
             floor = clearance(controller.safety_distance, controller.alpha)
         return cls(controller.chance, controller.alpha, controller.safety_distance, floor)
-
-    @property
-    def log_term(self) -> float:
-        """2 ln(alpha / (pi D_s^2)), kappa's constant part."""
-        return 2.0 * np.log(self.alpha / (np.pi * self.safety_distance**2))
-
-    @property
-    def z(self) -> float:
-        """z_alpha = Phi^-1(1 - alpha), the slab's margin in standard deviations."""
-        return NormalDist().inv_cdf(1.0 - self.alpha)
 
 
 def everyone_rows(means, covs, form: ChanceForm) -> HumanRows | None:
@@ -186,13 +187,14 @@ def select_humans(p0, means, covs, reach: float, t: int, n_max: int, form: Chanc
     keep = keep[relevant[keep]][:n_max]
     if not len(keep):
         return None
-    return _human_rows(p0, means, covs, keep, form)
+    return _human_rows(p0, means, covs, keep, form, (s00, s01, s11, det, lam, lam_min))
 
 
-def _human_rows(p0, means, covs, keep, form: ChanceForm) -> HumanRows:
-    """`HumanRows` of the humans ``keep`` (indices into means (H, T, 2), covs (H, T, 2, 2))."""
+def _human_rows(p0, means, covs, keep, form: ChanceForm, spread=None) -> HumanRows:
+    """`HumanRows` of the humans ``keep`` (indices into means (H, T, 2), covs (H, T, 2, 2));
+    ``spread``: `_spread` of every cov, if already worked out."""
     mu = means[keep].transpose(1, 0, 2)  # (T, H, 2)
-    s00, s01, s11, det, _, lam_min = (v[keep].T for v in _spread(covs))
+    s00, s01, s11, det, _, lam_min = (v[keep].T for v in (spread or _spread(covs)))
     kappa = -np.log((2.0 * np.pi) ** 2 * det) - form.log_term  # chance_kappa
     rho = np.sqrt(np.maximum(kappa, 0.0)) + form.safety_distance / np.sqrt(lam_min)
     fb = p0 - mu  # linearization direction when an iterate sits on a mean

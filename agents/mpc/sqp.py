@@ -177,7 +177,9 @@ class HmpccMpc:
             self.model, x0, centroid, mass, obstacles, circles, neighbors, human_means, human_covs
         )
         last = self._prev
-        plan, prev = self._solve_once(prob, last)
+        # the last plan shifted by one step: the first solve starts there, an escape solves it
+        keep = None if last is None else self.model.shifted(last.u, last.states)
+        plan, prev = self._solve_once(prob, last, shifted=keep)
         if prob.finite:
             slacks = _PlanSlack(prob, self.chance)  # the stage's costs and the flown plan's
             hooks = StageHooks(
@@ -188,7 +190,7 @@ class HmpccMpc:
                 # worked out once, when the stage first needs it
                 feasible=functools.cache(lambda: self._feasible(prob)),
                 cost=lambda p: self._cost(p, prob, slacks(p)),
-                keep=None if last is None else self.model.shifted(last.u, last.states),
+                keep=keep,
                 empty_prev=lambda u, states: PreviousPlan(u, states, np.zeros(self.T),
                                                           np.zeros(self.layout.m)),
                 free=lambda points: self._free(prob, points),
@@ -237,14 +239,15 @@ class HmpccMpc:
 
     # ------------------------------------------------------------------ one solve
     def _solve_once(self, prob: Problem, prev: PreviousPlan | None, seed=None, budget=None,
-                    slack_gain: float = 1.0):
+                    slack_gain: float = 1.0, shifted=None):
         """A plan and what the next solve keeps of it.
 
         prev: the previous plan (warm start and fallback). seed: (T, nu) inputs to linearize
         around first (a cold start) instead of the shifted previous plan; with a seed a failed
         solve returns (None, None) (no fallback). budget: ADMM iterations (default max_iter).
         slack_gain: the slack's linear price times this (the safety stage's escape solves hold
-        to the chance rows linearized on the side the robot escapes to).
+        to the chance rows linearized on the side the robot escapes to). shifted: prev's inputs
+        shifted by one step, if already worked out.
         """
         t_start = self._clock()
         run = _SqpRun({"setup": 0.0, "linearize": 0.0, "update": 0.0, "solve": 0.0})
@@ -254,7 +257,7 @@ class HmpccMpc:
         ctx = self._context(prob)
         obj = self._objective(prob, slack_gain)
         if seed is None:
-            u_bar, y0, zeta0 = self._start(prob.x0, prev)
+            u_bar, y0, zeta0 = self._start(prob.x0, prev, shifted)
         else:
             u_bar, y0, zeta0 = np.asarray(seed, float), None, np.zeros(self.T)
         start = _Start(u_bar, self.dynamics.rollout(prob.x0, u_bar, self.dt), y0, zeta0)
@@ -305,13 +308,16 @@ class HmpccMpc:
             p_diag = p_diagonal(L, scale, self.config.input_weight, v.zeta)
         return _Objective(q, p_diag)
 
-    def _start(self, x0: np.ndarray, prev: PreviousPlan | None):
-        """First linearization inputs (T, nu), dual warm start (m,) or None, zeta (T,)."""
+    def _start(self, x0: np.ndarray, prev: PreviousPlan | None, shifted=None):
+        """First linearization inputs (T, nu), dual warm start (m,) or None, zeta (T,);
+        shifted: prev's inputs shifted by one step, if already worked out."""
         if prev is None:
             _, us = self.model.stopped_rollout(x0)
             return us, None, np.zeros(self.T)
         zeta = np.concatenate([prev.zeta[1:], prev.zeta[-1:]])
-        return self.model.shifted(prev.u, prev.states), prev.y[self.layout.shift_perm], zeta
+        if shifted is None:
+            shifted = self.model.shifted(prev.u, prev.states)
+        return shifted, prev.y[self.layout.shift_perm], zeta
 
     def _fallback(self, prob: Problem, prev, status: str, run: _SqpRun, t_start: float):
         u, states, kind, keep = fallback(
