@@ -13,6 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from hmpcc.contract.scenario import ControllerConfig
+from hmpcc.model.dynamics import make_dynamics
 from hmpcc.model.geometry import nearest_on_convex
 from hmpcc.model.tolerances import DIRECTION_EPS
 
@@ -34,7 +35,8 @@ class BaselineLaw:
 
     def __init__(self, cfg: ControllerConfig, dynamics: str, u_min, u_max, v_max: float):
         self.cfg = cfg
-        self.dynamics = dynamics
+        self.dynamics = dynamics  # the model's name
+        self.model = make_dynamics(dynamics)
         self.u_min = np.asarray(u_min, float)
         self.u_max = np.asarray(u_max, float)
 
@@ -65,13 +67,7 @@ class BaselineLaw:
         return v
 
     def input(self, x, v_des) -> np.ndarray:
-        """Map the desired planar velocity to this model's input, saturated."""
-        if self.dynamics == "single_integrator":
-            u = v_des
-        elif self.dynamics == "double_integrator":
-            u = self.cfg.velocity_gain * (v_des - x[2:4])
-        else:
-            c, s = np.cos(x[2]), np.sin(x[2])
-            u = np.array([c * v_des[0] + s * v_des[1],
-                          (-s * v_des[0] + c * v_des[1]) / UNICYCLE_LOOKAHEAD])
+        """Map the desired planar velocity to this model's input (its ``velocity_input``),
+        saturated."""
+        u = self.model.velocity_input(x, v_des, self.cfg.velocity_gain, UNICYCLE_LOOKAHEAD)
         return np.clip(u, self.u_min, self.u_max)

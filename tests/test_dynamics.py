@@ -121,3 +121,48 @@ def test_saturate_state():
     np.testing.assert_allclose(di.saturate_state(x, 1.5), [[0, 1, 1.5, -1.5], [0, 1, 0.2, 0.1]])
     uni = make_dynamics("unicycle")
     np.testing.assert_array_equal(uni.saturate_state([1.0, 2.0, 9.0], 1.5), [1.0, 2.0, 9.0])
+
+
+@pytest.mark.parametrize("name", DYNAMICS_NAMES)
+def test_each_model_answers_for_itself_speed_linearity_and_velocity_tracking(name):
+    """speed_bound bounds the planar speed of random inputs within the bounds; velocity_input
+    moves the robot (its look-ahead point, for the unicycle) at the asked velocity where the
+    bounds allow it; linear says whether linearize depends on the state."""
+    dyn = make_dynamics(name)
+    rng = np.random.default_rng(2)
+    lo, hi = np.array([-1.0, -1.5]), np.array([1.2, 0.8])
+    v_max, dt = 0.9, 0.1
+    x0 = dyn.initial_state([0.3, -0.2, 0.4])
+    if dyn.has_velocity:
+        x0[2:4] = [1.1, -0.3]  # faster than v_max on one axis
+    bound = dyn.speed_bound(x0, lo, hi, v_max)
+    for _ in range(50):
+        us = rng.uniform(lo, hi, (20, 2))
+        if dyn.has_velocity:  # the world keeps |v| <= v_max per axis, beyond what x0 has
+            cap = np.maximum(v_max, np.abs(x0[2:4]))
+            xs = [x0]
+            for u in us:
+                nxt = dyn.step(xs[-1], u, dt)
+                nxt[2:4] = np.clip(nxt[2:4], -cap, cap)
+                xs.append(nxt)
+            xs = np.array(xs)
+        else:
+            xs = dyn.rollout(x0, us, dt)
+        speed = np.hypot(*np.diff(xs[:, :2], axis=0).T) / dt
+        assert np.all(speed <= bound + 1e-12)
+    v = np.array([0.3, -0.2])
+    u = dyn.velocity_input(x0, v, 2.0, 0.2)
+    if name == "single_integrator":
+        np.testing.assert_array_equal(u, v)
+    elif name == "double_integrator":
+        np.testing.assert_allclose(u, 2.0 * (v - x0[2:4]))
+    else:  # the point 0.2 m ahead of the axle moves at v
+        th = x0[2]
+        ahead = x0[:2] + 0.2 * np.array([np.cos(th), np.sin(th)])
+        moved = (dyn.step(x0, u, 1e-6)[:2] + 0.2 * np.array([np.cos(th + u[1] * 1e-6),
+                                                             np.sin(th + u[1] * 1e-6)]))
+        np.testing.assert_allclose((moved - ahead) / 1e-6, v, atol=1e-5)
+    a1 = dyn.linearize(x0, np.array([0.5, 0.5]), dt)[0]
+    a2 = dyn.linearize(x0 + 0.3, np.array([-0.4, 0.2]), dt)[0]
+    assert dyn.linear == bool(np.array_equal(a1, a2))
+    assert dyn.has_heading == (name == "unicycle")

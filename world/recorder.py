@@ -39,6 +39,7 @@ import numpy as np
 
 from hmpcc.contract.messages import Command
 from hmpcc.contract.scenario import dump_scenario
+from hmpcc.model.dynamics import make_dynamics
 from world.metrics import CoverageMetrics, SafetyMonitor
 from world.sim import Simulation
 
@@ -217,7 +218,7 @@ class RunRecorder:
             "min_robot_robot": mon.min_robot_robot, "min_robot_human": mon.min_robot_human,
             "min_robot_obstacle": mon.min_robot_obstacle})
         if self.out is not None:
-            has_heading = sim.scenario.robots.dynamics == "unicycle"
+            has_heading = make_dynamics(sim.scenario.robots.dynamics).has_heading
             rows = []
             for rid, x in zip(ids, states, strict=True):
                 theta = float(x[2]) if has_heading else 0.0

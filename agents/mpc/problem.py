@@ -16,8 +16,8 @@ class RobotModel:
     """The robot: dynamics, horizon, input and speed limits, radius and boundary.
 
     boundary_normals (K, 2) unit normals and boundary_offsets (K,) [m]: n' p <= b inside,
-    already shrunk by the radius. linear: the model's linearization is fixed (not the
-    unicycle); has_velocity: the state holds a velocity (double integrator).
+    already shrunk by the radius. linear: the model's linearization is fixed (the dynamics'
+    own ``linear``); has_velocity: the state holds a velocity (double integrator).
     """
 
     dynamics: object
@@ -36,12 +36,7 @@ class RobotModel:
 
     def speed_bound(self, x0) -> float:
         """[m/s] an upper bound of the robot's planar speed over the horizon."""
-        lo, hi = np.abs(self.u_min), np.abs(self.u_max)
-        if self.dynamics.name == "unicycle":
-            return float(max(lo[0], hi[0]))
-        if self.has_velocity:
-            return float(np.hypot(*np.maximum(self.v_max, np.abs(x0[2:4]))))
-        return float(np.hypot(*np.maximum(lo, hi)))
+        return self.dynamics.speed_bound(x0, self.u_min, self.u_max, self.v_max)
 
     def stopped_rollout(self, x0):
         """States (T+1, nx) and inputs (T, nu) of the stopped input from x0."""
@@ -94,7 +89,7 @@ def robot_model(dynamics, config: ControllerConfig, dt, u_min, u_max, v_max, rad
         radius=radius,
         boundary_normals=a / norm[:, None],
         boundary_offsets=b / norm - radius,  # [m] shrunk by the robot radius
-        linear=dynamics.name != "unicycle",
+        linear=bool(dynamics.linear),
         has_velocity=bool(dynamics.has_velocity),
     )
 

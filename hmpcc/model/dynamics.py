@@ -12,9 +12,11 @@ Every method accepts one state ``(nx,)`` or a batch ``(..., nx)`` (one row per r
 per horizon step), with inputs broadcast the same way.
 
 Each model answers the questions a planner asks of it, so that no caller checks a model's name:
-``has_velocity`` (the state holds a velocity: the robot cannot stop at once), ``braking_rollout``
-(where it comes to rest braking as hard as it may, from a batch of states) and
-``direction_inputs`` (inputs that drive it along given directions: tracking a direction).
+``has_velocity`` (the state holds a velocity: the robot cannot stop at once), ``linear`` (its
+linearization is fixed), ``has_heading``, ``speed_bound`` (how fast it can move over a plan),
+``braking_rollout`` (where it comes to rest braking as hard as it may, from a batch of states),
+``direction_inputs`` (inputs that drive it along given directions: tracking a direction) and
+``velocity_input`` (the input that tracks a planar velocity: the baseline's law).
 
 >>> import numpy as np
 >>> dyn = make_dynamics("double_integrator")
@@ -89,6 +91,8 @@ class SingleIntegrator:
     nx: ClassVar[int] = 2  # state size
     nu: ClassVar[int] = 2  # input size
     has_velocity: ClassVar[bool] = False  # the input is the velocity: it stops at once
+    linear: ClassVar[bool] = True  # x+ = A x + B u with A, B fixed: nothing to relinearize
+    has_heading: ClassVar[bool] = False  # the state holds no heading
 
     def step(self, x, u, dt: float) -> np.ndarray:
         """Next state(s): x (..., 2) [m], u (..., 2) [m/s], dt [s] -> (..., 2) [m]."""
@@ -139,6 +143,15 @@ class SingleIntegrator:
         shape = np.shape(x)[:-1]
         return np.clip(np.zeros((*shape, self.nu)), lo, hi)
 
+    def speed_bound(self, x0, u_min, u_max, v_max: float) -> float:
+        """[m/s] an upper bound of the planar speed from x0 under inputs within the bounds."""
+        return float(np.hypot(*np.maximum(np.abs(u_min), np.abs(u_max))))
+
+    def velocity_input(self, x, v, gain: float, lookahead: float) -> np.ndarray:
+        """The input (2,) that moves the robot at the planar velocity v (2,) [m/s]: v itself
+        (gain, lookahead: the other models' tracking parameters, unused)."""
+        return np.asarray(v, dtype=float)
+
     def initial_state(self, row) -> np.ndarray:
         """State (2,) from a scenario row [x, y] or [x, y, theta] (theta unused)."""
         return _row(row)[:2].copy()
@@ -156,6 +169,8 @@ class DoubleIntegrator:
     nx: ClassVar[int] = 4  # state size
     nu: ClassVar[int] = 2  # input size
     has_velocity: ClassVar[bool] = True  # momentum: it needs room to stop
+    linear: ClassVar[bool] = True  # x+ = A x + B u with A, B fixed: nothing to relinearize
+    has_heading: ClassVar[bool] = False  # the state holds no heading
 
     def step(self, x, u, dt: float) -> np.ndarray:
         """Next state(s): x (..., 4), u (..., 2) [m/s^2], dt [s] -> (..., 4)."""
@@ -252,6 +267,16 @@ class DoubleIntegrator:
             brake = -v / dt
         return np.clip(brake, lo, hi)
 
+    def speed_bound(self, x0, u_min, u_max, v_max: float) -> float:
+        """[m/s] an upper bound of the planar speed from x0: each axis at v_max, or faster
+        where x0 already is (braking is bounded)."""
+        return float(np.hypot(*np.maximum(v_max, np.abs(np.asarray(x0, dtype=float)[2:4]))))
+
+    def velocity_input(self, x, v, gain: float, lookahead: float) -> np.ndarray:
+        """The acceleration (2,) that tracks the planar velocity v (2,) [m/s]: gain [1/s] times
+        the velocity error (lookahead unused)."""
+        return gain * (np.asarray(v, dtype=float) - np.asarray(x, dtype=float)[2:4])
+
     def initial_state(self, row) -> np.ndarray:
         """State (4,) at rest from a scenario row [x, y] or [x, y, theta] (theta unused)."""
         r = _row(row)
@@ -272,6 +297,8 @@ class Unicycle:
     nx: ClassVar[int] = 3  # state size
     nu: ClassVar[int] = 2  # input size
     has_velocity: ClassVar[bool] = False  # v is an input: it stops at once
+    linear: ClassVar[bool] = False  # relinearized about each iterate (SQP)
+    has_heading: ClassVar[bool] = True  # x[2] is the heading theta [rad]
 
     def step(self, x, u, dt: float) -> np.ndarray:
         """Next state(s): x (..., 3) [m, m, rad], u (..., 2) [m/s, rad/s], dt [s]."""
@@ -393,6 +420,16 @@ class Unicycle:
         lo, hi = _bounds(self.nu, u_min, u_max)
         shape = np.shape(x)[:-1]
         return np.clip(np.zeros((*shape, self.nu)), lo, hi)
+
+    def speed_bound(self, x0, u_min, u_max, v_max: float) -> float:
+        """[m/s] an upper bound of the planar speed: the larger bound on v."""
+        return float(max(abs(float(u_min[0])), abs(float(u_max[0]))))
+
+    def velocity_input(self, x, v, gain: float, lookahead: float) -> np.ndarray:
+        """[v, omega] that move a point ``lookahead`` [m] ahead of the axle at the planar
+        velocity v (2,) [m/s] (feedback linearization; gain unused)."""
+        c, s = np.cos(x[2]), np.sin(x[2])
+        return np.array([c * v[0] + s * v[1], (-s * v[0] + c * v[1]) / lookahead])
 
     def initial_state(self, row) -> np.ndarray:
         """State (3,) from a scenario row [x, y] (theta = 0) or [x, y, theta]."""
