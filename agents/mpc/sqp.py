@@ -62,7 +62,7 @@ class _SqpRun:
     """The state of one solve's SQP loop."""
 
     timings: dict
-    best: tuple | None = None  # (Iterate, slack (T,), duals (m,)) of the last usable QP
+    best: tuple | None = None  # (Iterate, its chance rows, duals (m,)) of the last usable QP
     last: QpResult | None = None  # the last QP result (warm start of a refinement)
     status: str = "unsolved"
     qp_iter: int = 0
@@ -267,7 +267,8 @@ class HmpccMpc:
             if seed is not None:
                 return None, None
             return self._fallback(prob, prev, run.status, run, t_start)
-        step, slack, y = run.best
+        step, chance, y = run.best
+        slack = slack_used(step.states, ctx.p0, chance, self.T)  # of the plan kept only
         run.timings["total"] = 1e3 * (self._clock() - t_start)
         plan = Plan(
             ok=True,
@@ -371,7 +372,7 @@ class HmpccMpc:
                 log.debug("SQP iteration %d: %s", it, res.status)
                 break
             run.status = res.status if res.solved else f"{res.status} (accepted)"
-            run.best = (step, slack_used(step.states, ctx.p0, qp.chance, self.T), res.y)
+            run.best = (step, qp.chance, res.y)
             move = np.abs(step.states[1:, :2] - x_bar[1:, :2]).max()
             u_bar, x_bar = step.u, step.states
             if move < self.config.sqp_tolerance or not res.solved:
