@@ -2,7 +2,7 @@
 
     .venv/bin/python benchmarks/bench_step.py [--seeds 3] [--duration 15]
     .venv/bin/python benchmarks/bench_step.py --scenario hall --seeds 1 --duration 5
-    .venv/bin/python benchmarks/bench_step.py --against HEAD~1 [--rounds 3]
+    .venv/bin/python benchmarks/bench_step.py --against HEAD~1 [--rounds 3] [--results NAME]
     .venv/bin/python benchmarks/bench_step.py --set controller.kalman_calibrate=false
 
 Runs the crowd scenario (or another built-in, ``--scenario``) in one process (world and
@@ -215,10 +215,14 @@ def machine_gauge(repeats: int = 5) -> float:
     return float(np.median(times))
 
 
-def side_by_side(against: str, rounds: int, argv: list[str]) -> None:
-    """Time this checkout and the commit ``against`` in alternating runs (module docstring)."""
+def side_by_side(against: str, rounds: int, argv: list[str], scenario: str = "crowd",
+                 results: str | None = None, notes: tuple = ()) -> None:
+    """Time this checkout and the commit ``against`` in alternating runs (module docstring);
+    with ``results``, also write the rounds as the table docs/results/<results>.json, the
+    pooled figures and ``notes`` under it."""
     from commit_checkout import checkout
 
+    rows = []
     with checkout(against, "bench-step-") as (tree, short):
         codes = {"now": HERE, f"before ({short})": tree}
         runs = {name: [] for name in codes}
@@ -231,27 +235,46 @@ def side_by_side(against: str, rounds: int, argv: list[str]) -> None:
                 subprocess.run([sys.executable, __file__, *argv, "--samples", str(out)],
                                check=True, env={**os.environ,
                                                 "HMPCC_BENCH_CODE": str(codes[name])})
-                runs[name].append(json.loads(out.read_text()))
-                cpu = runs[name][-1]["cpu_ms"]
+                run = json.loads(out.read_text())
+                runs[name].append(run)
+                cpu = run["cpu_ms"]
                 print(f"round {i + 1} {name:22s} p50 {pct(cpu, 50):6.2f}  "
                       f"p99 {pct(cpu, 99):6.2f}  mean {np.mean(cpu):6.2f} ms CPU  "
-                      f"(whole run {runs[name][-1]['run_ms']:.2f} ms per robot-step)",
+                      f"(whole run {run['run_ms']:.2f} ms per robot-step)",
                       flush=True)
+                rows.append([scenario, name, run["robots"], run["humans"], len(cpu), i + 1,
+                             round(pct(cpu, 50), 2), round(pct(cpu, 99), 2),
+                             round(float(np.mean(cpu)), 2), round(run["run_ms"], 2),
+                             round(gauges[-1], 1)])
     first = runs[next(iter(runs))][0]
-    print(f"\ncontroller step, {first['robots']} robots, {first['humans']} humans, "
-          f"{rounds} rounds, CPU time [ms]:")
+    lines = [f"controller step, {first['robots']} robots, {first['humans']} humans, "
+             f"{rounds} rounds, CPU time [ms]:"]
     for name, rs in runs.items():
         cpu = np.concatenate([r["cpu_ms"] for r in rs])
-        print(f"  {name:22s} pooled p50 {pct(cpu, 50):6.2f}  p99 {pct(cpu, 99):6.2f}  "
-              f"mean {cpu.mean():6.2f}   (target p50 <= 2, p99 <= 12)")
+        lines.append(f"  {name:22s} pooled p50 {pct(cpu, 50):6.2f}  p99 {pct(cpu, 99):6.2f}  "
+                     f"mean {cpu.mean():6.2f}   (target p50 <= 2, p99 <= 12)")
     now, before = runs.values()
     ratios = [pct(a["cpu_ms"], 50) / pct(b["cpu_ms"], 50) for a, b in zip(now, before)]
-    print(f"  p50 now / before per round: {', '.join(f'{r:.3f}' for r in ratios)}")
+    lines.append(f"  p50 now / before per round: {', '.join(f'{r:.3f}' for r in ratios)}")
     gauge = float(np.median(gauges))
-    print(f"  machine gauge {gauge:.1f} ms CPU (per round "
-          f"{', '.join(f'{g:.1f}' for g in gauges)}); p50 in gauge units: "
-          + ", ".join(f"{name} {pct(np.concatenate([r['cpu_ms'] for r in rs]), 50) / gauge:.3f}"
-                      for name, rs in runs.items()))
+    lines.append(f"  machine gauge {gauge:.1f} ms CPU (per round "
+                 f"{', '.join(f'{g:.1f}' for g in gauges)}); p50 in gauge units: "
+                 + ", ".join(f"{name} "
+                             f"{pct(np.concatenate([r['cpu_ms'] for r in rs]), 50) / gauge:.3f}"
+                             for name, rs in runs.items()))
+    print("\n" + "\n".join(lines))
+    if results:
+        from hmpcc_launch.results_io import MACHINE, write_table
+
+        command = f"python benchmarks/bench_step.py {' '.join(argv)} --against {against} " \
+                  f"--rounds {rounds}"
+        columns = ["scenario", "code", "robots", "humans", "robot-steps", "round", "p50 [ms]",
+                   "p99 [ms]", "mean [ms]", "whole run per robot-step [ms]",
+                   "machine gauge [ms]"]
+        pooled = "Pooled: " + "; ".join(x.strip() for x in lines[1:])
+        path = write_table(results, command, MACHINE, columns, rows, [pooled, *notes],
+                           title="The controller step", section="speed", order=1)
+        print(f"wrote {path}")
 
 
 if __name__ == "__main__":
@@ -267,11 +290,15 @@ if __name__ == "__main__":
                    help="a commit to time side by side with this checkout")
     p.add_argument("--rounds", type=int, default=3, help="with --against: runs of each")
     p.add_argument("--samples", type=Path, help=argparse.SUPPRESS)  # an --against side
+    p.add_argument("--results", metavar="NAME", help="with --against: also write the rounds "
+                   "as docs/results/NAME.json (`make results`)")
+    p.add_argument("--note", action="append", default=[], metavar="TEXT",
+                   help="with --results: a paragraph under the table (repeatable)")
     a = p.parse_args()
     if a.against:
         argv = ["--scenario", a.scenario, "--seeds", str(a.seeds), "--duration",
                 str(a.duration)] + [f"--set={x}" for x in a.set]
-        side_by_side(a.against, a.rounds, argv)
+        side_by_side(a.against, a.rounds, argv, a.scenario, a.results, tuple(a.note))
     else:
         main(a.scenario, a.seeds, a.duration, tuple(parse_setting(x) for x in a.set),
              a.samples)
