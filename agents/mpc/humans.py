@@ -99,9 +99,9 @@ def true_slack(positions, means, covs, form: ChanceForm, rows: HumanRows | None 
         return np.zeros(t)
     if form.form == "conservative":
         h = rows if rows is not None else everyone_rows(means, covs, form)
-        rows = chance_rows(positions[:, 0], positions[:, 1], h, np.zeros(2))
-        have = rows.g_x * positions[:, 0:1] + rows.g_y * positions[:, 1:2]
-        short = np.where(rows.active, np.maximum(rows.rhs - have, 0.0) / rows.inv_gn, 0.0)
+        ch = chance_rows(positions[:, 0], positions[:, 1], h, np.zeros(2))
+        have = ch.g_x * positions[:, 0:1] + ch.g_y * positions[:, 1:2]
+        short = np.where(ch.active, np.maximum(ch.rhs - have, 0.0) / ch.inv_gn, 0.0)
         return short.max(axis=1)
     s00, s11 = covs[..., 0, 0], covs[..., 1, 1]
     s01 = 0.5 * (covs[..., 0, 1] + covs[..., 1, 0])
