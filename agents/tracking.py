@@ -20,9 +20,9 @@ Prediction over the horizon is the filter's own: for tau_j = j dt, j = 1..T,
     mu^j = p + tau_j v,   Sigma^j = P_pp + tau_j (P_pv + P_vp) + tau_j^2 P_vv + q tau_j^3 / 3 I
 
 the full 2 x 2 position block of F(tau_j) P F(tau_j)' + Q(tau_j), with ``calibration_level``
-(the default: 1 - alpha, at most 0.9) scaled per step ahead by the factor `agents.calibration`
-learns from checking each prediction against the next sightings (young tracks apart); the means
-are as above.
+(the default, 1 - alpha) scaled per step ahead by the factor `agents.calibration` learns from
+checking each prediction against the next sightings (young tracks apart); the means are as
+above.
 
 >>> import numpy as np
 >>> kf = KalmanTracker(horizon=2, dt=0.1, accel_noise=1.0, measurement_noise=0.01,
