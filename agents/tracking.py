@@ -38,7 +38,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from agents.calibration import SETTLED, YOUNG, YOUNG_TIME, EllipseCalibration, level_for
+from agents.calibration import SETTLED, YOUNG, YOUNG_TIME, EllipseCalibration
 from hmpcc.contract.scenario import ControllerConfig
 
 _DEFAULTS = ControllerConfig()  # the one source of the filter's default parameters
@@ -155,7 +155,7 @@ class KalmanTracker:
         velocity_prior: float = _DEFAULTS.kalman_velocity_prior,
         coast_time: float = _DEFAULTS.kalman_coast_time,
         estimate_noise: bool = _DEFAULTS.kalman_estimate_noise,
-        calibration_level: float | None = level_for(_DEFAULTS.alpha),
+        calibration_level: float | None = 1.0 - _DEFAULTS.alpha,
     ):
         self.horizon = int(horizon)
         self.dt = float(dt)
@@ -201,7 +201,7 @@ class KalmanTracker:
             velocity_prior=controller.kalman_velocity_prior,
             coast_time=controller.kalman_coast_time,
             estimate_noise=controller.kalman_estimate_noise,
-            calibration_level=level_for(controller.alpha) if controller.kalman_calibrate else None,
+            calibration_level=1.0 - controller.alpha if controller.kalman_calibrate else None,
         )
 
     @property

@@ -43,7 +43,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import predictor_eval as pe  # noqa: E402
 
-from agents.calibration import level_for  # noqa: E402
 from hmpcc.contract.scenario import (  # noqa: E402
     ControllerConfig,
     ScenarioError,
@@ -79,7 +78,7 @@ def kalman_params(overrides: list[str]) -> dict:
     return dict(accel_noise=c.kalman_accel_noise, measurement_noise=c.kalman_measurement_noise,
                 velocity_prior=c.kalman_velocity_prior, coast_time=c.kalman_coast_time,
                 estimate_noise=c.kalman_estimate_noise,
-                calibration_level=level_for(c.alpha) if c.kalman_calibrate else None)
+                calibration_level=1.0 - c.alpha if c.kalman_calibrate else None)
 
 
 def _row(scene: str, split: str, name: str, s: dict, steps=STEPS_SHOWN) -> str:
