@@ -444,9 +444,11 @@ def test_a_lockstep_run_under_a_bare_clients_attacks_equals_the_inprocess_run(tm
     assert (out / "states.csv").read_bytes() == (tmp_path / "ref" / "states.csv").read_bytes()
     assert attacker.sent > 100 and attacker.future_sent and attacker.instance
     drops = json.loads((out / "summary.json").read_text())["dropped_messages"]
-    for reason in ("cmd: without the ticket of the robot's membership",
-                   "cmd: not of this run's instance"):
-        assert drops["world"].get(reason, 0) > 10, (reason, drops)
+    # which of the two a forgery counts as depends on when the attacker's query of the run's
+    # instance is answered (late on a loaded machine): each is counted, and together many
+    forged = [drops["world"].get(reason, 0) for reason in (
+        "cmd: without the ticket of the robot's membership", "cmd: not of this run's instance")]
+    assert min(forged) > 0 and sum(forged) > 20, drops
     assert drops["world"].get("payload too large", 0) > 0, drops  # zenoh may drop some first
     assert drops["robots"].get("1", {}).get("sense: not the next step (lockstep)") == 1, \
         json.dumps(drops)
