@@ -35,7 +35,6 @@ class BaselineLaw:
 
     def __init__(self, cfg: ControllerConfig, dynamics: str, u_min, u_max, v_max: float):
         self.cfg = cfg
-        self.dynamics = dynamics  # the model's name
         self.model = make_dynamics(dynamics)
         self.u_min = np.asarray(u_min, float)
         self.u_max = np.asarray(u_max, float)

@@ -182,13 +182,14 @@ class HmpccMpc:
         plan, prev = self._solve_once(prob, last, shifted=keep)
         if prob.finite:
             slacks = _PlanSlack(prob, self.chance)  # the stage's costs and the flown plan's
+            checker = functools.cache(lambda: self._feasible(prob))
             hooks = StageHooks(
                 solve_seed=lambda seed, budget, gain, last_means, target=None: self._solve_once(
                     replace(prob, means=_with_last(prob.means, last_means),
                             centroid=prob.centroid if target is None else target),
                     None, seed, budget, gain),
-                # worked out once, when the stage first needs it
-                feasible=functools.cache(lambda: self._feasible(prob)),
+                # the check is built once, when the stage first uses it
+                feasible=lambda states: checker()(states),
                 cost=lambda p: self._cost(p, prob, slacks(p)),
                 keep=keep,
                 empty_prev=lambda u, states: PreviousPlan(u, states, np.zeros(self.T),
@@ -247,7 +248,7 @@ class HmpccMpc:
         solve returns (None, None) (no fallback). budget: ADMM iterations (default max_iter).
         slack_gain: the slack's linear price times this (the safety stage's escape solves hold
         to the chance rows linearized on the side the robot escapes to). shifted: prev's inputs
-        shifted by one step, if already worked out.
+        shifted by one step (`RobotModel.shifted`), needed with prev and no seed.
         """
         t_start = self._clock()
         run = _SqpRun({"setup": 0.0, "linearize": 0.0, "update": 0.0, "solve": 0.0})
@@ -309,15 +310,13 @@ class HmpccMpc:
             p_diag = p_diagonal(L, scale, self.config.input_weight, v.zeta)
         return _Objective(q, p_diag)
 
-    def _start(self, x0: np.ndarray, prev: PreviousPlan | None, shifted=None):
+    def _start(self, x0: np.ndarray, prev: PreviousPlan | None, shifted):
         """First linearization inputs (T, nu), dual warm start (m,) or None, zeta (T,);
-        shifted: prev's inputs shifted by one step, if already worked out."""
+        shifted: prev's inputs shifted by one step (`RobotModel.shifted`; None without prev)."""
         if prev is None:
             _, us = self.model.stopped_rollout(x0)
             return us, None, np.zeros(self.T)
         zeta = np.concatenate([prev.zeta[1:], prev.zeta[-1:]])
-        if shifted is None:
-            shifted = self.model.shifted(prev.u, prev.states)
         return shifted, prev.y[self.layout.shift_perm], zeta
 
     def _fallback(self, prob: Problem, prev, status: str, run: _SqpRun, t_start: float):

@@ -44,8 +44,8 @@ class StageHooks:
                 the point (2,) [m] the coverage cost pulls to instead of the cell's centroid,
                 or None) -> (Plan, PreviousPlan) of the MPC solved from those inputs, or
                 (None, None)
-    feasible:   () -> the hard rows' check of rollouts from x^0 (`backup.Feasible`), asked
-                again at each use (the MPC works it out once, and only if asked)
+    feasible:   the hard rows' check of rollouts from x^0 (`backup.Feasible`; the MPC builds
+                it on its first use)
     cost:       Plan -> its cost (coverage + input + slack on the paper's rows)
     keep:       the last plan's inputs (T, nu) shifted by one step, or None
     empty_prev: (u, states) -> the `PreviousPlan` of a plan no QP produced
@@ -54,7 +54,7 @@ class StageHooks:
     """
 
     solve_seed: Callable
-    feasible: Callable[[], backup.Feasible]
+    feasible: backup.Feasible
     cost: Callable[[Plan], float]
     keep: np.ndarray | None
     empty_prev: Callable[[np.ndarray, np.ndarray], PreviousPlan]
@@ -105,9 +105,7 @@ class SafetyStage:
         if calm and not len(people):
             self._committed = None
             return first, first_prev  # nobody near: every plan is clear
-        def feasible(states):  # worked out on first use: braking that cannot move never asks
-            return hooks.feasible()(states)
-
+        feasible = hooks.feasible  # built on first use: braking that cannot move never asks
         if calm:
             into, tails = self._intrusions([first.states], people, feasible,
                                            evasive=self.contingent)
