@@ -271,7 +271,7 @@ def side_by_side(against: str, rounds: int, argv: list[str], scenario: str = "cr
         columns = ["scenario", "code", "robots", "humans", "robot-steps", "round", "p50 [ms]",
                    "p99 [ms]", "mean [ms]", "whole run per robot-step [ms]",
                    "machine gauge [ms]"]
-        pooled = "Pooled: " + "; ".join(x.strip() for x in lines[1:])
+        pooled = "Pooled: " + "; ".join(" ".join(x.split()) for x in lines[1:])
         path = write_table(results, command, MACHINE, columns, rows, [pooled, *notes],
                            title="The controller step", section="speed", order=1)
         print(f"wrote {path}")

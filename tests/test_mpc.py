@@ -7,7 +7,7 @@ import pytest
 from scipy.stats import ncx2
 
 from agents.mpc import HmpccMpc, OsqpAdapter, Plan, chance_kappa, convex_halfplanes
-from agents.mpc.obstacles import edge_table, near_pieces, support
+from agents.mpc.obstacles import edge_table, near_distances, near_pieces, support
 from agents.mpc.safety.backup import first_distinct
 from agents.prediction import HumanPredictor
 from hmpcc.contract.scenario import ControllerConfig
@@ -478,6 +478,10 @@ def test_points_not_near_a_piece_are_farther_than_the_gap_from_every_piece(gap):
     kept = support(pts[near, 0], pts[near, 1], edges)
     for a, b in zip(every, kept, strict=True):
         assert np.array_equal(a[near], b)
+    rows, dist = near_distances(pts, edges, gap)  # the callers' one helper: the same rows
+    assert np.array_equal(rows, np.flatnonzero(near)) and np.array_equal(dist, every[3][near])
+    rows, dist = near_distances(pts[~near][:5], edges, gap)  # none near: no support at all
+    assert rows.shape == (0,) and dist.shape == (0, len(pieces))
 
 
 def test_first_distinct_is_numpys_unique_rows_in_order():

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from agents.mpc.constants import DIRECTION_EPS, FEASIBILITY_TOL
-from agents.mpc.obstacles import edge_table, near_pieces, support
+from agents.mpc.obstacles import edge_table, near_distances
 from agents.mpc.plan import PreviousPlan
 
 log = logging.getLogger("hmpcc.mpc")
@@ -88,10 +88,7 @@ def stop_allowance(model, cfg, x0, edges, circles, neighbors) -> StopAllowance:
     d_s = cfg.safety_distance
     pieces = None
     if edges is not None:  # the points farther than D_s from every piece change nothing
-        near = np.flatnonzero(near_pieces(sp[:, 0], sp[:, 1], edges, d_s))
-        pieces = np.full(edges.n_pieces, float(d_s))
-        if len(near):
-            pieces = np.minimum(d_s, support(sp[near, 0], sp[near, 1], edges)[3].min(axis=0))
+        pieces = np.minimum(d_s, near_distances(sp, edges, d_s)[1].min(axis=0, initial=np.inf))
     circ = np.minimum(d_s, _circle_gaps(sp, circles).min(axis=0)) if len(circles) else None
     cell = None
     if cfg.robot_avoidance == "bvc" and len(neighbors):
@@ -121,12 +118,10 @@ def hard_constraints_ok_batch(model, cfg, states, edges, circles, neighbors,
         ok &= ~np.any(np.abs(states[:, 1:, 2:4]) > allow.speed + tol, axis=(1, 2))
     flat = p.reshape(-1, 2)
     if allow.pieces is not None:  # only points near some piece can come too near it
-        near = np.flatnonzero(near_pieces(flat[:, 0], flat[:, 1], edges, allow.pieces.max()))
-        if len(near):
-            close = np.zeros(len(flat), dtype=bool)
-            dist = support(flat[near, 0], flat[near, 1], edges)[3]
-            close[near] = np.any(dist < allow.pieces - tol, axis=1)
-            ok &= ~close.reshape(n, t1 - 1).any(axis=1)
+        near, dist = near_distances(flat, edges, allow.pieces.max())
+        close = np.zeros(len(flat), dtype=bool)
+        close[near] = np.any(dist < allow.pieces - tol, axis=1)
+        ok &= ~close.reshape(n, t1 - 1).any(axis=1)
     if allow.circles is not None:
         gap = _circle_gaps(flat, circles).reshape(n, t1 - 1, -1)
         ok &= ~np.any(gap < allow.circles - tol, axis=(1, 2))

@@ -15,6 +15,7 @@ from agents.mpc.constants import DIRECTION_EPS, DIVISION_FLOOR
 from hmpcc.model.convex_set import (  # noqa: F401
     EdgeTable,
     edge_table,
+    near_distances,
     near_pieces,
     select_edges,
     support,

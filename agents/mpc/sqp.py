@@ -28,7 +28,7 @@ from agents.mpc.context import SolveContext, build_context
 from agents.mpc.fallback import fallback, hard_constraints_ok_batch, stop_allowance
 from agents.mpc.humans import ChanceForm, everyone_rows, slack_used, true_slack
 from agents.mpc.layout import build_layout, p_diagonal, qp_values
-from agents.mpc.obstacles import EdgeCache, near_pieces, support
+from agents.mpc.obstacles import EdgeCache, near_distances
 from agents.mpc.osqp_adapter import OSQP_DEFAULTS, OsqpAdapter, QpResult
 from agents.mpc.plan import Plan, PreviousPlan
 from agents.mpc.problem import Problem, coverage_scale, parse_problem, robot_model
@@ -211,9 +211,8 @@ class HmpccMpc:
         ok = np.all(points @ m.boundary_normals.T <= m.boundary_offsets + m.radius, axis=1)
         if prob.pieces:
             edges = self._edges(prob.pieces)
-            near = np.flatnonzero(near_pieces(points[:, 0], points[:, 1], edges, 0.0))
-            if len(near):  # the others are outside every piece
-                ok[near] &= support(points[near, 0], points[near, 1], edges)[3].min(axis=1) > 0
+            near, dist = near_distances(points, edges, 0.0)  # the others are outside them
+            ok[near] &= dist.min(axis=1) > 0
         if len(prob.circles):
             c = prob.circles
             gap = np.hypot(points[:, None, 0] - c[:, 0], points[:, None, 1] - c[:, 1]) - c[:, 2]
@@ -415,21 +414,20 @@ class HmpccMpc:
 class _PlanSlack:
     """The true slack (`true_slack`) of the plans of one solve: each plan's once (keyed by its
     states array: the stage's candidates are alive together, and the memo holds the array, so
-    no other can take its id), the people's rows built once for all of them."""
+    no other can take its id), the people's rows built once for all of them (the flown plan's
+    slack is always asked for)."""
 
     __slots__ = ("prob", "form", "_rows", "_done")
 
     def __init__(self, prob: Problem, form: ChanceForm):
         self.prob, self.form = prob, form
-        self._rows = None
+        self._rows = everyone_rows(prob.means, prob.covs, form)  # None: the paper's form
         self._done: dict = {}
 
     def __call__(self, plan: Plan) -> np.ndarray:
         key = id(plan.states)
         if key not in self._done:
             p = self.prob
-            if self._rows is None:
-                self._rows = everyone_rows(p.means, p.covs, self.form)
             self._done[key] = (plan.states, true_slack(plan.positions, p.means, p.covs,
                                                        self.form, self._rows))
         return self._done[key][1]

@@ -80,6 +80,16 @@ def near_pieces(px: np.ndarray, py: np.ndarray, edges: EdgeTable, gap: float) ->
             & (py[:, None] >= b[:, 1] - g) & (py[:, None] <= b[:, 3] + g)).any(axis=1)
 
 
+def near_distances(points: np.ndarray, edges: EdgeTable, gap: float):
+    """The points (N, 2) [m] that `near_pieces` keeps for ``gap`` [m]: their indices (n,) and
+    their distances (n, P) [m] to every piece (0 inside). A point left out is farther than
+    ``gap`` from every piece; the distances are `support`'s, bit for bit."""
+    near = np.flatnonzero(near_pieces(points[:, 0], points[:, 1], edges, gap))
+    if not len(near):
+        return near, np.zeros((0, edges.n_pieces))
+    return near, support(points[near, 0], points[near, 1], edges)[3]
+
+
 def support(px: np.ndarray, py: np.ndarray, edges: EdgeTable):
     """Supporting half-planes of convex pieces at points px, py (N,) [m].
 
