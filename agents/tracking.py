@@ -20,9 +20,9 @@ Prediction over the horizon is the filter's own: for tau_j = j dt, j = 1..T,
     mu^j = p + tau_j v,   Sigma^j = P_pp + tau_j (P_pv + P_vp) + tau_j^2 P_vv + q tau_j^3 / 3 I
 
 the full 2 x 2 position block of F(tau_j) P F(tau_j)' + Q(tau_j), with ``calibration_level``
-(the default, 1 - alpha) scaled per step ahead by the factor `agents.calibration` learns from
-checking each prediction against the next sightings (young tracks apart); the means are as
-above.
+(the default: 1 - alpha, at most 0.9) scaled per step ahead by the factor `agents.calibration`
+learns from checking each prediction against the next sightings (young tracks apart); the means
+are as above.
 
 >>> import numpy as np
 >>> kf = KalmanTracker(horizon=2, dt=0.1, accel_noise=1.0, measurement_noise=0.01,
@@ -38,7 +38,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from agents.calibration import SETTLED, YOUNG, YOUNG_TIME, EllipseCalibration
+from agents.calibration import SETTLED, YOUNG, YOUNG_TIME, EllipseCalibration, level_for
 from hmpcc.contract.scenario import ControllerConfig
 
 _DEFAULTS = ControllerConfig()  # the one source of the filter's default parameters
@@ -155,7 +155,7 @@ class KalmanTracker:
         velocity_prior: float = _DEFAULTS.kalman_velocity_prior,
         coast_time: float = _DEFAULTS.kalman_coast_time,
         estimate_noise: bool = _DEFAULTS.kalman_estimate_noise,
-        calibration_level: float | None = 1.0 - _DEFAULTS.alpha,
+        calibration_level: float | None = level_for(_DEFAULTS.alpha),
     ):
         self.horizon = int(horizon)
         self.dt = float(dt)
@@ -201,7 +201,7 @@ class KalmanTracker:
             velocity_prior=controller.kalman_velocity_prior,
             coast_time=controller.kalman_coast_time,
             estimate_noise=controller.kalman_estimate_noise,
-            calibration_level=1.0 - controller.alpha if controller.kalman_calibrate else None,
+            calibration_level=level_for(controller.alpha) if controller.kalman_calibrate else None,
         )
 
     @property

@@ -25,9 +25,9 @@ every held-out scene; its FDE at T no worse than constant velocity's), clean and
 noise, and writes every number to the JSON (default bench_predictor.json). ``--set
 kalman_estimate_noise=false --set kalman_measurement_noise=0.05`` (any kalman_* field,
 repeatable) scores other values, e.g. a filter told the noise instead of estimating it;
-``--set kalman_calibrate=false`` the covariances as the motion model gives them, and ``--set
-alpha=0.01`` a tracker that calibrates its 99 % ellipse (a robot at that risk level) instead
-of the 90 % one. About a minute of CPU.
+``--set kalman_calibrate=false`` the covariances as the motion model gives them (``--set
+alpha=A`` sets the risk level, whose 1 - A ellipse the tracker calibrates, never beyond the
+90 % one). About a minute of CPU.
 """
 
 from __future__ import annotations
@@ -43,6 +43,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import predictor_eval as pe  # noqa: E402
 
+from agents.calibration import level_for  # noqa: E402
 from hmpcc.contract.scenario import (  # noqa: E402
     ControllerConfig,
     ScenarioError,
@@ -59,7 +60,7 @@ STEPS_SHOWN = (1, 5, 10)  # one step, T/2, T (of T = 10)
 
 def kalman_params(overrides: list[str]) -> dict:
     """The filter's parameters: the `[controller]` defaults, with ``KEY=VALUE`` overrides of
-    its kalman_* fields (and alpha, whose 1 - alpha ellipse the tracker calibrates) validated
+    its kalman_* fields (and alpha: `agents.calibration.level_for`) validated
     as a scenario file's (e.g. kalman_measurement_noise=0.01)."""
     table = {}
     for item in overrides:
@@ -78,7 +79,7 @@ def kalman_params(overrides: list[str]) -> dict:
     return dict(accel_noise=c.kalman_accel_noise, measurement_noise=c.kalman_measurement_noise,
                 velocity_prior=c.kalman_velocity_prior, coast_time=c.kalman_coast_time,
                 estimate_noise=c.kalman_estimate_noise,
-                calibration_level=1.0 - c.alpha if c.kalman_calibrate else None)
+                calibration_level=level_for(c.alpha) if c.kalman_calibrate else None)
 
 
 def _row(scene: str, split: str, name: str, s: dict, steps=STEPS_SHOWN) -> str:
@@ -189,8 +190,9 @@ def write_results(result: dict, variants: list[dict] = ()) -> int:
              f"benchmarks' 0.4 s. kalman with the defaults {kal}: q and σ_v fitted on the "
              f"tuning scenes' exact positions (`benchmarks/fit_kalman.py --tracks-dir DIR`), "
              f"σ_m estimated by the filter from what it senses, starting at "
-             f"measurement_noise, and Σ^j calibrated online so that the 1 − α ellipse (α 0.1: "
-             f"90 %) holds 1 − α of what the robot senses next (docs/design.md §5); "
+             f"measurement_noise, and Σ^j calibrated online so that the level-p ellipse "
+             f"(p = 1 − max(α, 0.1): 90 % at α 0.1) holds p of what the robot senses next "
+             f"(docs/design.md §5); "
              f"constant_velocity is the paper's predictor, Σ^j = 0.1 (j + 1) I.",
              "Targets on every held-out scene: " + "; ".join(result["targets"])]
     for var, label in zip(variants, labels, strict=True):
@@ -203,7 +205,7 @@ def write_results(result: dict, variants: list[dict] = ()) -> int:
     results_io.write_table(
         "prediction_robot_protocol",
         "python benchmarks/bench_predictor.py --tracks-dir DIR --json F [--set "
-        "kalman_calibrate=false] [--set alpha=0.01]; the table: --results-from F [F ...]",
+        "kalman_calibrate=false]; the table: --results-from F [F ...]",
         results_io.MACHINE, columns, rows, notes,
         title="Prediction on recorded pedestrians (the robot's protocol)",
         section="safety", order=3)

@@ -387,7 +387,9 @@ def test_kalman_is_built_from_the_config():
     assert kf.estimate_noise and kf.noise == cfg.kalman_measurement_noise  # where it starts
     assert not build_tracker(replace(cfg, kalman_estimate_noise=False), DT).estimate_noise
     assert kf.calibration_level == pytest.approx(0.9)  # 1 - alpha: the ellipse the rows use
-    assert build_tracker(replace(cfg, alpha=0.01), DT).calibration_level == pytest.approx(0.99)
+    # ... but never beyond the 90 % ellipse (heavy tails: agents.calibration.level_for)
+    assert build_tracker(replace(cfg, alpha=0.01), DT).calibration_level == pytest.approx(0.9)
+    assert build_tracker(replace(cfg, alpha=0.2), DT).calibration_level == pytest.approx(0.8)
     assert build_tracker(replace(cfg, kalman_calibrate=False), DT).calibration_level is None
     assert isinstance(build_tracker(replace(cfg, predictor="constant_velocity"), DT),
                       HumanPredictor)

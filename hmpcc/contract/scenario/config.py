@@ -197,8 +197,8 @@ class ControllerConfig:
     # estimate sigma_m online (agents.tracking.SensingNoise); false: kalman_measurement_noise
     kalman_estimate_noise: bool = setting(True, flag)
     kalman_coast_time: float = setting(2.0, number(ge=0))  # [s] an unseen track is kept this long
-    # scale the predicted covariances online so the 1 - alpha ellipse holds 1 - alpha of the
-    # sensed positions (agents.calibration); false: as the motion model gives them
+    # scale the predicted covariances online so the level-p ellipse holds p of the sensed
+    # positions, p = 1 - max(alpha, 0.1) (agents.calibration); false: as the model gives them
     kalman_calibrate: bool = setting(True, flag)
     # the chance rows: "conservative" keeps P <= alpha at every Sigma, "paper" the small disk
     chance: str = setting("conservative", choice(CHANCE_FORMS))
