@@ -53,10 +53,10 @@ ALPHA_FLOOR = 0.1  # the calibrated ellipse is the 1 - alpha one, but never beyo
 def level_for(alpha: float) -> float:
     """The level of the ellipse a robot at risk level alpha calibrates: 1 - alpha, but 0.9 for
     an alpha below 0.1. People's errors have heavier tails than a Gaussian's, so the scale that
-    makes a 99 % ellipse hold 99 % widens the whole body (its 90 % ellipse then holds 91-98 %),
-    and on set C that widening cost the closed loop (docs/mpc-notes.md, *The tracker's
-    covariances calibrated online*); the 90 % ellipse is the one a calibrated prediction is
-    judged by.
+    makes a 99 % ellipse hold 99 % widens the whole body (its 90 % ellipse then holds 91-98 %).
+    On set C's tuning seeds at alpha 0.01 the 90 % calibration gave more coverage at no less
+    safety (docs/mpc-notes.md, *The tracker's covariances calibrated online*); the 90 % ellipse
+    is the one a calibrated prediction is judged by.
 
     >>> level_for(0.1), level_for(0.01), level_for(0.2)
     (0.9, 0.9, 0.8)

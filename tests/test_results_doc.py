@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import re
 import subprocess
 import sys
 
@@ -40,6 +41,22 @@ def test_every_table_names_its_command_and_machine():
     for name, t in tables:
         assert t["command"].strip() and t["machine"].strip() and t["measured"].strip(), name
         assert all(len(row) == len(t["columns"]) for row in t["rows"]), name
+
+
+def test_the_targets_table_quotes_the_tables_it_names():
+    """The targets table is compiled by hand: each of its counts (a/b) and numbers must be in
+    the tables its last column names, so a re-measured table cannot leave it stale."""
+    results = ROOT / "docs" / "results"
+    targets = read_table(results / "safety_targets.json")
+    assert len(targets["rows"]) >= 10
+    for row in targets["rows"]:
+        sources = [results / f"{name.strip()}.json" for name in row[-1].split(";")]
+        text = re.sub(r"(\d+) of (\d+)", r"\1/\2",
+                      " ".join(path.read_text(encoding="utf-8") for path in sources))
+        figures = re.findall(r"\d+/\d+|\d+(?:\.\d+)?", row[2])
+        assert figures, row
+        for figure in figures:
+            assert figure in text, (figure, row[0], row[-1])
 
 
 def test_a_table_written_by_a_benchmark_renders(tmp_path):
