@@ -12,6 +12,7 @@ from agents.mpc import HmpccMpc
 from agents.mpc.fallback import hard_constraints_ok_batch
 from agents.mpc.safety import MANOEUVRE, SOLVE, Score, backup, paths
 from agents.mpc.safety.score import (
+    CLOSING_TOL,
     EMERGENCY_MARGIN,
     FAR_WEIGHT,
     INSIDE_HANDICAP,
@@ -19,6 +20,7 @@ from agents.mpc.safety.score import (
     far_weights,
     intrusion,
 )
+from agents.mpc.safety.yielding import about_to_reach, closing_in, yielding_directions
 from hmpcc.contract.scenario import (
     ControllerConfig,
     load_scenario,
@@ -365,3 +367,88 @@ def test_a_path_that_meets_a_wall_becomes_a_reachable_set_there():
     # the score counts the reach: a robot 0.3 m from the wall point is inside clearance + reach
     robot = np.broadcast_to([[9.7, 5.0]], (1, 25, 2))
     assert intrusion(robot, held, 0.6, reach)[0] == pytest.approx(0.6 + reach.max() - 0.3)
+
+
+# -- yielding: never the one who moved in ------------------------------------------------------
+
+def test_closing_in_is_the_first_steps_move_toward_a_person_about_to_be_near():
+    x0 = np.array([0.0, 0.0])
+
+    def rollout(step):  # a single integrator's rollout: the step, then held
+        return np.vstack([x0, np.broadcast_to(x0 + step, (10, 2))])
+
+    plans = np.stack([rollout([0.1, 0.0]), rollout([-0.1, 0.0]), rollout([0.0, 0.1]),
+                      rollout([0.06, 0.08])])
+    coming = _walker_at([1.0, 0.0], [-1.0, 0.0])  # within D_s + MARGIN of x0 in WINDOW
+    np.testing.assert_allclose(closing_in(plans, coming, 0.5, DT),
+                               [0.1, 0.0, 0.0, 0.06], atol=1e-12)
+    # a person passing 1 m off: about to be near nobody who stands, or who steps aside
+    passing = _walker_at([1.0, 1.0], [-1.0, 0.0])
+    assert closing_in(plans, passing, 0.5, DT).tolist() == [0.0] * 4
+    # a person walking away 0.8 m ahead: only the plan that catches up closes in on them
+    away = _walker_at([0.8, 0.0], [0.3, 0.0])
+    catching = np.vstack([x0, x0 + np.array([0.1, 0.0]) * np.arange(1, 11)[:, None]])
+    got = closing_in(np.stack([catching, rollout([0.1, 0.0])]), away, 0.5, DT)
+    np.testing.assert_allclose(got, [0.1, 0.0], atol=1e-12)
+    assert closing_in(plans, np.zeros((0, 10, 2)), 0.5, DT).tolist() == [0.0] * 4
+
+
+def test_crossing_manoeuvres_never_head_toward_where_the_person_is_next():
+    """A person coming in at an angle: the directions across their path are turned off any
+    part toward them, and the away direction and the compass ones are as they were."""
+    p0 = np.array([0.0, 0.0])
+    person = _walker_at([0.8, 0.4], [-1.0, -0.2])[0]
+    dirs = backup.directions(p0, person[None], spread=4)
+    toward = person[0] / np.hypot(*person[0])
+    across = dirs[1:3]
+    np.testing.assert_allclose(np.hypot(*across.T), 1.0)
+    perpendicular = np.array([[0.2, -1.0], [-0.2, 1.0]]) / np.hypot(0.2, 1.0)
+    # the one leading away from the person is kept, the one leading toward them is turned
+    # until it only passes them
+    np.testing.assert_allclose(across[0], perpendicular[0], atol=1e-12)
+    assert perpendicular[1] @ toward > 0.2 and abs(across[1] @ toward) < 1e-12
+    np.testing.assert_allclose(dirs[3:], [[1, 0], [0, 1], [-1, 0], [0, -1]], atol=1e-12)
+
+
+def test_the_key_prefers_a_plan_that_yields_among_plans_as_deep_inside_d_s():
+    def score(inside, solved, closing, order):
+        return Score(intrusion=0.1 + inside, inside=inside, turned=0.0, cost=0.0,
+                     solved=solved, order=order, closing=closing)
+
+    closing_solve = score(0.03, True, 0.02, 0)
+    yielding_solve = score(0.031, True, 0.0, 1)  # the same SCORE_TOL step inside D_s
+    assert min([closing_solve, yielding_solve], key=Score.key) is yielding_solve
+    # a plan deeper inside D_s does not win by yielding
+    assert min([closing_solve, score(0.07, True, 0.0, 1)], key=Score.key) is closing_solve
+    # below CLOSING_TOL a first step does not count as closing in
+    assert min([score(0.03, True, 0.5 * CLOSING_TOL, 0), yielding_solve],
+               key=Score.key).order == 0
+
+
+def test_yielding_directions_close_in_on_nobody_and_vanish_when_people_surround_the_robot():
+    rng = np.random.default_rng(7)
+    for _ in range(200):
+        k = int(rng.integers(1, 4))
+        ang = rng.uniform(0, 2 * np.pi, k)
+        toward = np.column_stack([np.cos(ang), np.sin(ang)])
+        dirs = yielding_directions(toward)
+        assert (dirs @ toward.T <= 1e-9).all()
+        np.testing.assert_allclose(np.hypot(*dirs.T), 1.0)
+        # some direction yields to all exactly when the people leave a half-plane open
+        spread = np.sort(np.mod(ang - ang[0], 2 * np.pi))
+        gaps = np.diff(np.append(spread, 2 * np.pi))
+        if gaps.max() > np.pi + 1e-6:
+            assert len(dirs)
+        elif gaps.max() < np.pi - 1e-6:
+            assert not len(dirs)
+    one = yielding_directions(np.array([[1.0, 0.0]]))
+    np.testing.assert_allclose(one, [[0, -1], [0, 1], [-1, 0]], atol=1e-12)
+    assert yielding_directions(np.zeros((0, 2))).shape == (0, 2)
+
+
+def test_about_to_reach_names_the_people_coming_within_d_s_of_where_the_robot_stands():
+    coming = _walker_at([1.0, 0.0], [-1.0, 0.0])
+    passing = _walker_at([1.0, 1.0], [-1.0, 0.0])
+    both = np.concatenate([coming, passing])
+    np.testing.assert_allclose(about_to_reach([0.0, 0.0, 0.0], both, 0.5, DT), [[1.0, 0.0]])
+    assert about_to_reach([0.0, 0.0], passing, 0.5, DT).shape == (0, 2)

@@ -94,14 +94,18 @@ def evasive_tails(model, state: np.ndarray, centres: np.ndarray, steps: int, x0,
 
 def directions(p0: np.ndarray, centres: np.ndarray, spread: int = DIRECTIONS) -> np.ndarray:
     """Unit directions (D, 2): away from each path's nearest approach to p0 and both ways
-    across it, then ``spread`` evenly spaced ones (the hard rows decide which are open)."""
+    across it (less any part toward where the person is next), then ``spread`` evenly spaced
+    ones (the hard rows decide which are open)."""
     dirs = []
     for c in centres:
         d = np.hypot(c[:, 0] - p0[0], c[:, 1] - p0[1])
         k = int(np.argmin(d))
         away = p0 - c[k]
         vel = c[min(k + 1, len(c) - 1)] - c[max(k - 1, 0)]
-        for v in (away, np.array([-vel[1], vel[0]]), np.array([vel[1], -vel[0]])):
+        now = c[0] - p0  # toward where the person is next: crossing never closes in on them
+        now = now / max(float(np.hypot(*now)), DIRECTION_EPS)
+        for v in (away, _without_toward(np.array([-vel[1], vel[0]]), now),
+                  _without_toward(np.array([vel[1], -vel[0]]), now)):
             norm = float(np.hypot(*v))
             if norm > DIRECTION_EPS:
                 dirs.append(v / norm)
@@ -110,14 +114,22 @@ def directions(p0: np.ndarray, centres: np.ndarray, spread: int = DIRECTIONS) ->
     return np.asarray(dirs, dtype=float).reshape(-1, 2)
 
 
-def manoeuvres(model, x0, centres: np.ndarray, feasible: Feasible) -> list:
+def _without_toward(v: np.ndarray, toward: np.ndarray) -> np.ndarray:
+    """v (2,) less its component along the unit vector ``toward`` when that is positive."""
+    return v - max(float(v @ toward), 0.0) * toward
+
+
+def manoeuvres(model, x0, centres: np.ndarray, feasible: Feasible,
+               extra: np.ndarray | None = None) -> list:
     """Escape manoeuvres (inputs (T, nu), rollout (T+1, nx)) that meet the hard rows, stopping
-    first, unranked; none without paths."""
+    first, unranked; none without paths. ``extra``: more unit directions (E, 2) to drive."""
     if not len(centres):
         return []
     near = np.argsort(np.hypot(centres[:, 0, 0] - x0[0], centres[:, 0, 1] - x0[1]),
                       kind="stable")
     dirs = directions(x0[:2], centres[near[:NEAREST_PEOPLE]])
+    if extra is not None and len(extra):
+        dirs = np.vstack([dirs, extra])
     shares = np.repeat(np.asarray(SPEEDS, dtype=float), len(dirs))
     dyn = model.dynamics
     inputs = dyn.direction_inputs(x0, np.tile(dirs, (len(SPEEDS), 1)), shares, model.horizon,

@@ -14,6 +14,7 @@ FAR_WEIGHT = 0.2  # an intrusion predicted at the backup's last step counts this
 #                   the far guesses are the least sure); the weight falls linearly over the
 #                   backup's steps. A robot with momentum weighs every step fully: it must act
 #                   early
+CLOSING_TOL = 1e-3  # [m] a first step that closes in by less than this yields (rounding)
 EMERGENCY_MARGIN = 0.1  # [m] a plan no OSQP solve produced flies only when the solves are
 #                         predicted inside D_s and it is shallower, or when it is shallower
 #                         than every solve by more than this (an emergency)
@@ -33,6 +34,8 @@ class Score:
     solved:    the plan is an OSQP solution of the MPC (with the stage's linearization)
     order:     the candidate's place (the first solve 0): ties go to the earlier
     trusted:   an OSQP solve, or the contingency (`SafetyStage`): clear, it ranks first
+    closing:   [m] how far the plan's first step moves the robot toward a person about to be
+               within D_s of it (`yielding.closing_in`; 0: it closes in on nobody)
     """
 
     intrusion: float
@@ -42,6 +45,7 @@ class Score:
     solved: bool
     order: int
     trusted: bool = False
+    closing: float = 0.0
 
     @property
     def clear(self) -> bool:
@@ -52,13 +56,16 @@ class Score:
         """Lower is better: a clear plan that is trusted (an OSQP solve, or the last step's
         plan and backup: the contingency, which was clear when it flew) first; then the depth
         inside D_s in SCORE_TOL steps, whatever the plan's source
-        (a predicted intrusion is never traded for a solve); then the intrusion in SCORE_TOL
+        (a predicted intrusion is never traded for a solve); then a plan that does not close
+        in on a person about to be within D_s (`closing` below CLOSING_TOL: the robot
+        yields); then the intrusion in SCORE_TOL
         steps, EMERGENCY_MARGIN deeper for a plan no QP produced; a solve before such a plan;
         the turned paths' intrusion likewise (they only break ties: a person turning into a
         corner may reach all of it); the cost; the order."""
         handicap = 0.0 if self.solved else EMERGENCY_MARGIN
         return (not (self.clear and self.trusted),
                 int(np.floor((self.inside + INSIDE_HANDICAP * (not self.solved)) / SCORE_TOL)),
+                self.closing > CLOSING_TOL,
                 int(np.floor((self.intrusion + handicap) / SCORE_TOL)), not self.solved,
                 int(np.floor(self.turned / SCORE_TOL)), float(self.cost), self.order)
 
