@@ -369,7 +369,7 @@ def test_a_path_that_meets_a_wall_becomes_a_reachable_set_there():
     assert intrusion(robot, held, 0.6, reach)[0] == pytest.approx(0.6 + reach.max() - 0.3)
 
 
-# -- yielding: never the one who moved in ------------------------------------------------------
+# -- yielding: among plans as safe, the robot does not close in -----------------------------
 
 def test_closing_in_is_the_first_steps_move_toward_a_person_about_to_be_near():
     x0 = np.array([0.0, 0.0])
