@@ -109,7 +109,7 @@ def at_walls(centres: np.ndarray, free, dt: float) -> tuple[np.ndarray, np.ndarr
     return centres, reach
 
 
-def _closest(centres: np.ndarray, p: np.ndarray) -> np.ndarray:
+def closest(centres: np.ndarray, p: np.ndarray) -> np.ndarray:
     """(K,) [m]: how close each path (K, S, 2) comes to the point p (2,)."""
     return np.hypot(centres[..., 0] - p[0], centres[..., 1] - p[1]).min(axis=1, initial=np.inf)
 
@@ -131,7 +131,7 @@ def predicted_paths(means, look_ahead: int, fan_angle: float, x0, reach: float,
     p = np.asarray(x0, dtype=float)[:2]
     # `at_walls` only holds a path at one of its own points and grows a reach of at most
     # WALL_REACH_CAP, so a path farther than that beyond ``reach`` is dropped before it
-    near = _closest(centres, p) < reach + WALL_REACH_CAP + 1e-9
+    near = closest(centres, p) < reach + WALL_REACH_CAP + 1e-9
     centres, turned = centres[near], turned[near]
     centres, spread = at_walls(centres, free, dt)
     gap = np.hypot(centres[..., 0] - p[0], centres[..., 1] - p[1]) - spread

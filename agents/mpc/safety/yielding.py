@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from agents.mpc.safety.paths import closest
+
 WINDOW = 0.5  # [s] how far ahead a person counts as about to be near
 MARGIN = 0.1  # [m] beyond D_s: the predicted mean is only a mean
 
@@ -33,11 +35,6 @@ def _units(v: np.ndarray) -> np.ndarray:
     return v / np.maximum(np.hypot(v[:, 0], v[:, 1]), 1e-12)[:, None]
 
 
-def _near_where_it_stands(ahead: np.ndarray, p0: np.ndarray, near: float) -> np.ndarray:
-    """(H,) bool: whose means (H, K, 2) [m] come within ``near`` [m] of the point p0 (2,)."""
-    return np.hypot(ahead[..., 0] - p0[0], ahead[..., 1] - p0[1]).min(axis=1) < near
-
-
 def closing_in(rollouts: np.ndarray, means: np.ndarray, safety_distance: float,
                dt: float) -> np.ndarray:
     """(N,) [m]: how far each plan's first step (rollouts (N, T+1, nx) from one x^0) moves the
@@ -53,7 +50,7 @@ def closing_in(rollouts: np.ndarray, means: np.ndarray, safety_distance: float,
     plan = rollouts[:, 1:ahead.shape[1] + 1, :2]  # (N, K', 2)
     gap = np.hypot(plan[:, None, :, 0] - ahead[None, :, :plan.shape[1], 0],
                    plan[:, None, :, 1] - ahead[None, :, :plan.shape[1], 1]).min(axis=2)
-    about = _near_where_it_stands(ahead, p0, near)[None] | (gap < near)  # (N, H)
+    about = (closest(ahead, p0) < near)[None] | (gap < near)  # (N, H)
     moved = (rollouts[:, 1, :2] - p0) @ _units(ahead[:, 0] - p0).T  # (N, H) [m]
     return np.where(about, np.maximum(moved, 0.0), 0.0).max(axis=1)
 
@@ -65,7 +62,7 @@ def about_to_reach(x0, means: np.ndarray, safety_distance: float, dt: float) -> 
     p0 = np.asarray(x0, dtype=float)[:2]
     if not len(ahead):
         return np.zeros((0, 2))
-    near = _near_where_it_stands(ahead, p0, float(safety_distance) + MARGIN)
+    near = closest(ahead, p0) < float(safety_distance) + MARGIN
     return _units(ahead[near, 0] - p0)
 
 
