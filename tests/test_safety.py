@@ -20,7 +20,12 @@ from agents.mpc.safety.score import (
     far_weights,
     intrusion,
 )
-from agents.mpc.safety.yielding import about_to_reach, closing_in, yielding_directions
+from agents.mpc.safety.yielding import (
+    Nearby,
+    about_to_reach,
+    closing_in,
+    yielding_directions,
+)
 from hmpcc.contract.scenario import (
     ControllerConfig,
     load_scenario,
@@ -452,3 +457,21 @@ def test_about_to_reach_names_the_people_coming_within_d_s_of_where_the_robot_st
     both = np.concatenate([coming, passing])
     np.testing.assert_allclose(about_to_reach([0.0, 0.0, 0.0], both, 0.5, DT), [[1.0, 0.0]])
     assert about_to_reach([0.0, 0.0], passing, 0.5, DT).shape == (0, 2)
+
+
+def test_when_the_safest_manoeuvre_closes_in_the_safest_that_yields_flies_beside_it():
+    """`_raw_moves` (the manoeuvres that are candidates themselves): the safest alone when it
+    closes in on nobody; else it and the safest of the rest that does not close in."""
+    stage = _mpc("single_integrator").stage
+    x0 = np.array([0.0, 0.0])
+    nearby = Nearby(x0, _walker_at([1.0, 0.0], [-1.0, 0.0]), 0.5, DT)
+
+    def move(step):  # (inputs, rollout) of a single integrator's manoeuvre: one step, held
+        return np.zeros((10, 2)), np.vstack([x0, np.broadcast_to(x0 + step, (10, 2))])
+
+    toward, also_toward, aside, back = (move([0.1, 0.0]), move([0.05, 0.05]),
+                                        move([0.0, 0.1]), move([-0.1, 0.0]))
+    assert stage._raw_moves([toward, also_toward, aside, back], nearby) == [toward, aside]
+    assert stage._raw_moves([aside, toward], nearby) == [aside]
+    assert stage._raw_moves([toward, also_toward], nearby) == [toward]
+    assert stage._raw_moves([], nearby) == []

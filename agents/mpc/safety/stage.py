@@ -28,7 +28,7 @@ import numpy as np
 from agents.mpc.plan import Plan, PreviousPlan
 from agents.mpc.safety import backup, paths
 from agents.mpc.safety.score import CLOSING_TOL, SCORE_EPS, SCORE_TOL, Score, far_weights, intrusion
-from agents.mpc.safety.yielding import about_to_reach, closing_in, yielding_directions
+from agents.mpc.safety.yielding import Nearby, yielding_directions
 
 ESCAPE_SLACK = 1e-3  # [d_M^2] a first plan needing more slack than this looks for an escape
 ESCAPE_SEEDS = 2  # MPC solves started again from the safest manoeuvres
@@ -109,14 +109,14 @@ class SafetyStage:
             self._committed = None
             return first, first_prev  # nobody near: every plan is clear
         feasible = hooks.feasible  # built on first use: braking that cannot move never asks
+        nearby = Nearby(x0, means, self.safety_distance, self.model.dt)
         if calm:
             into, tails = self._intrusions([first.states], people, feasible,
                                            evasive=self.contingent)
-            if (into.max() < SCORE_EPS
-                    and self._closing([first.states], means)[0] <= CLOSING_TOL):
+            if into.max() < SCORE_EPS and nearby.closing(first.states[None])[0] <= CLOSING_TOL:
                 self._commit(first, tails[0], self.model.horizon - 1)
                 return first, first_prev
-        return self._escape(first, first_prev, x0, means, people, feasible, hooks)
+        return self._escape(first, first_prev, x0, means, nearby, people, feasible, hooks)
 
     def _intrusions(self, rollouts, people: paths.Paths, feasible,
                     evasive: bool = False) -> tuple[np.ndarray, list]:
@@ -150,11 +150,6 @@ class SafetyStage:
                                                 r[t], w)[0]
                 chosen[n] = inputs[best]
         return out, chosen
-
-    def _closing(self, rollouts, means) -> np.ndarray:
-        """(N,) [m]: how far each rollout's first step closes in on a person about to be
-        within D_s (`yielding.closing_in`)."""
-        return closing_in(np.stack(rollouts), means, self.safety_distance, self.model.dt)
 
     def _commit(self, plan: Plan, tail, left: int) -> None:
         """Keep what follows the flown plan's first input, then its best backup (``tail``:
@@ -194,12 +189,12 @@ class SafetyStage:
         k = np.argmin(np.hypot(ahead[..., 0] - end[0], ahead[..., 1] - end[1]), axis=1)
         return ahead[np.arange(len(ahead)), k]
 
-    def _ranked_manoeuvres(self, x0, means, people: paths.Paths, feasible) -> list:
+    def _ranked_manoeuvres(self, x0, nearby: Nearby, people: paths.Paths, feasible) -> list:
         """The escape manoeuvres, safest first (intrusion, then the turned paths' in SCORE_TOL
         steps, then the one ending farthest from where the people end)."""
         ahead = people.centres[~people.turned]
-        toward = about_to_reach(x0, means, self.safety_distance, self.model.dt)
-        moves = backup.manoeuvres(self.model, x0, ahead, feasible, yielding_directions(toward))
+        moves = backup.manoeuvres(self.model, x0, ahead, feasible,
+                                  yielding_directions(nearby.toward()))
         if not moves:
             return []
         into, _ = self._intrusions([x for _, x in moves], people, feasible)
@@ -210,22 +205,23 @@ class SafetyStage:
                             np.floor(into[:, 0] / SCORE_TOL)))
         return [moves[i] for i in order]
 
-    def _raw_moves(self, moves: list, means) -> list:
+    def _raw_moves(self, moves: list, nearby: Nearby) -> list:
         """The manoeuvres that fly as candidates themselves: the safest, and when it closes
         in on a person about to be within D_s (`yielding`), the safest that does not."""
         if not moves:
             return []
-        closing = self._closing([x for _, x in moves], means)
+        closing = nearby.closing(np.stack([x for _, x in moves]))
         if closing[0] <= CLOSING_TOL:
             return moves[:1]
         yielding = np.flatnonzero(closing <= CLOSING_TOL)
         return [moves[0], moves[int(yielding[0])]] if len(yielding) else moves[:1]
 
-    def _escape(self, first, first_prev, x0, means, people, feasible, hooks: StageHooks):
+    def _escape(self, first, first_prev, x0, means, nearby: Nearby, people, feasible,
+                hooks: StageHooks):
         """The best of the first solve, the escape solves (from the safest manoeuvres and from
         the last plan shifted) and the safest manoeuvre itself, by `Score.key`."""
         model = self.model
-        moves = self._ranked_manoeuvres(x0, means, people, feasible)
+        moves = self._ranked_manoeuvres(x0, nearby, people, feasible)
         seeds = [u for u, _ in moves[:ESCAPE_SEEDS]]
         if hooks.keep is not None:  # the last plan, shifted: solved again from a cold start
             seeds.append(hooks.keep)
@@ -240,7 +236,7 @@ class SafetyStage:
                 extra_iter += cand.qp_iterations
                 options.append((replace(cand, source=SOLVE, status=f"{cand.status} (escape)"),
                                 cand_prev))
-        for u, states in self._raw_moves(moves, means):
+        for u, states in self._raw_moves(moves, nearby):
             raw = Plan(ok=False, u=u, states=states, iterations=0, qp_iterations=0,
                        status="escape manoeuvre", fallback=False, slack=first.slack,
                        timings=dict(first.timings), source=MANOEUVRE)
@@ -250,7 +246,7 @@ class SafetyStage:
             options.append((kept, hooks.empty_prev(kept.u, kept.states)))
         into, tails = self._intrusions([p.states for p, _ in options], people, feasible,
                                        evasive=self.contingent)
-        closing = self._closing([p.states for p, _ in options], means)
+        closing = nearby.closing(np.stack([p.states for p, _ in options]))
         margin = self.clearance - self.safety_distance
         scores = [Score(float(a), max(float(a) - margin, 0.0), float(b), hooks.cost(p),
                         p.source == SOLVE, i,

@@ -35,35 +35,56 @@ def _units(v: np.ndarray) -> np.ndarray:
     return v / np.maximum(np.hypot(v[:, 0], v[:, 1]), 1e-12)[:, None]
 
 
+class Nearby:
+    """The people about to be within D_s of a robot at x0 (2+,): their predicted means
+    (H, T, 2) [m] over the first WINDOW and which come near where it stands, worked out once per
+    step for every plan the stage scores."""
+
+    __slots__ = ("ahead", "p0", "near", "standing", "_toward")
+
+    def __init__(self, x0, means: np.ndarray, safety_distance: float, dt: float):
+        self.ahead = _ahead(means, dt)
+        self.p0 = np.asarray(x0, dtype=float)[:2]
+        self.near = float(safety_distance) + MARGIN
+        self.standing = closest(self.ahead, self.p0) < self.near  # (H',)
+        self._toward = _units(self.ahead[:, 0] - self.p0)  # toward where each is next
+
+    def closing(self, rollouts: np.ndarray) -> np.ndarray:
+        """(N,) [m]: how far each plan's first step (rollouts (N, T+1, nx) from x0) moves the
+        robot toward the people about to be within D_s of where it stands or of where the plan
+        takes it, the most over them; 0 for a plan that closes in on nobody."""
+        rollouts = np.asarray(rollouts, dtype=float)
+        ahead = self.ahead
+        if not len(ahead):
+            return np.zeros(len(rollouts))
+        plan = rollouts[:, 1:ahead.shape[1] + 1, :2]  # (N, K', 2)
+        gap = np.hypot(plan[:, None, :, 0] - ahead[None, :, :plan.shape[1], 0],
+                       plan[:, None, :, 1] - ahead[None, :, :plan.shape[1], 1]).min(axis=2)
+        about = self.standing[None] | (gap < self.near)  # (N, H)
+        moved = (rollouts[:, 1, :2] - self.p0) @ self._toward.T  # (N, H) [m]
+        return np.where(about, np.maximum(moved, 0.0), 0.0).max(axis=1)
+
+    def toward(self) -> np.ndarray:
+        """Unit directions (K, 2) from the robot toward where each person about to be within
+        D_s of where it stands is predicted next."""
+        return self._toward[self.standing]
+
+
 def closing_in(rollouts: np.ndarray, means: np.ndarray, safety_distance: float,
                dt: float) -> np.ndarray:
     """(N,) [m]: how far each plan's first step (rollouts (N, T+1, nx) from one x^0) moves the
     robot toward the people about to be within D_s (``means`` (H, T, 2) [m], the predicted
-    means at j = 1..T; toward where each is predicted next), the most over them; 0 for a plan
-    that closes in on nobody."""
+    means at j = 1..T; toward where each is predicted next), the most over them
+    (`Nearby.closing`)."""
     rollouts = np.asarray(rollouts, dtype=float)
-    ahead = _ahead(means, dt)
-    if not len(ahead):
-        return np.zeros(len(rollouts))
-    p0 = rollouts[0, 0, :2]
-    near = float(safety_distance) + MARGIN
-    plan = rollouts[:, 1:ahead.shape[1] + 1, :2]  # (N, K', 2)
-    gap = np.hypot(plan[:, None, :, 0] - ahead[None, :, :plan.shape[1], 0],
-                   plan[:, None, :, 1] - ahead[None, :, :plan.shape[1], 1]).min(axis=2)
-    about = (closest(ahead, p0) < near)[None] | (gap < near)  # (N, H)
-    moved = (rollouts[:, 1, :2] - p0) @ _units(ahead[:, 0] - p0).T  # (N, H) [m]
-    return np.where(about, np.maximum(moved, 0.0), 0.0).max(axis=1)
+    return Nearby(rollouts[0, 0], means, safety_distance, dt).closing(rollouts)
 
 
 def about_to_reach(x0, means: np.ndarray, safety_distance: float, dt: float) -> np.ndarray:
     """Unit directions (K, 2) from the robot's position toward where each person is predicted
-    next, of the people (``means`` (H, T, 2) [m]) about to be within D_s of where it stands."""
-    ahead = _ahead(means, dt)
-    p0 = np.asarray(x0, dtype=float)[:2]
-    if not len(ahead):
-        return np.zeros((0, 2))
-    near = closest(ahead, p0) < float(safety_distance) + MARGIN
-    return _units(ahead[near, 0] - p0)
+    next, of the people (``means`` (H, T, 2) [m]) about to be within D_s of where it stands
+    (`Nearby.toward`)."""
+    return Nearby(x0, means, safety_distance, dt).toward()
 
 
 def yielding_directions(toward: np.ndarray) -> np.ndarray:
